@@ -90,10 +90,10 @@ def read_connectivity(path: str | os.PathLike, scan: str) -> ScanData:
     keep = [k for k, item in enumerate(items) if item["included"]]
     pose = np.asarray([items[k]["pose"] for k in keep], dtype=np.float64)
     unob = np.asarray([items[k]["unobstructed"] for k in keep], dtype=bool)[:, keep]
-    asym = np.argwhere(unob != unob.T)
+    asym = np.argwhere(unob & ~unob.T)  # i lists j, j does not list i
     if len(asym):
         i, j = asym[0]
-        raise DataError(f"unobstructed is not symmetric (to {items[keep[j]]['image_id']})",
+        raise DataError(f"not symmetric: {items[keep[j]]['image_id']} does not list it back",
                         file=str(path), item=items[keep[i]]["image_id"], field="unobstructed")
     np.fill_diagonal(unob, False)
     if all("visible" in items[k] for k in keep):

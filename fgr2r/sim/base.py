@@ -16,7 +16,8 @@ TWO_PI = 2 * np.pi
 
 def wrap_angle(x: np.ndarray) -> np.ndarray:
     """Radians into (-pi, pi]."""
-    return np.pi - np.mod(np.pi - x, TWO_PI)
+    out = np.pi - np.mod(np.pi - x, TWO_PI)
+    return np.where(out <= -np.pi, out + TWO_PI, out)  # rounding can land exactly on -pi
 
 
 @dataclass(frozen=True)

@@ -116,8 +116,8 @@ class PanoramicEnv:
         acting = ~self.ended
         move = acting & (actions >= 0)
         cur = self.viewpoint
-        slot = np.where(move, actions, 0)
-        bad = move & ~self._valid[cur, slot]
+        slot = np.where(move & (actions < self.num_candidates), actions, 0)
+        bad = move & ((actions >= self.num_candidates) | ~self._valid[cur, slot])
         if bad.any():
             b = int(np.flatnonzero(bad)[0])
             raise ValueError(f"agent {b}: slot {actions[b]} is not a candidate at {self.graph.keys[cur[b]]} "
