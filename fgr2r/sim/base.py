@@ -53,8 +53,9 @@ class TrajectoryRecorder:
         self._steps = [(viewpoint.copy(), heading.copy(), elevation.copy(), np.ones(len(viewpoint), bool))]
 
     def record(self, viewpoint: np.ndarray, heading: np.ndarray, elevation: np.ndarray, acting: np.ndarray) -> None:
-        """``acting`` (B,) bool: which agents took this step (the others had already stopped)."""
-        self._steps.append((viewpoint.copy(), heading.copy(), elevation.copy(), acting.copy()))
+        """``acting`` (B,) bool: which agents took this step (the others had already stopped).
+        The environments pass arrays they have just created and never modify, so no copies."""
+        self._steps.append((viewpoint, heading, elevation, acting))
 
     def viewpoints(self) -> list[list[int]]:
         """Per agent, the global viewpoint index of every recorded step."""

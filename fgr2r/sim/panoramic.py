@@ -26,7 +26,7 @@ import numpy as np
 
 from fgr2r.data.episodes import Episode
 from fgr2r.data.graph import NavGraph
-from fgr2r.sim.base import TWO_PI, EpisodeStarts, TrajectoryRecorder, wrap_angle
+from fgr2r.sim.base import TWO_PI, EpisodeStarts, TrajectoryRecorder
 
 STOP = -1  # the action that ends an episode, in neighbour-slot terms
 VIEW_STEP = np.pi / 6  # 30 degrees
@@ -75,19 +75,22 @@ class PanoramicEnv:
         self.graph = graph
         self.max_steps = max_steps
         nb = graph.neighbours.astype(np.int64)  # (V, K)
-        self._valid = nb >= 0
-        safe = np.where(self._valid, nb, 0)
+        valid = nb >= 0
+        safe = np.where(valid, nb, 0)
         src = np.arange(len(graph))[:, None]
-        self._nb = nb
-        self._nb_heading = np.where(self._valid, graph.heading(src, safe), 0.0)  # (V, K) absolute
-        self._nb_elevation = np.where(self._valid, graph.elevation(src, safe), 0.0)
-        self._nb_view = np.where(self._valid, nearest_view(self._nb_heading, self._nb_elevation), -1)
-        self._nb_distance = graph.neighbour_dist
+        heading = np.where(valid, graph.heading(src, safe), 0.0)  # (V, K) absolute
+        elevation = np.where(valid, graph.elevation(src, safe), 0.0)
+        view = np.where(valid, nearest_view(heading, elevation), -1)
+        # One table per dtype, so an observation is two gathers: (V, K, 3) ints and floats.
+        self._ints = np.stack([nb, view, valid.astype(np.int64)], -1)
+        self._floats = np.stack([heading, elevation, graph.neighbour_dist], -1)
+        self._face_view = np.where(valid, nearest_view(heading, 0.0), -1)  # facing a neighbour, level
+        self._num_candidates = nb.shape[1]
         self.recorder = TrajectoryRecorder()
 
     @property
     def num_candidates(self) -> int:
-        return self._nb.shape[1]
+        return self._num_candidates
 
     # ------------------------------------------------------------------------------ episodes
     def reset(self, episodes: Sequence[Episode]) -> PanoramicObservation:
@@ -102,9 +105,12 @@ class PanoramicEnv:
         self.goal = np.asarray(goal, dtype=np.int64).copy()
         self.heading = np.mod(np.asarray(heading, dtype=np.float64), TWO_PI)
         self.elevation = np.zeros(len(self.viewpoint)) if elevation is None else np.asarray(elevation, float).copy()
+        self.view_index = nearest_view(self.heading, self.elevation)
         self.ended = np.zeros(len(self.viewpoint), dtype=bool)
         self._has_goal = self.goal >= 0
         self._goal_safe = np.where(self._has_goal, self.goal, self.viewpoint)
+        self._goal_local = self.graph.local_of[self._goal_safe]
+        self._all_have_goals = bool(self._has_goal.all())
         self.steps = 0
         self.recorder.reset(self.viewpoint, self.heading, self.elevation)
         return self.observe()
@@ -116,15 +122,17 @@ class PanoramicEnv:
         acting = ~self.ended
         move = acting & (actions >= 0)
         cur = self.viewpoint
-        slot = np.where(move & (actions < self.num_candidates), actions, 0)
-        bad = move & ((actions >= self.num_candidates) | ~self._valid[cur, slot])
+        slot = np.where(move & (actions < self._num_candidates), actions, 0)
+        ints = self._ints[cur, slot]  # (B, 3): neighbour, view, valid
+        bad = move & ((actions >= self._num_candidates) | (ints[:, 2] == 0))
         if bad.any():
             b = int(np.flatnonzero(bad)[0])
             raise ValueError(f"agent {b}: slot {actions[b]} is not a candidate at {self.graph.keys[cur[b]]} "
-                             f"(it has {int(self._valid[cur[b]].sum())} neighbours)")
-        self.heading = np.where(move, self._nb_heading[cur, slot], self.heading)
+                             f"(it has {int(self._ints[cur[b], :, 2].sum())} neighbours)")
+        self.heading = np.where(move, self._floats[cur, slot, 0], self.heading)
         self.elevation = np.where(move, 0.0, self.elevation)
-        self.viewpoint = np.where(move, self._nb[cur, slot], cur)
+        self.view_index = np.where(move, self._face_view[cur, slot], self.view_index)
+        self.viewpoint = np.where(move, ints[:, 0], cur)
         self.ended = self.ended | (acting & (actions < 0))
         self.steps += 1
         if self.max_steps is not None and self.steps >= self.max_steps:
@@ -134,24 +142,29 @@ class PanoramicEnv:
 
     def observe(self) -> PanoramicObservation:
         cur = self.viewpoint
-        pair = self.graph.pair_base[cur] + self.graph.local_of[self._goal_safe]
-        teacher = self.graph.next_slot_flat[pair].astype(np.int64)  # -1 at the goal
+        pair = self.graph.pair_base[cur] + self._goal_local
+        teacher = self.graph.next_slot_flat[pair]  # -1 at the goal
         dist = self.graph.dist_flat[pair]
-        if not self._has_goal.all():
+        if not self._all_have_goals:
             teacher = np.where(self._has_goal, teacher, STOP)
             dist = np.where(self._has_goal, dist, np.nan)
+        ints = self._ints[cur]  # (B, K, 3)
+        floats = self._floats[cur]  # (B, K, 3)
+        rel = floats[..., 0] - self.heading[:, None]  # both in [0, 2pi): into (-pi, pi] in two steps
+        rel = np.where(rel > np.pi, rel - TWO_PI, rel)
+        rel = np.where(rel <= -np.pi, rel + TWO_PI, rel)
         return PanoramicObservation(
             viewpoint=cur,
             heading=self.heading,
             elevation=self.elevation,
-            view_index=nearest_view(self.heading, self.elevation),
-            candidate=self._nb[cur],
-            candidate_view=self._nb_view[cur],
-            candidate_heading=wrap_angle(self._nb_heading[cur] - self.heading[:, None]),
-            candidate_elevation=self._nb_elevation[cur],
-            candidate_distance=self._nb_distance[cur],
-            candidate_mask=self._valid[cur],
-            teacher=np.where(self.ended, STOP, teacher),
+            view_index=self.view_index,
+            candidate=ints[..., 0],
+            candidate_view=ints[..., 1],
+            candidate_heading=rel,
+            candidate_elevation=floats[..., 1],
+            candidate_distance=floats[..., 2],
+            candidate_mask=ints[..., 2].astype(bool),
+            teacher=np.where(self.ended, STOP, teacher).astype(np.int64),
             distance_to_goal=dist,
             ended=self.ended,
             step=self.steps,
