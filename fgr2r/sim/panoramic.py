@@ -81,10 +81,17 @@ class PanoramicEnv:
         heading = np.where(valid, graph.heading(src, safe), 0.0)  # (V, K) absolute
         elevation = np.where(valid, graph.elevation(src, safe), 0.0)
         view = np.where(valid, nearest_view(heading, elevation), -1)
-        # One table per dtype, so an observation is two gathers: (V, K, 3) ints and floats.
-        self._ints = np.stack([nb, view, valid.astype(np.int64)], -1)
-        self._floats = np.stack([heading, elevation, graph.neighbour_dist], -1)
-        self._face_view = np.where(valid, nearest_view(heading, 0.0), -1)  # facing a neighbour, level
+        # One table per dtype, so an observation is two gathers, laid out (V, field, K) so that
+        # each field of the gathered (B, field, K) block has contiguous rows.
+        self._ints = np.stack([nb, view], 1)  # (V, 2, K): neighbour, view
+        self._valid = valid  # (V, K)
+        self._floats = np.stack([heading, elevation, graph.neighbour_dist], 1)  # (V, 3, K)
+        # What a move along (viewpoint, slot) leads to, flat by viewpoint * K + slot: 1-D takes
+        # are the cheapest numpy gathers.
+        self._move_to = nb.ravel()
+        self._move_heading = heading.ravel()
+        self._move_view = np.where(valid, nearest_view(heading, 0.0), -1).ravel()  # facing it, level
+        self._move_valid = valid.ravel()
         self._num_candidates = nb.shape[1]
         self.recorder = TrajectoryRecorder()
 
@@ -122,17 +129,17 @@ class PanoramicEnv:
         acting = ~self.ended
         move = acting & (actions >= 0)
         cur = self.viewpoint
-        slot = np.where(move & (actions < self._num_candidates), actions, 0)
-        ints = self._ints[cur, slot]  # (B, 3): neighbour, view, valid
-        bad = move & ((actions >= self._num_candidates) | (ints[:, 2] == 0))
+        in_range = actions < self._num_candidates
+        edge = cur * self._num_candidates + np.where(move & in_range, actions, 0)
+        bad = move & ~(in_range & self._move_valid[edge])
         if bad.any():
             b = int(np.flatnonzero(bad)[0])
             raise ValueError(f"agent {b}: slot {actions[b]} is not a candidate at {self.graph.keys[cur[b]]} "
-                             f"(it has {int(self._ints[cur[b], :, 2].sum())} neighbours)")
-        self.heading = np.where(move, self._floats[cur, slot, 0], self.heading)
+                             f"(it has {int(self._valid[cur[b]].sum())} neighbours)")
+        self.heading = np.where(move, self._move_heading[edge], self.heading)
         self.elevation = np.where(move, 0.0, self.elevation)
-        self.view_index = np.where(move, self._face_view[cur, slot], self.view_index)
-        self.viewpoint = np.where(move, ints[:, 0], cur)
+        self.view_index = np.where(move, self._move_view[edge], self.view_index)
+        self.viewpoint = np.where(move, self._move_to[edge], cur)
         self.ended = self.ended | (acting & (actions < 0))
         self.steps += 1
         if self.max_steps is not None and self.steps >= self.max_steps:
@@ -148,9 +155,9 @@ class PanoramicEnv:
         if not self._all_have_goals:
             teacher = np.where(self._has_goal, teacher, STOP)
             dist = np.where(self._has_goal, dist, np.nan)
-        ints = self._ints[cur]  # (B, K, 3)
-        floats = self._floats[cur]  # (B, K, 3)
-        rel = floats[..., 0] - self.heading[:, None]  # both in [0, 2pi): into (-pi, pi] in two steps
+        ints = self._ints[cur]  # (B, 2, K)
+        floats = self._floats[cur]  # (B, 3, K)
+        rel = floats[:, 0] - self.heading[:, None]  # both in [0, 2pi): into (-pi, pi] in two steps
         rel = np.where(rel > np.pi, rel - TWO_PI, rel)
         rel = np.where(rel <= -np.pi, rel + TWO_PI, rel)
         return PanoramicObservation(
@@ -158,12 +165,12 @@ class PanoramicEnv:
             heading=self.heading,
             elevation=self.elevation,
             view_index=self.view_index,
-            candidate=ints[..., 0],
-            candidate_view=ints[..., 1],
+            candidate=ints[:, 0],
+            candidate_view=ints[:, 1],
             candidate_heading=rel,
-            candidate_elevation=floats[..., 1],
-            candidate_distance=floats[..., 2],
-            candidate_mask=ints[..., 2].astype(bool),
+            candidate_elevation=floats[:, 1],
+            candidate_distance=floats[:, 2],
+            candidate_mask=self._valid[cur],
             teacher=np.where(self.ended, STOP, teacher).astype(np.int64),
             distance_to_goal=dist,
             ended=self.ended,
