@@ -1,0 +1,1 @@
+"""Training: config derivation, the experiment builder, the loop, checkpoints, DDP."""

@@ -1,0 +1,112 @@
+"""Gathering a batch's model inputs from a feature store, as GB/s beside a plain copy.
+
+For a batch of 64 agents (val_unseen starts, random walks), the model inputs of one step are
+the candidates (B, K+1, D + 128) with STOP first and the panorama (B, 36, D + 128), each view
+or candidate feature followed by its 128 angle features (4 blocks of 32). They are built with
+``FeatureTable.views_with`` from (a) the object-feature store (D = 196) and (b) a ResNet-size
+store (D = 2048, random values, 10,567 viewpoints, 3.1 GB in memory). The physical limit is a
+plain ``copy_`` of the same number of bytes on the same machine. Target: >= 50% of it.
+
+    python benchmarks/feature_gather.py [--data-dir DIR] [--steps 200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import random
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import emit, real_data_root  # noqa: E402
+
+from fgr2r.data.episodes import load_r2r  # noqa: E402
+from fgr2r.data.features import FeatureTable, InMemoryFeatureStore, RandomFeatureStore  # noqa: E402
+from fgr2r.data.graph import NavGraph  # noqa: E402
+from fgr2r.data.object_features import build_object_features  # noqa: E402
+from fgr2r.sim.actions import StopLayout, angle_features, panorama_angles  # noqa: E402
+from fgr2r.sim.panoramic import PanoramicEnv  # noqa: E402
+
+
+def observations(graph, batch, steps, seed=0):
+    env, rng, layout = PanoramicEnv(graph), np.random.default_rng(seed), StopLayout("first")
+    obs = env.reset(batch)
+    out = []
+    for _ in range(steps):
+        cands = layout.arrange(obs)
+        out.append((torch.from_numpy(obs.viewpoint), torch.from_numpy(obs.heading), cands))
+        obs = env.step((rng.random(len(obs.viewpoint)) * obs.candidate_mask.sum(1)).astype(np.int64))
+    return out
+
+
+def model_inputs(table, vp, heading, cands):
+    """Candidate inputs (B, K+1, D+128) and panorama inputs (B, 36, D+128)."""
+    cand_angles = angle_features(torch.from_numpy(cands.heading).float(), torch.from_numpy(cands.elevation).float())
+    cand = table.views_with(torch.from_numpy(cands.viewpoint), torch.from_numpy(cands.view), cand_angles)
+    rel_h, rel_e = panorama_angles(heading.numpy())
+    pano_angles = angle_features(torch.from_numpy(rel_h).float(), torch.from_numpy(np.ascontiguousarray(rel_e)).float())
+    views = torch.arange(36).expand(len(vp), 36)
+    pano = table.views_with(vp[:, None].expand(-1, 36), views, pano_angles)
+    return cand, pano
+
+
+def bandwidth(table, obs, repeats):
+    best = 0.0
+    for _ in range(repeats):
+        nbytes = 0
+        t = time.perf_counter()
+        for vp, heading, cands in obs:
+            cand, pano = model_inputs(table, vp, heading, cands)
+            nbytes += cand.numel() * 4 + pano.numel() * 4
+        best = max(best, nbytes / (time.perf_counter() - t))
+    return best, nbytes / len(obs)
+
+
+def copy_bandwidth(nbytes, repeats=200):
+    src = torch.randn(int(nbytes // 4))
+    dst = torch.empty_like(src)
+    dst.copy_(src)
+    best = 0.0
+    for _ in range(5):
+        t = time.perf_counter()
+        for _ in range(repeats):
+            dst.copy_(src)
+        best = max(best, nbytes * repeats / (time.perf_counter() - t))
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--data-dir", default=None)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    torch.set_num_threads(2)
+    root = real_data_root(args.data_dir)
+    graph = NavGraph.load(root)
+    episodes = load_r2r("val_unseen", root, graph)
+    batch = random.Random(0).sample(episodes, 64)
+    obs = observations(graph, batch, args.steps)
+    train_scans = sorted({e.scan for e in load_r2r("train", root, graph)})
+    keys, array, _ = build_object_features(graph, root / "objects", vocab_scans=train_scans)
+    results = {}
+    for name, store in (("objects", InMemoryFeatureStore(keys, array)),
+                        ("resnet_size", RandomFeatureStore(graph.keys, dim=2048, seed=0))):
+        table = FeatureTable(store, graph.keys, "cpu")
+        gbps, per_step = bandwidth(table, obs, args.repeats)
+        copy = copy_bandwidth(per_step)
+        results[name] = {"dim": store.dim, "bytes_per_step": int(per_step), "gather_gb_s": gbps / 1e9,
+                         "copy_gb_s": copy / 1e9, "fraction_of_copy": gbps / copy}
+        print(f"{name:12s} D={store.dim:5d}  {per_step / 2**20:6.2f} MiB/step  gather {gbps / 1e9:6.2f} GB/s  "
+              f"copy {copy / 1e9:6.2f} GB/s  -> {100 * gbps / copy:5.1f}% of copy")
+        del table, store
+    emit({f"{k}_{m}": (round(v, 4) if isinstance(v, float) else v) for k, r in results.items() for m, v in r.items()}
+         | {"batch": 64, "target_fraction_of_copy": 0.5})
+
+
+if __name__ == "__main__":
+    main()

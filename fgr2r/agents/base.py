@@ -1,0 +1,229 @@
+"""The agent skeleton shared by every backbone: rollout, feedback, losses, per-step records.
+
+A backbone (Seq2Seq, Self-Monitoring, ...) is an ``nn.Module`` implementing :class:`Backbone`:
+it encodes the instruction, turns an environment observation into tensors, and takes one
+decoder step with a given word mask. The skeleton owns everything else: choosing actions
+(``teacher | sample | argmax``), the imitation loss, the backbone's auxiliary losses, and the
+sub-instruction module when there is one (the word mask comes from the current
+sub-instruction; the shifting module reads the backbone's state after each step). So a new
+backbone is one new file, and the module is never copied into it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from fgr2r.agents.batch import Batch
+from fgr2r.data.features import FeatureTable
+from fgr2r.models.subinstr import SubInstructionConfig, SubInstructionModule, balanced_shift_loss, shift_targets
+
+FEEDBACKS = ("teacher", "sample", "argmax")
+
+
+@dataclass
+class StepInput:
+    """A backbone's tensors for one step. ``valid`` (B, A) bool actions; ``teacher`` (B,) long
+    the teacher's action; ``extra`` anything else the backbone keeps (features, angles)."""
+
+    valid: torch.Tensor
+    teacher: torch.Tensor
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class StepOutput:
+    """``logits`` (B, A) (-inf on invalid actions); ``h``/``c`` (B, H) the LSTM state and memory
+    after the step; ``attended`` (B, C) the attended instruction vector; ``text_attention``
+    (B, L); ``state`` whatever the backbone carries to the next step; ``extra`` e.g. the progress
+    estimate."""
+
+    logits: torch.Tensor
+    h: torch.Tensor
+    c: torch.Tensor
+    attended: torch.Tensor
+    text_attention: torch.Tensor
+    state: Any
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class Backbone(nn.Module):
+    """The interface a backbone implements (see the module docstring).
+
+    Class attributes: ``action_space`` ("panoramic" or "lowlevel"), ``state_dim`` (h_t, m_t),
+    ``visual_dim`` (v^a_t), ``text_dim`` (x_hat); instance attributes ``scheme`` (the
+    instruction encoding), ``specials`` (vocabulary special tokens) and ``max_steps``.
+    """
+
+    action_space: str = "panoramic"
+
+    def encode(self, batch: Batch):
+        """-> (text, state): encoded instruction (with ``.mask`` (B, L)) and the initial state."""
+        raise NotImplementedError
+
+    def observe(self, obs, features: FeatureTable) -> StepInput:
+        raise NotImplementedError
+
+    def step(self, text, word_mask: torch.Tensor, inp: StepInput, state) -> StepOutput:
+        raise NotImplementedError
+
+    def chosen_visual(self, out: StepOutput, inp: StepInput, action: torch.Tensor) -> torch.Tensor:
+        """v^a_t (B, visual_dim): the visual feature in the direction of ``action``."""
+        raise NotImplementedError
+
+    def commit(self, out: StepOutput, inp: StepInput, action: torch.Tensor):
+        """The state carried to the next step once ``action`` (B,) is chosen."""
+        return out.state
+
+    def env_actions(self, action: torch.Tensor, inp: StepInput, obs) -> np.ndarray:
+        """Model actions (B,) -> the environment's actions."""
+        raise NotImplementedError
+
+    def stop_action(self, inp: StepInput) -> torch.Tensor:
+        """The index of STOP for each agent (B,)."""
+        raise NotImplementedError
+
+    def auxiliary_losses(self, out: StepOutput, obs, first_obs, active: torch.Tensor,
+                         denom: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Extra losses of this step (e.g. the progress monitor), weighted, summed over the
+        ``active`` agents and divided by ``denom``."""
+        return {}
+
+
+@dataclass
+class Rollout:
+    """What one batch rollout produced. ``losses`` maps names (``action``, ``shift``,
+    ``progress``...) to scalars summed over steps; ``trajectories`` are leaderboard lists;
+    ``steps`` per-step records (numpy) when asked for."""
+
+    losses: dict[str, torch.Tensor]
+    trajectories: list[list[list]]
+    paths: list[list[int]]
+    steps: list[dict[str, np.ndarray]]
+
+    @property
+    def loss(self) -> torch.Tensor:
+        return sum(self.losses.values())
+
+
+class Agent(nn.Module):
+    """A backbone, with the sub-instruction module plugged in when ``subinstr`` is on."""
+
+    def __init__(self, backbone: Backbone, subinstr: SubInstructionConfig | None = None):
+        super().__init__()
+        self.backbone = backbone
+        # How many agents a per-step mean divides by. Under DistributedDataParallel this is the
+        # global count over the world size, so that DDP's gradient average equals the
+        # single-process mean over the global batch (see fgr2r.train.distributed).
+        self.count_reducer = lambda count: count
+        self.subinstr_cfg = subinstr
+        self.subinstr = None
+        if subinstr is not None:
+            self.subinstr = SubInstructionModule(subinstr, backbone.state_dim, backbone.visual_dim, backbone.text_dim)
+
+    def forward(self, *args, **kwargs) -> "Rollout":
+        """``rollout``: DistributedDataParallel synchronises gradients through ``forward``."""
+        return self.rollout(*args, **kwargs)
+
+    @property
+    def uses_sub_instructions(self) -> bool:
+        return self.subinstr is not None
+
+    def rollout(self, env, batch: Batch, features: FeatureTable, feedback: str = "sample",
+                generator: torch.Generator | None = None, teacher_forced_shift: bool | None = None,
+                record: bool = False) -> Rollout:
+        """Run one batch of episodes to the end.
+
+        ``feedback`` picks the executed action: the teacher's, a sample from the policy, or its
+        argmax. ``teacher_forced_shift`` (default: when training) advances the sub-instruction
+        pointer on the ground-truth shift signal; otherwise on the predicted one.
+        """
+        if feedback not in FEEDBACKS:
+            raise ValueError(f"unknown feedback '{feedback}'; known: {', '.join(FEEDBACKS)}")
+        bb, mod = self.backbone, self.subinstr
+        if teacher_forced_shift is None:
+            teacher_forced_shift = self.training
+        device = batch.ids.device
+        obs = env.reset_arrays(batch.start, batch.goal, batch.heading)
+        first_obs = obs
+        text, state = bb.encode(batch)
+        b = len(batch)
+        losses: dict[str, torch.Tensor] = {}
+        records: list[dict[str, np.ndarray]] = []
+        if mod is not None:
+            if batch.spans is None:
+                raise ValueError("subinstr=true needs a batch with sub-instruction spans")
+            pointer = torch.zeros(b, dtype=torch.long, device=device)
+            count = batch.sub_count
+            positions = env.graph.positions
+            boundary_prev = np.full((b, batch.spans.shape[1]), -1, dtype=np.int64)  # for re-reading
+        for t in range(bb.max_steps):
+            active_np = ~obs.ended
+            if not active_np.any():
+                break
+            active = torch.from_numpy(active_np).to(device)
+            inp = bb.observe(obs, features)
+            word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer)
+            out = bb.step(text, word_mask, inp, state)
+            denom = self.count_reducer(active.sum().float())
+            if self.training or feedback == "teacher":
+                ce = F.cross_entropy(out.logits[active], inp.teacher[active], reduction="sum") / denom
+                losses["action"] = losses.get("action", 0.0) + ce
+            for name, value in bb.auxiliary_losses(out, obs, first_obs, active, denom).items():
+                losses[name] = losses.get(name, 0.0) + value
+            action = self._choose(out.logits, inp.teacher, feedback, generator)
+            action = torch.where(active, action, bb.stop_action(inp))
+            before = obs.viewpoint
+            if mod is not None:
+                shift_logit = mod(out.h, out.c, bb.chosen_visual(out, inp, action), out.attended, pointer, count)
+            env_action = bb.env_actions(action, inp, obs)
+            state = bb.commit(out, inp, action)
+            obs = env.step(env_action)
+            rec = {"viewpoint": before, "action": action.cpu().numpy(), "active": active_np} if record else None
+            if mod is not None:
+                ptr_np, cnt_np = pointer.cpu().numpy(), count.cpu().numpy()
+                gt = shift_targets(positions, obs.viewpoint, batch.sub_ends, ptr_np, cnt_np,
+                                   mod.cfg.radius, mod.cfg.max_shift_per_step)
+                can_shift = active_np & (ptr_np < cnt_np - 1) & (batch.sub_ends[np.arange(b), ptr_np] >= 0)
+                gt_t = torch.from_numpy((gt > 0).astype(np.float32)).to(device)
+                valid = torch.from_numpy(can_shift).to(device)
+                if self.training:
+                    bce = balanced_shift_loss(shift_logit, gt_t, valid, generator=None if generator is None
+                                              or generator.device.type != "cpu" else generator)
+                    if bce is not None:
+                        losses["shift"] = losses.get("shift", 0.0) + mod.cfg.loss_weight * bce
+                prob = torch.sigmoid(shift_logit).detach()
+                predicted = (prob > mod.cfg.threshold) & valid
+                if teacher_forced_shift:
+                    step_shift = torch.from_numpy(gt * can_shift).to(device)
+                else:
+                    step_shift = predicted.long()
+                new_pointer = torch.minimum(pointer + step_shift, count - 1)
+                moved = (new_pointer > pointer).cpu().numpy()
+                boundary_prev[np.arange(b)[moved], new_pointer.cpu().numpy()[moved]] = before[moved]
+                if mod.cfg.reread_on_backtrack and not teacher_forced_shift:
+                    back = (~moved) & (ptr_np > 0) & (obs.viewpoint == boundary_prev[np.arange(b), ptr_np]) & active_np
+                    new_pointer = new_pointer - torch.from_numpy(back.astype(np.int64)).to(device)
+                if record:
+                    rec.update(pointer=ptr_np, shift_prob=prob.cpu().numpy(), shift_pred=predicted.cpu().numpy(),
+                               shift_gt=gt, shift_valid=can_shift)
+                pointer = new_pointer
+            if record:
+                rec["text_attention"] = out.text_attention.detach().cpu().numpy()
+                records.append(rec)
+        return Rollout(losses, env.trajectories(), env.trajectory_indices(), records)
+
+    @staticmethod
+    def _choose(logits: torch.Tensor, teacher: torch.Tensor, feedback: str,
+                generator: torch.Generator | None) -> torch.Tensor:
+        if feedback == "teacher":
+            return teacher
+        if feedback == "argmax":
+            return logits.argmax(-1)
+        probs = torch.softmax(logits.detach(), -1)
+        return torch.multinomial(probs, 1, generator=generator).squeeze(1)

@@ -1,0 +1,56 @@
+"""The backbones by name: a new agent is a new file, one line here, and a yaml in configs/agent/."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from fgr2r.agents.base import Backbone
+
+# name -> builder(config dict, vocab_size, feature_dim, subinstr) -> Backbone
+_BUILDERS: dict[str, Callable[..., Backbone]] = {}
+_SPECIALS: dict[str, tuple[str, ...]] = {}
+
+
+def register(name: str, specials: tuple[str, ...]):
+    """Register ``builder`` under ``name``; ``specials`` are the vocabulary's special tokens."""
+    def wrap(builder):
+        _BUILDERS[name] = builder
+        _SPECIALS[name] = specials
+        return builder
+    return wrap
+
+
+def backbone_specials(name: str) -> tuple[str, ...]:
+    _load_builtin()
+    if name not in _SPECIALS:
+        raise ValueError(f"unknown agent '{name}'; known: {', '.join(sorted(_BUILDERS))}")
+    return _SPECIALS[name]
+
+
+def known_backbones() -> list[str]:
+    _load_builtin()
+    return sorted(_BUILDERS)
+
+
+def build_backbone(name: str, params: dict[str, Any], vocab_size: int, feature_dim: int, subinstr: bool) -> Backbone:
+    _load_builtin()
+    if name not in _BUILDERS:
+        raise ValueError(f"unknown agent '{name}'; known: {', '.join(sorted(_BUILDERS))}")
+    return _BUILDERS[name](params, vocab_size, feature_dim, subinstr)
+
+
+def _load_builtin() -> None:
+    if _BUILDERS:
+        return
+    from fgr2r.agents import selfmonitor, seq2seq
+    from fgr2r.agents.selfmonitor import SelfMonitor, SelfMonitorConfig
+    from fgr2r.agents.seq2seq import Seq2Seq, Seq2SeqConfig
+
+    @register("seq2seq", seq2seq.SPECIALS)
+    def _seq2seq(params, vocab_size, feature_dim, subinstr):
+        return Seq2Seq(Seq2SeqConfig(**params), vocab_size, feature_dim)
+
+    @register("selfmonitor", selfmonitor.SPECIALS)
+    def _selfmonitor(params, vocab_size, feature_dim, subinstr):
+        # the paper removes the progress monitor with the module: it needs the whole instruction
+        return SelfMonitor(SelfMonitorConfig(**params), vocab_size, feature_dim, use_progress=not subinstr)

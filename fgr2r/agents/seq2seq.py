@@ -1,0 +1,101 @@
+"""Seq2Seq (Anderson et al., CVPR 2018): the low-level action space, attention with h_t.
+
+Facts from the official code (``shared/docs/agents.md`` §1):
+
+- instruction: reversed words + ``<EOS>``, 80 positions; Embedding 256 -> dropout -> LSTM 512
+  -> dropout; decoder starts from h_0 = tanh(W h_T), c_0 = c_T;
+- step t: x_t = dropout([Emb_a(a_{t-1}) (32); f_t]), f_t the feature of the view the agent
+  faces; (h_t, c_t) = LSTMCell(x_t); attention with dropout(h_t) over the context;
+  h_tilde = tanh(W_out [c_t; h_t]); logits = Linear(h_tilde) over left, right, up, down,
+  forward, stop; ``forward`` is masked when nothing is in view;
+- a_0 = ``<start>``; 20 steps; student forcing (sampling) in training.
+
+With ``subinstr``, v^a_t is f_t (the low-level agent acts in the direction it faces) and
+x_hat is the attended context c_t.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from fgr2r.agents.base import Backbone, StepInput, StepOutput
+from fgr2r.agents.batch import Batch
+from fgr2r.data.features import FeatureTable
+from fgr2r.models.attention import SoftDotAttention
+from fgr2r.models.encoder import InstructionEncoder
+from fgr2r.sim.lowlevel import FORWARD, STOP
+from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
+
+NUM_ACTIONS = 6  # left, right, up, down, forward, stop
+START_ACTION = 6  # the input token <start> of the action embedding
+SPECIALS = (PAD, UNK, EOS)
+
+
+@dataclass(frozen=True)
+class Seq2SeqConfig:
+    word_embedding: int = 256
+    action_embedding: int = 32
+    hidden: int = 512
+    max_length: int = 80
+    max_steps: int = 20
+    dropout: float = 0.5
+    bidirectional: bool = False
+
+
+class Seq2Seq(Backbone):
+    action_space = "lowlevel"
+
+    def __init__(self, cfg: Seq2SeqConfig, vocab_size: int, feature_dim: int):
+        super().__init__()
+        self.cfg = cfg
+        self.scheme = EncodingScheme(reverse=True, start=None, eos=EOS, max_length=cfg.max_length)
+        self.specials = SPECIALS
+        self.max_steps = cfg.max_steps
+        h = cfg.hidden
+        self.state_dim, self.visual_dim, self.text_dim = h, feature_dim, h
+        self.encoder = InstructionEncoder(vocab_size, cfg.word_embedding, h, cfg.bidirectional, cfg.dropout)
+        self.init_h = nn.Linear(h, h)
+        self.action_embedding = nn.Embedding(NUM_ACTIONS + 1, cfg.action_embedding)
+        self.dropout = nn.Dropout(cfg.dropout)
+        self.lstm = nn.LSTMCell(cfg.action_embedding + feature_dim, h)
+        self.attention = SoftDotAttention(h, h)
+        self.attention_out = nn.Linear(2 * h, h, bias=False)
+        self.decoder = nn.Linear(h, NUM_ACTIONS)
+
+    def encode(self, batch: Batch):
+        enc = self.encoder(batch.ids, batch.lengths)
+        prev = torch.full((len(batch),), START_ACTION, dtype=torch.long, device=batch.ids.device)
+        return enc, (torch.tanh(self.init_h(enc.h)), enc.c, prev)
+
+    def observe(self, obs, features: FeatureTable) -> StepInput:
+        device = features.device
+        valid = torch.ones((len(obs.viewpoint), NUM_ACTIONS), dtype=torch.bool, device=device)
+        valid[:, FORWARD] = torch.from_numpy(obs.can_forward).to(device)
+        f = features.views(torch.from_numpy(obs.viewpoint).to(device), torch.from_numpy(obs.view_index).to(device))
+        return StepInput(valid=valid, teacher=torch.from_numpy(obs.teacher).to(device), extra={"f": f})
+
+    def step(self, text, word_mask, inp: StepInput, state) -> StepOutput:
+        h0, c0, prev = state
+        x = self.dropout(torch.cat([self.action_embedding(prev), inp.extra["f"]], -1))
+        h1, c1 = self.lstm(x, (h0, c0))
+        context, alpha = self.attention(self.dropout(h1), text.context, word_mask)
+        h_tilde = torch.tanh(self.attention_out(torch.cat([context, h1], -1)))
+        logits = self.decoder(h_tilde).masked_fill(~inp.valid, float("-inf"))
+        return StepOutput(logits, h1, c1, context, alpha, (h1, c1))
+
+    def chosen_visual(self, out: StepOutput, inp: StepInput, action: torch.Tensor) -> torch.Tensor:
+        return inp.extra["f"]
+
+    def commit(self, out: StepOutput, inp: StepInput, action: torch.Tensor):
+        h, c = out.state
+        return h, c, action
+
+    def stop_action(self, inp: StepInput) -> torch.Tensor:
+        return torch.full((len(inp.teacher),), STOP, dtype=torch.long, device=inp.teacher.device)
+
+    def env_actions(self, action: torch.Tensor, inp: StepInput, obs) -> np.ndarray:
+        return action.cpu().numpy()

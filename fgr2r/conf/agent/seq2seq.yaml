@@ -1,0 +1,13 @@
+# Seq2Seq (Anderson et al. 2018), official hyperparameters (shared/docs/agents.md §1).
+name: seq2seq
+params: {}                 # overrides of fgr2r.agents.seq2seq.Seq2SeqConfig
+batch_size: 100
+iterations: 20000          # student forcing schedule
+eval_every: 1000
+feedback: sample
+eval_feedback: argmax
+optimizer:
+  name: adam
+  lr: 1.0e-4
+  weight_decay: 5.0e-4
+  grad_clip: null

@@ -1,0 +1,9 @@
+root: null                 # data root; null: $FGR2R_DATA or ./data
+source: auto               # auto: real data when present in root, else the synthetic world | real | synthetic
+train_split: train
+train_subinstr: auto       # sub-instructions/sub-paths of train: released (FGR2R_train.json) | generated | auto
+official_ids: true         # evaluate instr_ids k in {0, 1, 2}, as the official evaluator
+max_train_episodes: null   # keep the first N training episodes (debugging)
+max_eval_episodes: null    # keep the first N episodes of each evaluation split
+synthetic_seed: 0          # the synthetic world's seed
+synthetic_iterations: 400  # training updates on the synthetic world when iterations is null

@@ -1,0 +1,31 @@
+"""``python -m fgr2r.train agent=selfmonitor subinstr=true ...``: a thin Hydra entry around
+:func:`fgr2r.train.trainer.train`."""
+
+from __future__ import annotations
+
+import sys
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, open_dict
+
+from fgr2r.errors import DataError
+
+
+@hydra.main(config_path="pkg://fgr2r.conf", config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    from fgr2r.train.trainer import train
+
+    hc = HydraConfig.get()
+    with open_dict(cfg):
+        if cfg.run_dir is None:
+            cfg.run_dir = hc.runtime.output_dir
+    try:
+        train(cfg, overrides=list(hc.overrides.task))
+    except (DataError, ValueError) as exc:  # bad input or an invalid combination: one line
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

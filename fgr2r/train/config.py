@@ -1,0 +1,96 @@
+"""The one derivation step from a composed config to the frozen config a run uses.
+
+Composition (Hydra, or :func:`compose` from a notebook) gives the raw tree; :func:`derive`
+fills what depends on the machine and the data (device, data root and source, iteration and
+batch defaults, run directory), checks the combinations, and returns a read-only copy. Nothing
+reads a config before this step, and nothing writes one after it.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Sequence
+
+from omegaconf import DictConfig, OmegaConf, open_dict
+
+from fgr2r.errors import DataError
+from fgr2r.paths import data_root
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "conf"
+
+
+def compose(overrides: Sequence[str] = (), config_name: str = "train") -> DictConfig:
+    """The composed (not yet derived) config, as ``python -m fgr2r.train OVERRIDES`` would see it."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        return hydra_compose(config_name=config_name, overrides=list(overrides))
+
+
+def real_data_present(root: Path) -> bool:
+    return (root / "connectivity").is_dir() and (root / "R2R" / "R2R_train.json").exists()
+
+
+def resolve_device(name: str) -> str:
+    import torch
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device={name} but no CUDA device is available; use device=cpu or device=auto")
+    return name
+
+
+def derive(cfg: DictConfig, log=print) -> DictConfig:
+    """Fill the run-time values and freeze. ``log`` receives one line per decision worth knowing."""
+    cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+    with open_dict(cfg):
+        if OmegaConf.select(cfg, "_derived", default=False):
+            OmegaConf.set_readonly(cfg, True)
+            return cfg
+        cfg.device = resolve_device(str(cfg.device))
+        root = data_root(cfg.data.root).resolve()
+        source = cfg.data.source
+        if source not in ("auto", "real", "synthetic"):
+            raise ValueError(f"data.source={source}; known: auto, real, synthetic")
+        if source == "auto":
+            source = "real" if real_data_present(root) else "synthetic"
+        if source == "real":
+            if not real_data_present(root):
+                raise DataError("data.source=real but no R2R data here; get it with "
+                                f"`python -m fgr2r.download --data-dir {root}`", file=str(root))
+            log(f"data: the real R2R data in {root}")
+        else:
+            from fgr2r.data.synthetic import synthetic_data_root
+
+            root = synthetic_data_root(seed=int(cfg.data.synthetic_seed))
+            log(f"data: the synthetic world in {root} (no R2R data under {data_root(cfg.data.root)}; "
+                "get it with `python -m fgr2r.download`)")
+        cfg.data.root = str(root)
+        cfg.data.source = source
+        if cfg.iterations is None:
+            cfg.iterations = int(cfg.agent.iterations if source == "real" else cfg.data.synthetic_iterations)
+        if cfg.batch_size is None:
+            cfg.batch_size = int(cfg.agent.batch_size)
+        if cfg.eval_every is None:
+            cfg.eval_every = int(cfg.agent.eval_every) if source == "real" else max(1, cfg.iterations // 4)
+        if cfg.run_dir is None:
+            cfg.run_dir = str(Path("runs") / cfg.agent.name / f"subinstr_{cfg.subinstr}-seed{cfg.seed}")
+        cfg.run_dir = str(Path(cfg.run_dir).resolve())
+        if cfg.select.split not in cfg.eval_splits:
+            raise ValueError(f"select.split={cfg.select.split} is not among eval_splits={list(cfg.eval_splits)}")
+        if cfg.select.metric not in ("pl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "cls"):
+            raise ValueError(f"select.metric={cfg.select.metric}; known: sr, spl, ndtw, sdtw, cls, osr, ne, pl")
+        cfg._derived = True
+    OmegaConf.set_readonly(cfg, True)
+    return cfg
+
+
+def world_info() -> tuple[int, int]:
+    """(rank, world size) from torchrun's environment (0, 1 without it)."""
+    return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))

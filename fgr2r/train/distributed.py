@@ -1,0 +1,51 @@
+"""Multi-process training under ``torchrun --nproc_per_node=N``: DistributedDataParallel.
+
+Every rank draws the same global batch (same seed) and takes its shard ``[rank::world]``;
+rank 0 logs, evaluates and saves. Per-step means divide by the *global* number of active agents
+(over the world size), so DDP's gradient average equals the single-process mean over the
+global batch. BatchNorm statistics stay per rank (no SyncBatchNorm), as in plain DDP.
+"""
+
+from __future__ import annotations
+
+import os
+
+import torch
+import torch.distributed as dist
+from omegaconf import DictConfig
+
+
+def setup(cfg: DictConfig) -> tuple[int, int]:
+    """(rank, world size); initialises the process group when launched by torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", 1))
+    if world == 1:
+        return 0, 1
+    if not dist.is_initialized():
+        backend = "nccl" if str(cfg.device).startswith("cuda") else "gloo"
+        dist.init_process_group(backend)
+    if str(cfg.device).startswith("cuda"):
+        torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", 0)))
+    if cfg.batch_size % world:
+        raise ValueError(f"batch_size={cfg.batch_size} does not split over {world} processes")
+    return dist.get_rank(), world
+
+
+def wrap(agent: torch.nn.Module, cfg: DictConfig) -> torch.nn.Module:
+    """The module the loop calls: ``agent`` itself, or a DDP wrapper around it."""
+    if not dist.is_initialized():
+        return agent
+    world = dist.get_world_size()
+
+    def global_count(count: torch.Tensor) -> torch.Tensor:
+        total = count.detach().clone()
+        dist.all_reduce(total)
+        return total / world
+
+    agent.count_reducer = global_count
+    device_ids = [torch.cuda.current_device()] if str(cfg.device).startswith("cuda") else None
+    return torch.nn.parallel.DistributedDataParallel(agent, device_ids=device_ids)
+
+
+def teardown() -> None:
+    if dist.is_initialized():
+        dist.destroy_process_group()

@@ -1,0 +1,49 @@
+"""Run logging: a JSON-lines metrics history and TensorBoard, behind one object that may be a
+null object (rank > 0, or TensorBoard off), so training code never asks whether logging is on."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+
+class RunLogger:
+    """``scalars(step, {"train/loss/action": x, ...})`` goes to ``metrics.jsonl`` and TensorBoard."""
+
+    def __init__(self, run_dir: str | os.PathLike, tensorboard: bool = True):
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._history = open(self.run_dir / "metrics.jsonl", "a")
+        self._tb = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(str(self.run_dir / "tensorboard"))
+
+    def scalars(self, step: int, values: dict[str, float]) -> None:
+        self._history.write(json.dumps({"iteration": step, **values}) + "\n")
+        self._history.flush()
+        if self._tb is not None:
+            for key, value in values.items():
+                self._tb.add_scalar(key, value, step)
+
+    def text(self, tag: str, text: str, step: int = 0) -> None:
+        if self._tb is not None:
+            self._tb.add_text(tag, text, step)
+
+    def close(self) -> None:
+        self._history.close()
+        if self._tb is not None:
+            self._tb.close()
+
+
+class NullLogger:
+    def scalars(self, step: int, values: dict[str, float]) -> None:
+        pass
+
+    def text(self, tag: str, text: str, step: int = 0) -> None:
+        pass
+
+    def close(self) -> None:
+        pass

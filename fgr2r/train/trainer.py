@@ -1,0 +1,244 @@
+"""``train(cfg) -> dict``: the training loop. Logging, evaluation and checkpoint selection are
+callbacks; the entry point (``python -m fgr2r.train``) only parses and calls this."""
+
+from __future__ import annotations
+
+import json
+import platform
+import random
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from fgr2r.agents.batch import collate
+from fgr2r.eval.evaluate import EvalResult, evaluate
+from fgr2r.eval.metrics import METRIC_KEYS
+from fgr2r.train import distributed
+from fgr2r.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from fgr2r.train.config import derive
+from fgr2r.train.experiment import Experiment, build_experiment
+from fgr2r.train.logger import NullLogger, RunLogger
+
+
+class EpisodeSampler:
+    """Shuffled passes over n episodes; its state (order, position) goes into checkpoints."""
+
+    def __init__(self, n: int, rng: np.random.Generator):
+        if n == 0:
+            raise ValueError("no training episodes")
+        self.n, self.rng = n, rng
+        self.order = rng.permutation(n)
+        self.position = 0
+
+    def next(self, k: int) -> np.ndarray:
+        out = []
+        while len(out) < k:
+            if self.position == self.n:
+                self.order, self.position = self.rng.permutation(self.n), 0
+            take = min(k - len(out), self.n - self.position)
+            out.extend(self.order[self.position:self.position + take])
+            self.position += take
+        return np.asarray(out)
+
+    def state_dict(self) -> dict:
+        return {"order": torch.from_numpy(self.order.copy()), "position": self.position}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.order, self.position = state["order"].numpy(), int(state["position"])
+
+
+@dataclass
+class TrainState:
+    iteration: int = 0
+    best: dict[str, float] = field(default_factory=dict)  # "<split>/<metric>" -> best value
+    last_eval: dict[str, dict] = field(default_factory=dict)
+
+
+def make_optimizer(cfg: DictConfig, params) -> torch.optim.Optimizer:
+    oc = cfg.agent.optimizer
+    if oc.name == "adam":
+        return torch.optim.Adam(params, lr=oc.lr, weight_decay=oc.weight_decay)
+    if oc.name == "rmsprop":
+        return torch.optim.RMSprop(params, lr=oc.lr, weight_decay=oc.weight_decay)
+    raise ValueError(f"agent.optimizer.name={oc.name}; known: adam, rmsprop")
+
+
+def describe_run(cfg: DictConfig, overrides: list[str]) -> dict:
+    """What a reader needs to trust a run: config, overrides, git SHA, library versions, seed."""
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).parent, timeout=5).stdout.strip() or None
+    except (OSError, subprocess.TimeoutExpired):
+        sha = None
+    import hydra
+    import networkx
+
+    return {"overrides": overrides, "git_sha": sha, "seed": cfg.seed, "python": platform.python_version(),
+            "torch": torch.__version__, "numpy": np.__version__, "hydra": hydra.__version__,
+            "networkx": networkx.__version__, "command": " ".join(sys.argv)}
+
+
+class Trainer:
+    """The loop and its callbacks. ``callbacks`` are called as ``cb(trainer, losses)`` after each
+    update; the defaults log, evaluate every ``eval_every`` and checkpoint."""
+
+    def __init__(self, cfg: DictConfig, overrides: list[str] | None = None, log: Callable = print):
+        self.rank, self.world = distributed.setup(cfg)
+        self.is_main = self.rank == 0
+        self.log = log if self.is_main else (lambda *a, **k: None)
+        self.cfg = cfg
+        self.run_dir = Path(cfg.run_dir)
+        if cfg.deterministic:
+            torch.use_deterministic_algorithms(True)
+        if cfg.threads is not None:
+            torch.set_num_threads(int(cfg.threads))
+        random.seed(cfg.seed)
+        torch.manual_seed(cfg.seed)
+        self.np_rng = np.random.default_rng(cfg.seed)
+        self.sample_gen = torch.Generator(device=cfg.device).manual_seed(cfg.seed + 1)
+        self.exp: Experiment = build_experiment(cfg, log=self.log)
+        self.env = self.exp.make_env()
+        self.model = distributed.wrap(self.exp.agent, cfg)
+        self.optimizer = make_optimizer(cfg, self.exp.agent.parameters())
+        self.sampler = EpisodeSampler(len(self.exp.train_items), self.np_rng)
+        self.state = TrainState()
+        self.logger = RunLogger(self.run_dir, cfg.tensorboard) if self.is_main else NullLogger()
+        self.callbacks: list[Callable] = [log_losses, evaluate_and_select]
+        if self.is_main:
+            self._write_run_files(overrides or [])
+        if cfg.resume and (self.run_dir / "checkpoints" / "last.pt").exists():
+            self.restore(self.run_dir / "checkpoints" / "last.pt")
+
+    # ------------------------------------------------------------------------------ run files
+    def _write_run_files(self, overrides: list[str]) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "config.yaml").write_text(OmegaConf.to_yaml(self.cfg))
+        (self.run_dir / "run.json").write_text(json.dumps(describe_run(self.cfg, overrides), indent=2))
+        self.exp.vocab.save(self.run_dir / "vocab.json")
+
+    # ------------------------------------------------------------------------------ checkpoints
+    def checkpoint(self, name: str) -> Path | None:
+        if not self.is_main:
+            return None
+        return save_checkpoint(
+            self.run_dir / "checkpoints" / f"{name}.pt",
+            model=self.exp.agent.state_dict(), optimizer=self.optimizer.state_dict(),
+            iteration=self.state.iteration, best=self.state.best, sampler=self.sampler.state_dict(),
+            rng=rng_state(self.np_rng, self.sample_gen),
+            config=OmegaConf.to_container(self.cfg), vocab=self.exp.vocab.words)
+
+    def restore(self, path: Path) -> None:
+        ckpt = load_checkpoint(path, self.cfg.device)
+        self.exp.agent.load_state_dict(ckpt["model"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.sampler.load_state_dict(ckpt["sampler"])
+        set_rng_state(ckpt["rng"], self.np_rng, self.sample_gen)
+        self.state.iteration = int(ckpt["iteration"])
+        self.state.best = dict(ckpt["best"])
+        self.log(f"resumed {path} at iteration {self.state.iteration}")
+
+    # ------------------------------------------------------------------------------ the loop
+    def train_step(self) -> dict[str, float]:
+        cfg = self.cfg
+        idx = self.sampler.next(cfg.batch_size)
+        idx = idx[self.rank::self.world]  # this rank's shard of the global batch
+        batch = collate([self.exp.train_items[i] for i in idx], cfg.device)
+        self.exp.agent.train()
+        roll = self.model(self.env, batch, self.exp.features, feedback=cfg.agent.feedback, generator=self.sample_gen)
+        self.optimizer.zero_grad(set_to_none=True)
+        roll.loss.backward()
+        if cfg.agent.optimizer.grad_clip:
+            torch.nn.utils.clip_grad_norm_(self.exp.agent.parameters(), cfg.agent.optimizer.grad_clip)
+        self.optimizer.step()
+        self.state.iteration += 1
+        return {k: float(v.detach()) for k, v in roll.losses.items()}
+
+    def run(self) -> dict:
+        cfg = self.cfg
+        bar = None
+        if cfg.progress and self.is_main:
+            from tqdm import tqdm
+
+            bar = tqdm(total=cfg.iterations, initial=self.state.iteration, desc="train", dynamic_ncols=True)
+        self._t0, self._it0 = time.perf_counter(), self.state.iteration
+        while self.state.iteration < cfg.iterations:
+            losses = self.train_step()
+            for cb in self.callbacks:
+                cb(self, losses)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix({k: f"{v:.3f}" for k, v in losses.items()})
+        if bar is not None:
+            bar.close()
+        self.checkpoint("last")
+        self.logger.close()
+        distributed.teardown()
+        return {"iterations": self.state.iteration, "best": self.state.best, "final": self.state.last_eval,
+                "run_dir": str(self.run_dir)}
+
+    def evaluate(self, split: str) -> EvalResult:
+        return evaluate(self.exp.agent, self.env, self.exp.eval_items[split], self.exp.features, split,
+                        batch_size=max(self.cfg.batch_size, 64), feedback=self.cfg.agent.eval_feedback,
+                        progress=self.cfg.progress)
+
+
+# ---------------------------------------------------------------------------------- callbacks
+def log_losses(trainer: Trainer, losses: dict[str, float]) -> None:
+    it = trainer.state.iteration
+    if it % trainer.cfg.log_every and it != trainer.cfg.iterations:
+        return
+    rate = (it - trainer._it0) / max(time.perf_counter() - trainer._t0, 1e-9)
+    trainer.logger.scalars(it, {**{f"train/loss/{k}": v for k, v in losses.items()},
+                                "train/loss/total": sum(losses.values()), "perf/iters_per_s": rate})
+
+
+def evaluate_and_select(trainer: Trainer, losses: dict[str, float]) -> None:
+    """Every ``eval_every`` iterations and at the end: evaluate, log, keep ``last`` and the best
+    checkpoint by ``select.split`` / ``select.metric``."""
+    cfg, it = trainer.cfg, trainer.state.iteration
+    if it % cfg.eval_every and it != cfg.iterations:
+        return
+    if not trainer.is_main:
+        return
+    values = {}
+    for split in cfg.eval_splits:
+        result = trainer.evaluate(split)
+        trainer.state.last_eval[split] = {**result.metrics, **({"shift": result.shift} if result.shift else {})}
+        values.update({f"{split}/{k}": result.metrics[k] for k in METRIC_KEYS})
+        if result.shift:
+            values.update({f"{split}/shift_{k}": v for k, v in result.shift.items()})
+        result.save(trainer.run_dir / "eval" / f"iter{it:06d}")
+    trainer.logger.scalars(it, values)
+    trainer.log(format_metrics(it, trainer.state.last_eval))
+    key = f"{cfg.select.split}/{cfg.select.metric}"
+    better = (lambda a, b: a < b) if cfg.select.metric in ("ne", "pl") else (lambda a, b: a > b)
+    if key not in trainer.state.best or better(values[key], trainer.state.best[key]):
+        trainer.state.best[key] = values[key]
+        trainer.state.best["iteration"] = it
+        trainer.checkpoint(f"best_{cfg.select.split}_{cfg.select.metric}")
+    trainer.checkpoint("last")
+
+
+def format_metrics(iteration: int, evals: dict[str, dict]) -> str:
+    head = f"{'iter ' + str(iteration):<14}" + "".join(f"{k.upper():>8}" for k in METRIC_KEYS)
+    rows = [head]
+    for split, m in evals.items():
+        rows.append(f"{split:<14}" + "".join(f"{m[k]:>8.3f}" for k in METRIC_KEYS))
+        if "shift" in m:
+            s = m["shift"]
+            rows.append(f"{'':<14}shift TP {s['tp']} TN {s['tn']} FP {s['fp']} FN {s['fn']}  "
+                        f"acc {s['accuracy']:.3f} P {s['precision']:.3f} R {s['recall']:.3f} F1 {s['f1']:.3f}")
+    return "\n".join(rows)
+
+
+def train(cfg: DictConfig, overrides: list[str] | None = None, log: Callable = print) -> dict:
+    """Train from a composed config (derived and frozen here); returns the run's summary."""
+    cfg = derive(cfg, log)
+    return Trainer(cfg, overrides, log).run()
