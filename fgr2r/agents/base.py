@@ -187,7 +187,7 @@ class Agent(nn.Module):
             rec = {"viewpoint": before, "action": action.cpu().numpy(), "active": active_np} if record else None
             if mod is not None:
                 ptr_np, cnt_np = pointer.cpu().numpy(), count.cpu().numpy()
-                gt = shift_targets(positions, obs.viewpoint, batch.sub_ends, ptr_np, cnt_np,
+                gt = shift_targets(positions, before, obs.viewpoint, batch.sub_ends, ptr_np, cnt_np,
                                    mod.cfg.radius, mod.cfg.max_shift_per_step)
                 can_shift = active_np & (ptr_np < cnt_np - 1) & (batch.sub_ends[np.arange(b), ptr_np] >= 0)
                 gt_t = torch.from_numpy((gt > 0).astype(np.float32)).to(device)

@@ -96,9 +96,11 @@ def evaluate(agent: Agent, env, items: Sequence[EncodedEpisode], features, split
                                                if rec["active"][b]]
     agent.train(was_training)
     episodes = [it.episode for it in items]
+    board = [{"instr_id": e.instr_id, "trajectory": trajectories[e.instr_id]} for e in episodes]
+    if any(e.goal is None for e in episodes):  # the test split: trajectories only, no scores
+        return EvalResult(split, {}, {}, board, None, steps)
     vps = {iid: [s[0] for s in t] for iid, t in trajectories.items()}
     result = score(env.graph, episodes, vps, f"<{split} rollout>")
-    board = [{"instr_id": e.instr_id, "trajectory": trajectories[e.instr_id]} for e in episodes]
     return EvalResult(split, result.summary, result.per_episode, board,
                       stats.as_dict() if stats is not None else None, steps)
 

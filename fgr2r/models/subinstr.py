@@ -11,13 +11,16 @@ Two parts:
   the number of sub-instructions left after the current one (capped). All linear maps are
   bias-free, as in the only public definition of the module.
 
-Ground truth (:func:`shift_targets`): y^s_t = 1 when the position **after** step t's action is
-within ``radius`` (0.5 m) of the end viewpoint of the current sub-path. "After" because the
-module sees v^a_t, the direction of the action just chosen: it predicts whether that action
-completes the current sub-instruction, so that step t + 1 reads the next one. At the last
-sub-instruction there is nothing to shift to: y^s = 0 and the step is left out of the loss and
-of the statistics. With ``max_shift_per_step > 1`` the pointer may pass several sub-paths that
-end at the same viewpoint (single-viewpoint sub-instructions, kept in validation data).
+Ground truth (:func:`shift_targets`): y^s_t = 1 when the end viewpoint of the current sub-path
+lies within ``radius`` (0.5 m) of the agent's position **after** step t's action -- or already
+before it. "After" because the module sees v^a_t, the direction of the action just chosen: it
+predicts whether that action completes the current sub-instruction, so that step t + 1 reads
+the next one. "Or before" because a sub-instruction can end where the agent stands (a single
+viewpoint sub-path such as "turn right", kept in validation data, or the start): this step's
+action is the one that carries it out. At the last sub-instruction there is nothing to shift
+to: y^s = 0 and the step is left out of the loss and of the statistics. With
+``max_shift_per_step > 1`` the pointer also passes the following sub-paths that end at the
+position after the action.
 
 Loss (:func:`balanced_shift_loss`): at each step, binary cross-entropy over an equal number of
 randomly drawn shift and no-shift samples (the paper's guard against the all-zero minimum).
@@ -83,23 +86,26 @@ class SubInstructionModule(nn.Module):
         return self.w_c2(torch.cat([e, self.dropout(h_c)], -1)).squeeze(-1)
 
 
-def shift_targets(positions: np.ndarray, after: np.ndarray, ends: np.ndarray, pointer: np.ndarray,
-                  count: np.ndarray, radius: float, max_steps: int = 1) -> np.ndarray:
+def shift_targets(positions: np.ndarray, before: np.ndarray, after: np.ndarray, ends: np.ndarray,
+                  pointer: np.ndarray, count: np.ndarray, radius: float, max_steps: int = 1) -> np.ndarray:
     """How many sub-instructions each agent completes with this step's action (0..max_steps).
 
-    positions (V, 3) metres; after (B,) global viewpoint after the action; ends (B, S) end
-    viewpoint of each sub-path (-1 padded); pointer (B,) current sub-instruction; count (B,)
-    sub-instructions per agent. A shift past the last sub-instruction never happens.
+    positions (V, 3) metres; before / after (B,) global viewpoints before and after the action;
+    ends (B, S) end viewpoint of each sub-path (-1 padded); pointer (B,) current
+    sub-instruction; count (B,) sub-instructions per agent. A shift past the last
+    sub-instruction never happens.
     """
     b = np.arange(len(after))
     shifts = np.zeros(len(after), dtype=np.int64)
     going = np.ones(len(after), dtype=bool)
     for k in range(max_steps):
         idx = pointer + k
-        has_next = idx < count - 1
         end = ends[b, np.minimum(idx, ends.shape[1] - 1)]
-        near = np.linalg.norm(positions[after] - positions[np.maximum(end, 0)], axis=1) <= radius
-        going &= has_next & near & (end >= 0)
+        target = positions[np.maximum(end, 0)]
+        near = np.linalg.norm(positions[after] - target, axis=1) <= radius
+        if k == 0:
+            near |= np.linalg.norm(positions[before] - target, axis=1) <= radius
+        going &= (idx < count - 1) & near & (end >= 0)
         shifts += going
     return shifts
 

@@ -24,7 +24,7 @@ _IRREGULAR = {
     "felt": "feel", "kept": "keep", "began": "begin", "got": "get", "gotten": "get", "sat": "sit",
     "has": "have", "had": "have", "did": "do", "does": "do", "better": "good", "best": "good",
     "leaving": "leave", "lying": "lie", "lay": "lie", "men": "man", "women": "woman", "feet": "foot",
-    "shelves": "shelf", "n't": "not", "ca": "can", "wo": "will",
+    "shelves": "shelf", "n't": "not", "ca": "can", "wo": "will", "going": "go", "doing": "do",
 }
 
 
@@ -35,19 +35,22 @@ def word_similarity(word: str, token: str) -> float:
     if _IRREGULAR.get(token) == word:
         return 0.9
     short, long_ = sorted((word, token), key=len)
-    if len(short) >= 3 and long_.startswith(short[: max(3, len(short) - 1)]) and len(long_) - len(short) <= 4:
-        return 0.9
+    if len(short) >= 3 and len(long_) - len(short) <= 4:
+        # walk/walked, stair/stairs, stop/stopped; and a dropped final e: use/using, leave/leaving
+        stem = short[:-1] if short.endswith("e") else short
+        if long_.startswith(stem) and len(stem) >= 2:
+            return 0.9
     return 0.0
 
 
 def _similarity_matrix(words: Sequence[str], tokens: Sequence[str]) -> np.ndarray:
-    """``word_similarity`` for every pair, testing only pairs that can score (same first three
+    """``word_similarity`` for every pair, testing only pairs that can score (same first two
     letters, or an irregular form) instead of all m x n."""
     w = np.asarray(words, dtype=object)
     t = np.asarray(tokens, dtype=object)
     sim = (w[:, None] == t[None, :]).astype(np.float64)
-    w3 = np.asarray([x[:3] for x in words], dtype=object)
-    t3 = np.asarray([x[:3] for x in tokens], dtype=object)
+    w3 = np.asarray([x[:2] for x in words], dtype=object)
+    t3 = np.asarray([x[:2] for x in tokens], dtype=object)
     maybe = (w3[:, None] == t3[None, :]) & (sim == 0)
     for j, tok in enumerate(tokens):
         lemma = _IRREGULAR.get(tok)

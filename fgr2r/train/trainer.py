@@ -216,7 +216,7 @@ def evaluate_and_select(trainer: Trainer, losses: dict[str, float]) -> None:
             values.update({f"{split}/shift_{k}": v for k, v in result.shift.items()})
         result.save(trainer.run_dir / "eval" / f"iter{it:06d}")
     trainer.logger.scalars(it, values)
-    trainer.log(format_metrics(it, trainer.state.last_eval))
+    trainer.log(format_metrics(f"iteration {it}", trainer.state.last_eval))
     key = f"{cfg.select.split}/{cfg.select.metric}"
     better = (lambda a, b: a < b) if cfg.select.metric in ("ne", "pl") else (lambda a, b: a > b)
     if key not in trainer.state.best or better(values[key], trainer.state.best[key]):
@@ -226,8 +226,9 @@ def evaluate_and_select(trainer: Trainer, losses: dict[str, float]) -> None:
     trainer.checkpoint("last")
 
 
-def format_metrics(iteration: int, evals: dict[str, dict]) -> str:
-    head = f"{'iter ' + str(iteration):<14}" + "".join(f"{k.upper():>8}" for k in METRIC_KEYS)
+def format_metrics(label, evals: dict[str, dict]) -> str:
+    """A table a person can read: one row per split, the shift confusion below it."""
+    head = f"{str(label)}\n{'':<14}" + "".join(f"{k.upper():>8}" for k in METRIC_KEYS)
     rows = [head]
     for split, m in evals.items():
         rows.append(f"{split:<14}" + "".join(f"{m[k]:>8.3f}" for k in METRIC_KEYS))

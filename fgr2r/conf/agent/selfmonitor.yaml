@@ -1,6 +1,17 @@
 # Self-Monitoring (Ma et al. 2019), official hyperparameters (shared/docs/agents.md §3).
 name: selfmonitor
-params: {}                 # overrides of fgr2r.agents.selfmonitor.SelfMonitorConfig
+params:                   # fgr2r.agents.selfmonitor.SelfMonitorConfig
+  word_embedding: 256      # word embedding size
+  hidden: 512              # LSTM size (encoder and decoder)
+  projection: 1024         # width of the candidate MLP g(.)
+  max_length: 80           # instruction positions
+  max_steps: 10            # decoding steps (panoramic moves)
+  dropout: 0.5             # rnn and image dropout
+  positional_dropout: 0.1
+  angle_repeat: 32         # 4 x 32 angle features
+  progress_monitor: true   # removed automatically with subinstr=true (as in the paper)
+  progress_weight: 1.0     # = l / (1 - l) for the official l = 0.5
+  success_distance: 3.0    # [m] the progress target is 1 within it
 batch_size: 64
 iterations: 60000          # 300 epochs x 200 iterations (the official schedule without augmentation)
 eval_every: 1000           # every 5 epochs of 200 iterations

@@ -1,6 +1,13 @@
 # Seq2Seq (Anderson et al. 2018), official hyperparameters (shared/docs/agents.md §1).
 name: seq2seq
-params: {}                 # overrides of fgr2r.agents.seq2seq.Seq2SeqConfig
+params:                   # fgr2r.agents.seq2seq.Seq2SeqConfig
+  word_embedding: 256
+  action_embedding: 32
+  hidden: 512              # LSTM size
+  max_length: 80           # instruction positions
+  max_steps: 20            # low-level actions
+  dropout: 0.5
+  bidirectional: false
 batch_size: 100
 iterations: 20000          # student forcing schedule
 eval_every: 1000

@@ -1,0 +1,42 @@
+"""The notebook API: everything the command line does, from Python, without Hydra's CLI.
+
+>>> from fgr2r import api
+>>> cfg = api.compose(["agent=selfmonitor", "subinstr=true", "iterations=200"])
+>>> summary = api.train(cfg)                       # same as python -m fgr2r.train ...
+>>> exp = api.build(cfg)                           # graph, features, agent, episodes
+>>> result = api.evaluate(exp, "val_unseen")       # metrics, trajectories, shift records
+>>> result.metrics["sr"], result.shift["f1"]
+>>> results = api.evaluate_checkpoint("runs/.../checkpoints/best_val_unseen_sr.pt", ["val_unseen"])
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+from omegaconf import DictConfig
+
+from fgr2r.eval.evaluate import EvalResult
+from fgr2r.eval.evaluate import evaluate as _evaluate
+from fgr2r.eval.run import evaluate_checkpoint, load_experiment
+from fgr2r.train.config import compose, derive
+from fgr2r.train.experiment import Experiment, build_experiment
+from fgr2r.train.trainer import train
+
+__all__ = ["compose", "derive", "build", "train", "evaluate", "evaluate_checkpoint", "load_experiment", "Experiment"]
+
+
+def build(cfg: DictConfig, log: Callable = print) -> Experiment:
+    """Derive ``cfg`` (if not yet) and build its experiment."""
+    return build_experiment(derive(cfg, log), log=log)
+
+
+def evaluate(exp: Experiment, split: str, feedback: str = "argmax", batch_size: int = 64) -> EvalResult:
+    """Evaluate the experiment's agent on one of its ``eval_splits``."""
+    if split not in exp.eval_items:
+        raise ValueError(f"split {split} was not built; the experiment has {', '.join(exp.eval_items)} "
+                         "(set eval_splits in the config)")
+    return _evaluate(exp.agent, exp.make_env(), exp.eval_items[split], exp.features, split, batch_size, feedback)
+
+
+def splits_of(exp: Experiment) -> Sequence[str]:
+    return list(exp.eval_items)

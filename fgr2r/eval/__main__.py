@@ -1,0 +1,34 @@
+"""``python -m fgr2r.eval ckpt=PATH split=val_unseen``: metrics, trajectories, shift records."""
+
+from __future__ import annotations
+
+import sys
+
+import hydra
+from omegaconf import DictConfig
+
+from fgr2r.errors import DataError
+
+
+@hydra.main(config_path="pkg://fgr2r.conf", config_name="eval", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    from fgr2r.eval.run import evaluate_checkpoint
+    from fgr2r.train.trainer import format_metrics
+
+    splits = [cfg.split] if cfg.split else list(cfg.splits)
+    try:
+        results = evaluate_checkpoint(cfg.ckpt, splits, cfg.data_root, cfg.device, cfg.out_dir, cfg.batch_size,
+                                      cfg.feedback, cfg.progress)
+    except (DataError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    scored = {s: {**r.metrics, **({"shift": r.shift} if r.shift else {})} for s, r in results.items() if r.metrics}
+    if scored:
+        print(format_metrics(f"{cfg.ckpt}", scored))
+    for s, r in results.items():
+        if not r.metrics:
+            print(f"{s}: wrote a submission of {len(r.trajectories)} trajectories")
+
+
+if __name__ == "__main__":
+    main()

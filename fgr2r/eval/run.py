@@ -1,0 +1,56 @@
+"""Evaluating a checkpoint: rebuild its experiment, load its weights, roll out, write results."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Sequence
+
+from omegaconf import OmegaConf, open_dict
+
+from fgr2r.eval.evaluate import EvalResult, evaluate
+from fgr2r.eval.score import write_submission
+from fgr2r.text.tokenizer import Vocab
+from fgr2r.train.checkpoint import load_checkpoint
+from fgr2r.train.config import resolve_device
+from fgr2r.train.experiment import Experiment, build_experiment
+
+
+def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str | None = None,
+                    device: str = "auto", log: Callable = print) -> Experiment:
+    """The experiment of a checkpoint, weights loaded, ready to evaluate ``splits``."""
+    ckpt = load_checkpoint(ckpt_path, "cpu")
+    cfg = OmegaConf.create(ckpt["config"])
+    OmegaConf.set_readonly(cfg, False)
+    with open_dict(cfg):
+        cfg.device = resolve_device(device)
+        cfg.eval_splits = list(splits)
+        cfg.data.max_eval_episodes = None
+        if data_root is not None:
+            cfg.data.root = str(data_root)
+    OmegaConf.set_readonly(cfg, True)
+    specials = tuple(w for w in ckpt["vocab"] if w.startswith("<") and w.endswith(">"))
+    exp = build_experiment(cfg, vocab=Vocab(list(ckpt["vocab"]), specials), log=log, with_train=False)
+    exp.agent.load_state_dict(ckpt["model"])
+    return exp
+
+
+def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root: str | None = None,
+                        device: str = "auto", out_dir: str | Path | None = None, batch_size: int = 64,
+                        feedback: str = "argmax", progress: bool = False, log: Callable = print) -> dict[str, EvalResult]:
+    """Evaluate and write, per split, ``trajectories_<split>.json`` (leaderboard format),
+    ``metrics_<split>.json`` and ``steps_<split>.json``; the test split writes
+    ``submission_test.json`` instead of metrics."""
+    ckpt_path = Path(ckpt_path)
+    exp = load_experiment(ckpt_path, splits, data_root, device, log)
+    out = Path(out_dir) if out_dir is not None else ckpt_path.parent.parent / "eval" / ckpt_path.stem
+    env = exp.make_env()
+    results = {}
+    for split in splits:
+        result = evaluate(exp.agent, env, exp.eval_items[split], exp.features, split, batch_size, feedback,
+                          progress=progress)
+        result.save(out)
+        if split == "test":
+            episodes = [it.episode for it in exp.eval_items[split]]
+            write_submission(out / "submission_test.json", exp.graph, episodes, result.trajectories)
+        results[split] = result
+    return results

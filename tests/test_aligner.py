@@ -1,0 +1,197 @@
+"""The sub-path aligner: valid alignments, geometry it must follow, the baseline, the CLI, errors,
+the generated train file, and its agreement with the human val_seen annotations."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from worlds import write_connectivity
+
+from fgr2r.data.episodes import check_sub_paths, load_fgr2r, to_chunk_view
+from fgr2r.data.graph import NavGraph
+from fgr2r.errors import DataError
+from fgr2r.text import aligner as al
+from fgr2r.text.aligner import (
+    ObjectIndex,
+    SubPathAligner,
+    end_agreement,
+    make_generated_train,
+    proportional_sub_paths,
+    training_fgr2r_file,
+)
+
+# North for 3 edges (+y, heading 0), then a 90 degree right turn at viewpoint 3, east for 3.
+TURN_POSITIONS = [(0, 0, 0), (0, 2, 0), (0, 4, 0), (0, 6, 0), (2, 6, 0), (4, 6, 0), (6, 6, 0)]
+# Flat for 2 edges, up 2 m over edges 2 and 3 (viewpoints 2 -> 4), flat for 2.
+STAIR_POSITIONS = [(0, 0, 0), (0, 2, 0), (0, 4, 0), (0, 5, 1.0), (0, 6, 2.0), (0, 8, 2.0), (0, 10, 2.0)]
+
+
+def _chain(n):
+    return [(i, i + 1) for i in range(n - 1)]
+
+
+@pytest.fixture()
+def world(tmp_path):
+    """A data root with two straight-ish scans (no objects) and the aligner over them."""
+    turn = write_connectivity(tmp_path, "turn", TURN_POSITIONS, _chain(7))
+    stairs = write_connectivity(tmp_path, "stairs", STAIR_POSITIONS, _chain(7))
+    graph = NavGraph.load(tmp_path, cache=False)
+    return tmp_path, {"turn": turn, "stairs": stairs}, SubPathAligner(graph, ObjectIndex(tmp_path / "objects"))
+
+
+def _valid(sub_paths, path_len):
+    check_sub_paths(to_chunk_view(sub_paths), path_len, "test", "0")  # raises if not
+    return True
+
+
+@pytest.mark.parametrize("decode", ["marginal", "viterbi"])
+def test_every_alignment_covers_the_path_in_order_with_shared_boundaries(world, decode):
+    _, vps, aligner = world
+    aligner.decode = decode
+    rng = np.random.default_rng(0)
+    words = ["walk", "turn", "left", "right", "stop", "up", "the", "stair", "door", "and", "wait"]
+    for _ in range(60):
+        p = int(rng.integers(1, 8))
+        n = int(rng.integers(1, 11))  # sometimes more sub-instructions than viewpoints
+        subs = [list(rng.choice(words, int(rng.integers(1, 8)))) for _ in range(n)]
+        sub_paths = aligner.align(subs, "turn", vps["turn"][:p], float(rng.uniform(0, 6.28)))
+        assert len(sub_paths) == n
+        assert _valid(sub_paths, p)
+
+
+def test_turn_right_sub_instruction_starts_at_the_turn(world):
+    _, vps, aligner = world
+    subs = [["go", "straight"], ["turn", "right"], ["walk", "to", "the", "door", "and", "stop"]]
+    sub_paths = aligner.align(subs, "turn", vps["turn"], heading=0.0)
+    assert sub_paths[1][0] == 3  # the boundary before "turn right" is the turning viewpoint
+    assert proportional_sub_paths([2, 2, 6], 7)[1][0] != 3  # which word counts alone miss
+
+
+def test_stairs_sub_instruction_holds_the_climb(world):
+    _, vps, aligner = world
+    subs = [["walk", "straight", "past", "the", "long", "table"], ["go", "up", "the", "stair"], ["wait"]]
+    (_, e0), (s1, e1), (s2, _) = aligner.align(subs, "stairs", vps["stairs"], heading=0.0)
+    assert s1 <= 2 and e1 >= 4  # the climbing edges 2->3 and 3->4 lie inside the stairs sub-path
+    assert e0 <= 2 and s2 >= 4  # and in no other
+
+
+def test_proportional_baseline_by_hand():
+    # 4 edges; word shares 2/8, 4/8, 8/8 -> ends 1, 2, 4
+    assert proportional_sub_paths([2, 2, 4], 5) == ((0, 1), (1, 2), (2, 4))
+    # 5 edges; shares 1/3, 2/3, 1 -> 1.67, 3.33, 5 -> ends 2, 3, 5
+    assert proportional_sub_paths([1, 1, 1], 6) == ((0, 2), (2, 3), (3, 5))
+    # 6 edges; shares 1/4, 3/4 -> 1.5 rounds up to 2, 4.5 up to 5
+    assert proportional_sub_paths([1, 2, 1], 7) == ((0, 2), (2, 5), (5, 6))
+
+
+def test_end_agreement_ignores_the_last_end():
+    pred = [((0, 1), (1, 4)), ((0, 2), (2, 3), (3, 4))]
+    ref = [((0, 2), (2, 4)), ((0, 2), (2, 2), (2, 4))]
+    m = end_agreement(pred, ref)
+    assert m["ends"] == 3 and m["exact"] == pytest.approx(1 / 3) and m["mae"] == pytest.approx(2 / 3)
+
+
+def _items(vps):
+    return [{"path_id": 7, "scan": "turn", "path": vps["turn"], "heading": 0.0, "distance": 12.0,
+             "instructions": ["Go straight, turn right. Walk to the door and stop.", "Walk to the door."],
+             "new_instructions": str([[["go", "straight"], ["turn", "right"], ["walk", "to", "the", "door"]],
+                                      [["walk", "to", "the", "door"]]])}]
+
+
+def test_cli_writes_chunk_view_for_every_instruction(world, tmp_path):
+    from fgr2r.align import main
+
+    root, vps, _ = world
+    src, out = tmp_path / "in.json", tmp_path / "out" / "aligned.json"
+    src.write_text(json.dumps(_items(vps)))
+    assert main([str(src), "-o", str(out), "--data-dir", str(root)]) == 0
+    (item,) = json.loads(out.read_text())
+    assert item["instructions"] == _items(vps)[0]["instructions"]  # other keys kept
+    assert [len(v) for v in item["chunk_view"]] == [3, 1]
+    assert item["chunk_view"][1] == [[1, 7]]
+    for view in item["chunk_view"]:
+        check_sub_paths(view, 7, str(out), "7")
+
+
+@pytest.mark.parametrize("change, field, words", [
+    (lambda it: it.pop("new_instructions"), "new_instructions", "missing key"),
+    (lambda it: it.update(scan="nowhere"), "scan", "nowhere"),
+    (lambda it: it["path"].__setitem__(2, "nosuchviewpoint"), "path", "nosuchviewpoint"),
+    (lambda it: it.update(new_instructions="[[['go'], []]]"), "new_instructions", "empty"),
+])
+def test_bad_input_names_file_item_and_field(world, tmp_path, capsys, change, field, words):
+    from fgr2r.align import main
+
+    root, vps, aligner = world
+    items = _items(vps)
+    change(items[0])
+    with pytest.raises(DataError) as err:
+        aligner.align_items(items, "in.json")
+    assert (err.value.file, err.value.field) == ("in.json", field)
+    assert err.value.item.startswith("7") and words in str(err.value)
+    src = tmp_path / "bad.json"
+    src.write_text(json.dumps(items))
+    assert main([str(src), "-o", str(tmp_path / "o.json"), "--data-dir", str(root)]) == 1
+    msg = capsys.readouterr().err
+    assert str(src) in msg and "item 7" in msg and f"field '{field}'" in msg
+
+
+def _fake_chunks(texts):
+    """Split on '.' and ',' and lower-case: a stand-in for the chunker."""
+    out = []
+    for t in texts:
+        parts = [p.strip() for p in t.replace(",", ".").split(".")]
+        out.append([p.lower().split() for p in parts if p])
+    return out
+
+
+def test_generated_train_file_is_cached_and_resolved(world):
+    root, vps, aligner = world
+    (root / "R2R").mkdir()
+    items = [{k: v for k, v in it.items() if k != "new_instructions"} for it in _items(vps)]
+    (root / "R2R" / "R2R_train.json").write_text(json.dumps(items))
+    with pytest.raises(DataError, match="python -m fgr2r.align --make-train"):
+        training_fgr2r_file(root, "generated")
+    path = make_generated_train(root, _fake_chunks)
+    assert path.parent.parent == al.cache_dir() and path.exists()
+    assert training_fgr2r_file(root, "generated") == path == training_fgr2r_file(root, "auto")
+    episodes = load_fgr2r("train", root, aligner.graph, file=path)
+    assert [e.sub_instructions for e in episodes] == [
+        (("go", "straight"), ("turn", "right"), ("walk", "to", "the", "door", "and", "stop")),
+        (("walk", "to", "the", "door"),)]
+    assert all(len(e.sub_paths) == len(e.sub_instructions) for e in episodes)
+    # cached: a second call does not chunk again
+    assert make_generated_train(root, lambda texts: pytest.fail("chunked again")) == path
+    # a different input is a different cache entry
+    (root / "R2R" / "R2R_train.json").write_text(json.dumps(items * 1 + [{**items[0], "path_id": 8}]))
+    assert al.generated_train_path(root) != path
+
+
+def test_released_train_file_wins_under_auto(tmp_path):
+    with pytest.raises(DataError, match="download"):
+        training_fgr2r_file(tmp_path, "released")
+    (tmp_path / "FGR2R").mkdir()
+    (tmp_path / "FGR2R" / "FGR2R_train.json").write_text("[]")
+    assert training_fgr2r_file(tmp_path, "auto") == tmp_path / "FGR2R" / "FGR2R_train.json"
+    assert training_fgr2r_file(tmp_path, "released") == tmp_path / "FGR2R" / "FGR2R_train.json"
+    with pytest.raises(ValueError, match="auto, released, generated"):
+        training_fgr2r_file(tmp_path, "human")
+
+
+# Measured 58.0% exact ends on val_seen (the weights were fitted there; 55.7% in 5-fold by-scan
+# cross-validation) and 56.0% on val_unseen, against 40.9% / 42.4% for the proportional baseline.
+VAL_SEEN_EXACT_FLOOR = 0.56
+
+
+@pytest.mark.realdata
+def test_agreement_with_human_val_seen_sub_paths(real_root, real_graph):
+    episodes = load_fgr2r("val_seen", real_root, real_graph, require_fine_grained=True)
+    aligner = SubPathAligner(real_graph, ObjectIndex(Path(real_root) / "objects"))
+    got = end_agreement(aligner.align_episodes(episodes), [e.sub_paths for e in episodes])
+    base = end_agreement([proportional_sub_paths([len(w) for w in e.sub_instructions], len(e.path))
+                          for e in episodes], [e.sub_paths for e in episodes])
+    assert got["exact"] >= VAL_SEEN_EXACT_FLOOR
+    assert got["exact"] > base["exact"] + 0.1 and got["mae"] < base["mae"]
