@@ -111,9 +111,14 @@ class SelfMonitor(Backbone):
         h0, c0, prev = state
         u = inp.extra["u"]
         b, a, d = u.shape
-        g_all = self.g(torch.cat([u.reshape(b * a, d), prev], 0))  # one pass: BN sees both
-        g_u = g_all[: b * a].view(b, a, -1) * inp.valid.unsqueeze(-1)  # (B, A, P)
-        g_prev = g_all[b * a:]  # (B, P)
+        # g over the real candidates only (a third of the padded grid), and the previous action in
+        # the same pass; padding stays zero, and BatchNorm's statistics are not diluted by it
+        flat = inp.valid.reshape(-1)
+        g_all = self.g(torch.cat([u.reshape(b * a, d)[flat], prev], 0))
+        g_u = g_all.new_zeros(b * a, g_all.shape[1])
+        g_u[flat] = g_all[: len(g_all) - b]
+        g_u = g_u.view(b, a, -1)  # (B, A, P)
+        g_prev = g_all[len(g_all) - b:]  # (B, P)
         c_hat, alpha = self.text_attention(h0, text.context, word_mask)  # (B, H), (B, L)
         beta = masked_softmax(torch.bmm(g_u, self.visual_query(h0).unsqueeze(2)).squeeze(2), inp.valid)
         v_hat = torch.bmm(beta.unsqueeze(1), g_u).squeeze(1)  # (B, P)

@@ -719,5 +719,7 @@ class FeatureTable:
         out = torch.empty((flat.numel(), self.dim + extra.shape[-1]), dtype=torch.float32, device=self.device)
         torch.index_select(self._data.view(-1, self.dim), 0, flat, out=out[:, : self.dim])
         out[:, self.dim:] = extra.reshape(flat.numel(), -1)
-        out[:, : self.dim].masked_fill_(pad[:, None], 0.0)  # padded viewpoints and STOP's view -1
+        padded = torch.nonzero(pad).squeeze(1)  # padded viewpoints and STOP's view -1: few rows,
+        if padded.numel():                      # so zero those rather than mask every row
+            out[padded, : self.dim] = 0.0
         return out.view(*vp.shape, -1)
