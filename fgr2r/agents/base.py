@@ -164,13 +164,14 @@ class Agent(nn.Module):
             boundary_prev = np.full((b, batch.spans.shape[1]), -1, dtype=np.int64)  # for re-reading
         for t in range(bb.max_steps):
             active_np = ~obs.ended
-            if not active_np.any():
-                break
             active = torch.from_numpy(active_np).to(device)
+            # the (global, under DDP) number of agents still going: every rank stops together
+            denom = self.count_reducer(active.sum().float())
+            if float(denom) == 0:
+                break
             inp = bb.observe(obs, features)
             word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer)
             out = bb.step(text, word_mask, inp, state)
-            denom = self.count_reducer(active.sum().float())
             if self.training or feedback == "teacher":
                 ce = F.cross_entropy(out.logits[active], inp.teacher[active], reduction="sum") / denom
                 losses["action"] = losses.get("action", 0.0) + ce

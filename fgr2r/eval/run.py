@@ -16,15 +16,16 @@ from fgr2r.train.experiment import Experiment, build_experiment
 
 
 def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str | None = None,
-                    device: str = "auto", log: Callable = print) -> Experiment:
-    """The experiment of a checkpoint, weights loaded, ready to evaluate ``splits``."""
+                    device: str = "auto", log: Callable = print, max_episodes: int | None = None) -> Experiment:
+    """The experiment of a checkpoint, weights loaded, ready to evaluate ``splits`` (whole, or
+    their first ``max_episodes``)."""
     ckpt = load_checkpoint(ckpt_path, "cpu")
     cfg = OmegaConf.create(ckpt["config"])
     OmegaConf.set_readonly(cfg, False)
     with open_dict(cfg):
         cfg.device = resolve_device(device)
         cfg.eval_splits = list(splits)
-        cfg.data.max_eval_episodes = None
+        cfg.data.max_eval_episodes = max_episodes
         if data_root is not None:
             cfg.data.root = str(data_root)
     OmegaConf.set_readonly(cfg, True)
@@ -36,12 +37,13 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
 
 def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root: str | None = None,
                         device: str = "auto", out_dir: str | Path | None = None, batch_size: int = 64,
-                        feedback: str = "argmax", progress: bool = False, log: Callable = print) -> dict[str, EvalResult]:
+                        feedback: str = "argmax", progress: bool = False, log: Callable = print,
+                        max_episodes: int | None = None) -> dict[str, EvalResult]:
     """Evaluate and write, per split, ``trajectories_<split>.json`` (leaderboard format),
     ``metrics_<split>.json`` and ``steps_<split>.json``; the test split writes
     ``submission_test.json`` instead of metrics."""
     ckpt_path = Path(ckpt_path)
-    exp = load_experiment(ckpt_path, splits, data_root, device, log)
+    exp = load_experiment(ckpt_path, splits, data_root, device, log, max_episodes)
     out = Path(out_dir) if out_dir is not None else ckpt_path.parent.parent / "eval" / ckpt_path.stem
     env = exp.make_env()
     results = {}

@@ -1,0 +1,87 @@
+"""The config tree: every option composes and instantiates; invalid combinations fail clearly."""
+
+import itertools
+
+import pytest
+import torch
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
+
+from fgr2r.agents.base import Agent
+from fgr2r.agents.registry import build_backbone, known_backbones
+from fgr2r.errors import DataError
+from fgr2r.models.subinstr import SubInstructionConfig
+from fgr2r.train.config import CONFIG_DIR, compose, derive
+from fgr2r.train.experiment import build_experiment
+
+AGENTS = sorted(p.stem for p in (CONFIG_DIR / "agent").glob("*.yaml"))
+FEATURES = sorted(p.stem for p in (CONFIG_DIR / "features").glob("*.yaml"))
+
+
+def test_every_agent_yaml_has_a_registered_backbone():
+    assert AGENTS == known_backbones()
+
+
+@pytest.mark.parametrize("agent,subinstr,features", itertools.product(AGENTS, [False, True], FEATURES))
+def test_every_combination_composes_and_instantiates(agent, subinstr, features):
+    cfg = compose([f"agent={agent}", f"subinstr={str(subinstr).lower()}", f"features={features}"])
+    assert cfg.agent.name == agent and cfg.subinstr is subinstr
+    backbone = build_backbone(agent, OmegaConf.to_container(cfg.agent.params), 100, 196, subinstr)
+    sub = SubInstructionConfig(**OmegaConf.to_container(cfg.subinstr_module)) if subinstr else None
+    model = Agent(backbone, sub)
+    assert (model.subinstr is not None) == subinstr
+    assert sum(p.numel() for p in model.parameters()) > 0
+
+
+def test_config_keys_match_the_component_dataclasses():
+    from dataclasses import fields
+
+    from fgr2r.agents.selfmonitor import SelfMonitorConfig
+    from fgr2r.agents.seq2seq import Seq2SeqConfig
+
+    cfg = compose([])
+    assert set(cfg.subinstr_module) == {f.name for f in fields(SubInstructionConfig)}
+    assert set(compose(["agent=selfmonitor"]).agent.params) == {f.name for f in fields(SelfMonitorConfig)}
+    assert set(compose(["agent=seq2seq"]).agent.params) == {f.name for f in fields(Seq2SeqConfig)}
+
+
+def test_derived_config_is_frozen(real_root, tmp_path):
+    cfg = derive(compose([f"data.root={real_root}", f"run_dir={tmp_path}"]), log=lambda *a: None)
+    assert cfg.iterations == 60000 and cfg.batch_size == 64 and cfg.device in ("cpu", "cuda")
+    with pytest.raises(Exception):
+        cfg.seed = 3
+
+
+def test_unknown_agent_lists_the_known_ones():
+    with pytest.raises(ConfigCompositionException, match="selfmonitor"):
+        compose(["agent=selfmonitr"])
+    with pytest.raises(ValueError, match="unknown agent 'selfmonitr'; known: .*selfmonitor.*seq2seq"):
+        build_backbone("selfmonitr", {}, 10, 10, False)
+
+
+def test_selection_split_must_be_evaluated(real_root, tmp_path):
+    with pytest.raises(ValueError, match="select.split=val_unseen is not among eval_splits"):
+        derive(compose([f"data.root={real_root}", "eval_splits=[val_seen]", f"run_dir={tmp_path}"]), log=lambda *a: None)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message on a machine without CUDA")
+def test_cuda_without_a_gpu_is_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="no CUDA device"):
+        derive(compose(["device=cuda", f"run_dir={tmp_path}"]), log=lambda *a: None)
+
+
+@pytest.mark.realdata
+def test_subinstr_on_data_without_sub_instructions_fails_clearly(real_root, tmp_path):
+    # R2R val_unseen has no FGR2R train file behind it, and "released" asks for exactly that
+    cfg = derive(compose([f"data.root={real_root}", "subinstr=true", "data.train_subinstr=released",
+                          "data.train_split=val_unseen_missing", f"run_dir={tmp_path}"]), log=lambda *a: None)
+    with pytest.raises(DataError, match="FGR2R_val_unseen_missing.json"):
+        build_experiment(cfg, log=lambda *a: None)
+
+
+@pytest.mark.realdata
+def test_resnet_features_without_the_converted_store_name_the_missing_directory(real_root, tmp_path):
+    cfg = derive(compose([f"data.root={real_root}", "features=resnet152", f"run_dir={tmp_path}",
+                          "data.max_train_episodes=4", "data.max_eval_episodes=4"]), log=lambda *a: None)
+    with pytest.raises(DataError, match="ResNet-152-imagenet"):
+        build_experiment(cfg, log=lambda *a: None)

@@ -1,0 +1,116 @@
+"""The training loop: run files, checkpoints, exact resume, evaluation from a checkpoint, DDP."""
+
+import json
+import os
+
+import pytest
+import torch
+
+from agent_fixtures import tiny_overrides
+from fgr2r.errors import DataError
+from fgr2r.eval.run import evaluate_checkpoint
+from fgr2r.train.checkpoint import load_checkpoint
+from fgr2r.train.config import compose, derive
+from fgr2r.train.trainer import Trainer, train
+
+QUIET = lambda *a, **k: None  # noqa: E731
+
+
+def _cfg(root, run_dir, iterations, extra=()):
+    over = tiny_overrides(root, "selfmonitor", True, run_dir, episodes=12,
+                          extra=[f"iterations={iterations}", "batch_size=6", "eval_every=1000", "log_every=1",
+                                 "deterministic=true", "data.max_eval_episodes=6", *extra])
+    return compose(over)
+
+
+def _losses(run_dir):
+    return [json.loads(line) for line in open(run_dir / "metrics.jsonl") if "train/loss/total" in line]
+
+
+@pytest.mark.realdata
+def test_a_run_directory_holds_config_versions_vocab_history_and_checkpoints(real_root, tmp_path):
+    summary = train(_cfg(real_root, tmp_path / "run", 2), overrides=["subinstr=true"], log=QUIET)
+    run = tmp_path / "run"
+    assert summary["iterations"] == 2
+    assert (run / "config.yaml").exists() and (run / "vocab.json").exists()
+    meta = json.loads((run / "run.json").read_text())
+    assert meta["overrides"] == ["subinstr=true"] and meta["torch"] == torch.__version__ and meta["seed"] == 1
+    assert {p.name for p in (run / "checkpoints").iterdir()} == {"last.pt", "best_val_seen_sr.pt"}
+    ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
+    assert ckpt["iteration"] == 2 and ckpt["config"]["subinstr"] is True and set(ckpt["rng"]) >= {"python", "numpy", "torch"}
+    assert [r["iteration"] for r in _losses(run)] == [1, 2]
+
+
+@pytest.mark.realdata
+def test_an_interrupted_and_resumed_run_gives_the_same_losses(real_root, tmp_path):
+    train(_cfg(real_root, tmp_path / "straight", 6), log=QUIET)
+    train(_cfg(real_root, tmp_path / "broken", 3), log=QUIET)  # "killed" after 3 iterations
+    train(_cfg(real_root, tmp_path / "broken", 6, ["resume=true"]), log=QUIET)
+    straight, resumed = _losses(tmp_path / "straight"), _losses(tmp_path / "broken")
+    assert [r["iteration"] for r in resumed] == [1, 2, 3, 4, 5, 6]
+    for a, b in zip(straight, resumed):
+        for key in ("train/loss/action", "train/loss/shift"):
+            assert a.get(key) == b.get(key), (a["iteration"], key)
+
+
+@pytest.mark.realdata
+def test_a_checkpoint_evaluates_to_the_numbers_training_logged(real_root, tmp_path):
+    cfg = _cfg(real_root, tmp_path / "run", 2, ["eval_every=2"])
+    summary = train(cfg, log=QUIET)
+    results = evaluate_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt", ["val_seen"], log=QUIET, max_episodes=6)
+    assert results["val_seen"].metrics["sr"] == pytest.approx(summary["final"]["val_seen"]["sr"])
+    assert results["val_seen"].shift == summary["final"]["val_seen"]["shift"]
+    out = tmp_path / "run" / "eval" / "last"
+    assert {p.name for p in out.iterdir()} == {"trajectories_val_seen.json", "metrics_val_seen.json", "steps_val_seen.json"}
+
+
+def test_a_corrupt_checkpoint_is_one_clear_error(tmp_path):
+    bad = tmp_path / "last.pt"
+    bad.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(DataError, match="last.pt: not a readable checkpoint"):
+        load_checkpoint(bad)
+    torch.save({"format": 1, "model": {}}, bad)
+    with pytest.raises(DataError, match="last.pt: field 'config': not an fgr2r checkpoint"):
+        load_checkpoint(bad)
+    with pytest.raises(DataError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+# ------------------------------------------------------------------------------------ DDP
+def _ddp_overrides(root, run_dir):
+    return tiny_overrides(root, "seq2seq", False, run_dir, episodes=8,
+                          extra=["batch_size=8", "agent.feedback=teacher", "agent.params.dropout=0.0",
+                                 "iterations=1", "eval_every=1000", "tensorboard=false"])
+
+
+def _ddp_worker(rank, world, root, run_dir, port, out):
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    torch.manual_seed(0)
+    trainer = Trainer(derive(compose(_ddp_overrides(root, run_dir)), log=QUIET), log=QUIET)
+    trainer.train_step()
+    torch.save({k: v.detach().clone() for k, v in trainer.exp.agent.state_dict().items()}, f"{out}.{rank}")
+    torch.distributed.destroy_process_group()
+
+
+@pytest.mark.realdata
+def test_two_gloo_processes_take_the_same_step_as_one_process_on_the_global_batch(real_root, tmp_path):
+    import socket
+
+    import torch.multiprocessing as mp
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = str(tmp_path / "params")
+    mp.spawn(_ddp_worker, args=(2, str(real_root), str(tmp_path / "ddp"), port, out), nprocs=2, join=True)
+    torch.manual_seed(0)
+    single = Trainer(derive(compose(_ddp_overrides(real_root, tmp_path / "single")), log=QUIET), log=QUIET)
+    initial = {k: v.detach().clone() for k, v in single.exp.agent.state_dict().items()}
+    single.train_step()
+    rank0, rank1 = torch.load(f"{out}.0"), torch.load(f"{out}.1")
+    moved = 0
+    for name, value in single.exp.agent.state_dict().items():
+        assert torch.equal(rank0[name], rank1[name]), name
+        torch.testing.assert_close(rank0[name], value, rtol=1e-5, atol=1e-6, msg=name)
+        moved += int(not torch.equal(initial[name], value))
+    assert moved > 0
