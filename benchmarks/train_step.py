@@ -1,0 +1,63 @@
+"""Training iterations per second: batch 64, real R2R train, object features, 2 CPU threads.
+
+For each backbone with and without the sub-instruction module (train sub-instructions and
+sub-paths from the chunker and aligner when FGR2R_train.json is absent), the official model
+sizes, the official feedback (student forcing), 3 warm-up and N timed updates. Target: >= 5 it/s
+for Self-Monitoring with the module.
+
+    python benchmarks/train_step.py [--iterations 20] [--threads 2] [--data-dir DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import emit, real_data_root  # noqa: E402
+
+from fgr2r.train.config import compose, derive  # noqa: E402
+from fgr2r.train.trainer import Trainer  # noqa: E402
+
+
+def measure(root, agent, subinstr, iterations, threads, work):
+    cfg = derive(compose([f"agent={agent}", f"subinstr={str(subinstr).lower()}", f"data.root={root}",
+                          "data.source=real", "batch_size=64", f"threads={threads}", "progress=false",
+                          "tensorboard=false", f"run_dir={work}/{agent}-{subinstr}", "eval_splits=[val_unseen]",
+                          "data.max_eval_episodes=1"]), log=lambda *a: None)
+    trainer = Trainer(cfg, log=lambda *a: None)
+    for _ in range(3):
+        trainer.train_step()
+    times = []
+    for _ in range(iterations):
+        t = time.perf_counter()
+        trainer.train_step()
+        times.append(time.perf_counter() - t)
+    return 1.0 / float(np.median(times))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--iterations", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--data-dir", default=None)
+    parser.add_argument("--work-dir", default="/tmp/fgr2r_bench_train")
+    args = parser.parse_args()
+    root = real_data_root(args.data_dir)
+    figures = {}
+    for agent in ("selfmonitor", "seq2seq"):
+        for subinstr in (False, True):
+            rate = measure(root, agent, subinstr, args.iterations, args.threads, args.work_dir)
+            figures[f"{agent}_subinstr_{str(subinstr).lower()}_it_per_s"] = round(rate, 3)
+            print(f"{agent:12s} subinstr={str(subinstr).lower():5s} {rate:6.2f} it/s (median of {args.iterations})")
+    emit({**figures, "batch": 64, "threads": args.threads, "torch": torch.__version__,
+          "target_selfmonitor_subinstr_it_per_s": 5})
+
+
+if __name__ == "__main__":
+    main()
