@@ -23,11 +23,9 @@ from pathlib import Path
 
 from fgr2r.errors import DataError
 from fgr2r.paths import data_root
-from fgr2r.text.aligner import (  # noqa: F401
+from fgr2r.text.aligner import (
     SubPathAligner,
-    generated_train_path,
     make_generated_train,
-    training_fgr2r_file,
 )
 
 

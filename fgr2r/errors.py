@@ -21,3 +21,23 @@ class DataError(ValueError):
             where.append(f"field '{field}'")
         self.file, self.item, self.field = file, item, field
         super().__init__(f"{': '.join(where)}: {message}" if where else message)
+
+
+def read_json(path, missing: str = "no such file"):
+    """Parse a JSON file; a missing file or malformed JSON is one :class:`DataError` naming the
+    file (and the line and column of a syntax error). ``missing`` is the message for a missing file."""
+    import json
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise DataError(missing, file=str(path)) from None
+    except UnicodeDecodeError as exc:
+        raise DataError(f"not UTF-8 text ({exc.reason})", file=str(path)) from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DataError(f"malformed JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})",
+                        file=str(path)) from None

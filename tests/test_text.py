@@ -1,6 +1,5 @@
 """Tokeniser, vocabulary, encodings and sub-instruction spans."""
 
-import numpy as np
 import pytest
 
 from fgr2r.data.episodes import load_fgr2r

@@ -19,14 +19,13 @@ such episodes instead (training with the module needs sub-instructions).
 from __future__ import annotations
 
 import ast
-import json
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, read_json
 from fgr2r.paths import data_root
 
 SPLITS = ("train", "val_seen", "val_unseen", "test")
@@ -77,13 +76,7 @@ def split_file(dataset: str, split: str, root: str | os.PathLike | None = None) 
 def read_items(path: str | os.PathLike) -> list[dict]:
     """The raw items of an R2R-format JSON file, with a clear error when it is malformed."""
     path = Path(path)
-    if not path.exists():
-        raise DataError("no such file (run `python -m fgr2r.download`?)", file=str(path))
-    try:
-        items = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DataError(f"malformed JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})",
-                        file=str(path)) from None
+    items = read_json(path, missing="no such file (run `python -m fgr2r.download`?)")
     if not isinstance(items, list):
         raise DataError("expected a list of items", file=str(path))
     return items

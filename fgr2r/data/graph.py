@@ -21,7 +21,6 @@ node, so the 8 included viewpoints without edges still exist (with infinite dist
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +30,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, read_json
 from fgr2r.paths import cache_dir, data_root
 
 _CACHE_VERSION = 1
@@ -68,12 +67,7 @@ def list_scans(root: str | os.PathLike | None = None) -> list[str]:
 def read_connectivity(path: str | os.PathLike, scan: str) -> ScanData:
     """Parse and check one ``<scan>_connectivity.json``; every error names the file and item."""
     path = Path(path)
-    if not path.exists():
-        raise DataError(f"unknown scan '{scan}': no connectivity file", file=str(path))
-    try:
-        items = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DataError(f"malformed JSON ({exc.msg} at line {exc.lineno})", file=str(path)) from None
+    items = read_json(path, missing=f"unknown scan '{scan}': no connectivity file")
     if not isinstance(items, list) or not items:
         raise DataError("expected a non-empty list of viewpoints", file=str(path))
     n_all = len(items)

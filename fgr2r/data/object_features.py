@@ -72,7 +72,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, read_json
 from fgr2r.paths import data_root
 
 NUM_VIEWS = 36
@@ -136,13 +136,8 @@ def read_objects(path: str | os.PathLike, *, names_only: bool = False) -> _ScanO
     """
     path = Path(path)
     file = str(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DataError("no objects file for this scan (run `python -m fgr2r.download`, or "
-                        "pass allow_missing=True for a zero object block)", file=file) from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"malformed JSON ({exc})", file=file) from None
+    data = read_json(path, missing="no objects file for this scan (run `python -m fgr2r.download`, or "
+                                   "pass allow_missing=True for a zero object block)")
     if not isinstance(data, dict):
         raise DataError("expected a JSON object {viewpoint: {object_id: {...}}}", file=file)
     vps: list[str] = []
@@ -230,12 +225,7 @@ def build_vocabulary(objects_dir: str | os.PathLike, scans: Iterable[str],
 def read_split_scans(path: str | os.PathLike) -> list[str]:
     """Sorted scans of an R2R-format split file (a list of items with a ``scan`` key)."""
     path = Path(path)
-    try:
-        items = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DataError("no such split file", file=str(path)) from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"malformed JSON ({exc})", file=str(path)) from None
+    items = read_json(path, missing="no such split file")
     if not isinstance(items, list):
         raise DataError("expected a list of items", file=str(path))
     scans = set()
@@ -397,12 +387,7 @@ def load_vocabulary(path: str | os.PathLike) -> dict:
     path = Path(path)
     if path.is_dir():
         path = path / VOCAB_FILE
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DataError("no such vocabulary file", file=str(path)) from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"malformed JSON ({exc})", file=str(path)) from None
+    meta = read_json(path, missing="no such vocabulary file")
     if not isinstance(meta, dict) or not isinstance(meta.get("vocab"), list):
         raise DataError("expected an object with a 'vocab' list", file=str(path), field="vocab")
     return meta

@@ -19,7 +19,7 @@ from typing import Iterable, Mapping, Sequence
 
 from fgr2r.data.episodes import Episode
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, read_json
 from fgr2r.eval.metrics import episode_metrics, summarize
 
 Trajectory = Sequence[Sequence]  # [[viewpoint, heading, elevation], ...]
@@ -36,14 +36,7 @@ class ScoreResult:
 
 def read_trajectories(path: str | os.PathLike) -> dict[str, list[str]]:
     """A leaderboard-format file -> ``{instr_id: [viewpoint, ...]}``, refusing repeats."""
-    path = Path(path)
-    if not path.exists():
-        raise DataError("no such file", file=str(path))
-    try:
-        entries = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DataError(f"malformed JSON ({exc.msg} at line {exc.lineno})", file=str(path)) from None
-    return parse_trajectories(entries, str(path))
+    return parse_trajectories(read_json(path), str(path))
 
 
 def parse_trajectories(entries, file: str = "<trajectories>") -> dict[str, list[str]]:
