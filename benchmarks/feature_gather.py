@@ -30,6 +30,7 @@ from fgr2r.data.episodes import load_r2r  # noqa: E402
 from fgr2r.data.features import FeatureTable, InMemoryFeatureStore, RandomFeatureStore  # noqa: E402
 from fgr2r.data.graph import NavGraph  # noqa: E402
 from fgr2r.data.object_features import build_object_features  # noqa: E402
+from fgr2r.perf import keep_freed_memory  # noqa: E402
 from fgr2r.sim.actions import StopLayout, angle_features, panorama_angles  # noqa: E402
 from fgr2r.sim.panoramic import PanoramicEnv  # noqa: E402
 
@@ -86,8 +87,12 @@ def main() -> None:
     parser.add_argument("--data-dir", default=None)
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--default-allocator", action="store_true",
+                        help="leave glibc's allocator as it is (training sets keep_freed_memory)")
     args = parser.parse_args()
     torch.set_num_threads(2)
+    if not args.default_allocator:
+        keep_freed_memory()  # as training does (keep_freed_memory: true)
     root = real_data_root(args.data_dir)
     graph = NavGraph.load(root)
     episodes = load_r2r("val_unseen", root, graph)
@@ -110,7 +115,7 @@ def main() -> None:
               f"{100 * gbps / big:5.1f}% of a 1 GiB copy ({big / 1e9:.2f} GB/s)")
         del table, store
     emit({f"{k}_{m}": (round(v, 4) if isinstance(v, float) else v) for k, r in results.items() for m, v in r.items()}
-         | {"batch": 64, "target_fraction_of_copy": 0.5})
+         | {"batch": 64, "target_fraction_of_copy": 0.5, "keep_freed_memory": not args.default_allocator})
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ subinstr: false            # plug the sub-instruction module (attention + shifti
 seed: 1                    # python, numpy and torch generators are all seeded from it
 device: auto               # auto (cuda when available, else cpu) | cpu | cuda | cuda:N
 threads: null              # torch CPU threads (null: torch's default)
+keep_freed_memory: true    # glibc keeps freed buffers: fresh model inputs do not page-fault (fgr2r.perf)
 iterations: null           # training updates; null: the agent's official count on real data,
                            # data.synthetic_iterations on the synthetic world
 batch_size: null           # null: the agent's official batch size

@@ -20,6 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 from fgr2r.agents.batch import collate
 from fgr2r.eval.evaluate import EvalResult, evaluate
 from fgr2r.eval.metrics import METRIC_KEYS
+from fgr2r.perf import keep_freed_memory
 from fgr2r.train import distributed
 from fgr2r.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from fgr2r.train.config import derive
@@ -99,6 +100,8 @@ class Trainer:
             torch.use_deterministic_algorithms(True)
         if cfg.threads is not None:
             torch.set_num_threads(int(cfg.threads))
+        if cfg.keep_freed_memory:
+            keep_freed_memory()
         random.seed(cfg.seed)
         torch.manual_seed(cfg.seed)
         self.np_rng = np.random.default_rng(cfg.seed)
