@@ -24,7 +24,7 @@ def test_a_random_walker_rarely_succeeds_on_synthetic_val_unseen():
         choice = (rng.random(len(n)) * (n + 1)).astype(np.int64)  # uniform over STOP + neighbours
         obs = env.step(np.where(choice == n, -1, choice))
     result = score(graph, episodes, {e.instr_id: [s[0] for s in t] for e, t in zip(episodes, env.trajectories())})
-    assert result.summary["sr"] < 0.25
+    assert result.summary["sr"] < 0.08  # measured 0.019 over five seeds
 
 
 def test_without_data_the_main_command_trains_on_the_synthetic_world(tmp_path, monkeypatch):

@@ -14,7 +14,7 @@ threads: null              # torch CPU threads (null: torch's default)
 keep_freed_memory: true    # glibc keeps freed buffers: fresh model inputs do not page-fault (fgr2r.perf)
 iterations: null           # training updates; null: the agent's official count on real data,
                            # data.synthetic_iterations on the synthetic world
-batch_size: null           # null: the agent's official batch size
+batch_size: null           # null: the agent's official batch size (data.synthetic_batch_size on the synthetic world)
 eval_every: null           # evaluate every N iterations; null: agent.eval_every (or iterations/4 on synthetic)
 eval_splits: [val_seen, val_unseen]
 select:                    # checkpoint selection (the official codes select on val unseen SR)

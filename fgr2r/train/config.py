@@ -76,7 +76,7 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
         if cfg.iterations is None:
             cfg.iterations = int(cfg.agent.iterations if source == "real" else cfg.data.synthetic_iterations)
         if cfg.batch_size is None:
-            cfg.batch_size = int(cfg.agent.batch_size)
+            cfg.batch_size = int(cfg.agent.batch_size if source == "real" else cfg.data.synthetic_batch_size)
         if cfg.eval_every is None:
             cfg.eval_every = int(cfg.agent.eval_every) if source == "real" else max(1, cfg.iterations // 4)
         if cfg.run_dir is None:

@@ -6,4 +6,5 @@ official_ids: true         # evaluate instr_ids k in {0, 1, 2}, as the official 
 max_train_episodes: null   # keep the first N training episodes (debugging)
 max_eval_episodes: null    # keep the first N episodes of each evaluation split
 synthetic_seed: 0          # the synthetic world's seed
-synthetic_iterations: 400  # training updates on the synthetic world when iterations is null
+synthetic_iterations: 300  # training updates on the synthetic world when iterations is null
+synthetic_batch_size: 32   # batch on the synthetic world when batch_size is null (a few minutes on 2 cores)
