@@ -5,9 +5,9 @@ the candidates (B, K+1, D + 128) with STOP first and the panorama (B, 36, D + 12
 or candidate feature followed by its 128 angle features (4 blocks of 32). They are built with
 ``FeatureTable.views_with`` from (a) the object-feature store (D = 196) and (b) a ResNet-size
 store (D = 2048, random values, 10,567 viewpoints, 3.1 GB in memory). The physical limit is a
-plain ``copy_`` on the same machine, measured twice: of the same number of bytes as one step
-(a few MiB, which stays in the CPU caches) and of 1 GiB (main memory, where a gather from a
-3 GB table reads). Target: >= 50% of the copy.
+plain ``copy_`` of the same number of bytes as one step on the same machine, measured twice:
+from a source that stays in the CPU caches, and from a source rotating through 1 GiB (main
+memory, where a gather from a 3 GB table reads). Target: >= 50% of the copy.
 
     python benchmarks/feature_gather.py [--data-dir DIR] [--steps 200]
 """
@@ -69,15 +69,19 @@ def bandwidth(table, obs, repeats):
     return best, nbytes / len(obs)
 
 
-def copy_bandwidth(nbytes, repeats=200):
-    src = torch.randn(int(nbytes // 4))
-    dst = torch.empty_like(src)
-    dst.copy_(src)
+def copy_bandwidth(nbytes, repeats=200, source_bytes=None):
+    """Best GB/s of ``dst.copy_(src)`` for ``nbytes``; with ``source_bytes`` the source rotates
+    through a buffer that large, so each copy reads main memory rather than the caches."""
+    n = int(nbytes // 4)
+    pool = torch.randn(max(n, int((source_bytes or nbytes) // 4)))
+    chunks = [pool[i:i + n] for i in range(0, len(pool) - n + 1, n)]
+    dst = torch.empty(n)
+    dst.copy_(chunks[0])
     best = 0.0
     for _ in range(5):
         t = time.perf_counter()
-        for _ in range(repeats):
-            dst.copy_(src)
+        for k in range(repeats):
+            dst.copy_(chunks[k % len(chunks)])
         best = max(best, nbytes * repeats / (time.perf_counter() - t))
     return best
 
@@ -101,18 +105,19 @@ def main() -> None:
     train_scans = sorted({e.scan for e in load_r2r("train", root, graph)})
     keys, array, _ = build_object_features(graph, root / "objects", vocab_scans=train_scans)
     results = {}
-    big = copy_bandwidth(2**30, repeats=3)
+    big = None
     for name, store in (("objects", InMemoryFeatureStore(keys, array)),
                         ("resnet_size", RandomFeatureStore(graph.keys, dim=2048, seed=0))):
         table = FeatureTable(store, graph.keys, "cpu")
         gbps, per_step = bandwidth(table, obs, args.repeats)
         copy = copy_bandwidth(per_step)
+        big = copy_bandwidth(per_step, repeats=100, source_bytes=2**30)
         results[name] = {"dim": store.dim, "bytes_per_step": int(per_step), "gather_gb_s": gbps / 1e9,
                          "copy_same_bytes_gb_s": copy / 1e9, "fraction_of_copy_same_bytes": gbps / copy,
-                         "copy_1gib_gb_s": big / 1e9, "fraction_of_copy_1gib": gbps / big}
+                         "copy_same_bytes_from_memory_gb_s": big / 1e9, "fraction_of_copy_from_memory": gbps / big}
         print(f"{name:12s} D={store.dim:5d}  {per_step / 2**20:6.2f} MiB/step  gather {gbps / 1e9:6.2f} GB/s  "
-              f"= {100 * gbps / copy:5.1f}% of a same-size copy ({copy / 1e9:.2f} GB/s), "
-              f"{100 * gbps / big:5.1f}% of a 1 GiB copy ({big / 1e9:.2f} GB/s)")
+              f"= {100 * gbps / copy:5.1f}% of a same-size copy in cache ({copy / 1e9:.2f} GB/s), "
+              f"{100 * gbps / big:5.1f}% of a same-size copy from main memory ({big / 1e9:.2f} GB/s)")
         del table, store
     emit({f"{k}_{m}": (round(v, 4) if isinstance(v, float) else v) for k, r in results.items() for m, v in r.items()}
          | {"batch": 64, "target_fraction_of_copy": 0.5, "keep_freed_memory": not args.default_allocator})

@@ -114,3 +114,21 @@ def test_two_gloo_processes_take_the_same_step_as_one_process_on_the_global_batc
         torch.testing.assert_close(rank0[name], value, rtol=1e-5, atol=1e-6, msg=name)
         moved += int(not torch.equal(initial[name], value))
     assert moved > 0
+
+
+@pytest.mark.realdata
+def test_evaluating_the_test_split_writes_a_valid_submission(real_root, tmp_path):
+    over = tiny_overrides(real_root, "selfmonitor", False, tmp_path / "run", episodes=6,
+                          extra=["iterations=1", "batch_size=6", "eval_every=1000"])
+    train(compose(over), log=QUIET)
+    results = evaluate_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt", ["test"], log=QUIET, max_episodes=6)
+    entries = json.loads((tmp_path / "run" / "eval" / "last" / "submission_test.json").read_text())
+    assert len(entries) == 6 and results["test"].metrics == {}
+    from fgr2r.data.episodes import load_r2r
+    from fgr2r.data.graph import NavGraph
+    from fgr2r.eval.score import validate_submission
+
+    graph = NavGraph.load(real_root)
+    episodes = load_r2r("test", real_root, graph)[:6]
+    validate_submission(graph, episodes, entries)  # every id once, right start, moves on edges
+    assert [e["instr_id"] for e in entries] == [e.instr_id for e in episodes]
