@@ -54,3 +54,11 @@ def _load_builtin() -> None:
     def _selfmonitor(params, vocab_size, feature_dim, subinstr):
         # the paper removes the progress monitor with the module: it needs the whole instruction
         return SelfMonitor(SelfMonitorConfig(**params), vocab_size, feature_dim, use_progress=not subinstr)
+
+    from fgr2r.agents import speaker_follower
+    from fgr2r.agents.speaker_follower import SpeakerFollower, SpeakerFollowerConfig
+
+    @register("speaker_follower", speaker_follower.SPECIALS)
+    def _speaker_follower(params, vocab_size, feature_dim, subinstr):
+        # glove_path needs the vocabulary: the caller runs backbone.load_glove(vocab)
+        return SpeakerFollower(SpeakerFollowerConfig(**params), vocab_size, feature_dim)
