@@ -1,0 +1,62 @@
+"""Collect evaluated runs into the with/without table beside the paper's numbers.
+
+A run directory (written by training) holds ``config.yaml``, ``metrics.jsonl`` and
+``eval/iterNNNNNN/metrics_<split>.json``. Each run contributes the evaluation at the iteration
+its selection metric was best (``select.split`` / ``select.metric`` of its config), as the
+official codes report; runs are grouped by (agent, subinstr, features) and averaged over seeds.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from fgr2r.errors import DataError, read_json
+
+# Hong et al. 2020, Table 1, R2R val unseen SR (%), ResNet-152 features: (without, with) the module.
+PAPER_SR = {"seq2seq": (21.8, 22.9), "speaker_follower": (29.8, 34.7), "selfmonitor": (40.7, 42.4),
+            "envdrop": (46.6, 46.7)}
+COLUMNS = ("pl", "ne", "osr", "sr", "spl", "ndtw")
+
+
+def best_evaluation(run: Path) -> dict:
+    """The run's config and its metrics per split at the best iteration."""
+    cfg = OmegaConf.load(run / "config.yaml")
+    key = f"{cfg.select.split}/{cfg.select.metric}"
+    rows = [json.loads(line) for line in open(run / "metrics.jsonl") if key in line]
+    if not rows:
+        raise DataError(f"no evaluation logged for {key}", file=str(run / "metrics.jsonl"))
+    lower = cfg.select.metric in ("ne", "pl")
+    best = min(rows, key=lambda r: r[key]) if lower else max(rows, key=lambda r: r[key])
+    folder = run / "eval" / f"iter{best['iteration']:06d}"
+    splits = {p.stem[len("metrics_"):]: read_json(p) for p in folder.glob("metrics_*.json")}
+    last = max(r["iteration"] for r in rows)
+    return {"agent": cfg.agent.name, "subinstr": bool(cfg.subinstr), "features": cfg.features.kind,
+            "seed": int(cfg.seed), "iteration": best["iteration"], "last_evaluated": last, "splits": splits}
+
+
+def results_table(runs: Sequence[str | Path], split: str = "val_unseen") -> str:
+    """Markdown: one row per (agent, subinstr, features), mean ± std over seeds, the paper's SR."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for run in runs:
+        r = best_evaluation(Path(run))
+        groups[(r["agent"], r["subinstr"], r["features"])].append(r)
+    head = ["agent", "module", "features", "seeds", "best iter (of)"] + [c.upper() for c in COLUMNS] + ["paper SR"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for (agent, sub, feats), rs in sorted(groups.items()):
+        cells = [agent, "yes" if sub else "no", feats, ",".join(str(r["seed"]) for r in rs),
+                 ", ".join(f"{r['iteration']} ({r['last_evaluated']})" for r in rs)]
+        for c in COLUMNS:
+            vals = np.array([r["splits"][split][c] for r in rs if split in r["splits"]], dtype=float)
+            scale = 1.0 if c in ("pl", "ne") else 100.0  # rates as percentages, like the paper
+            cells.append(f"{scale * vals.mean():.1f} ± {scale * vals.std():.1f}" if len(vals) > 1
+                         else f"{scale * vals.mean():.1f}" if len(vals) else "–")
+        paper = PAPER_SR.get(agent)
+        cells.append(f"{paper[1 if sub else 0]:.1f}" if paper else "–")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)

@@ -1,0 +1,39 @@
+"""The results table: best evaluation per run by its selection metric, mean ± std over seeds."""
+
+import json
+
+import numpy as np
+
+from fgr2r.eval.results import results_table
+
+
+def _run(root, seed, subinstr, evals):
+    run = root / f"run{seed}{subinstr}"
+    run.mkdir()
+    (run / "config.yaml").write_text(
+        f"agent: {{name: selfmonitor}}\nsubinstr: {str(subinstr).lower()}\nseed: {seed}\n"
+        "features: {kind: objects}\nselect: {split: val_unseen, metric: sr}\n")
+    with open(run / "metrics.jsonl", "w") as f:
+        for it, m in evals.items():
+            f.write(json.dumps({"iteration": it, "val_unseen/sr": m["sr"]}) + "\n")
+            folder = run / "eval" / f"iter{it:06d}"
+            folder.mkdir(parents=True)
+            (folder / "metrics_val_unseen.json").write_text(json.dumps(m))
+    return run
+
+
+def _m(sr, ndtw):
+    return {"pl": 10.0, "ne": 5.0, "osr": 0.5, "sr": sr, "spl": sr / 2, "ndtw": ndtw}
+
+
+def test_table_takes_each_runs_best_iteration_and_averages_seeds(tmp_path):
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40), 1000: _m(0.42, 0.50), 1500: _m(0.40, 0.55)})
+    b = _run(tmp_path, 2, True, {500: _m(0.38, 0.45), 1000: _m(0.36, 0.44)})
+    c = _run(tmp_path, 1, False, {500: _m(0.25, 0.30)})
+    table = results_table([a, b, c])
+    row_with = next(line for line in table.splitlines() if "| yes |" in line)
+    sr = np.array([42.0, 38.0])
+    assert f"{sr.mean():.1f} ± {sr.std():.1f}" in row_with  # 1000 for seed 1, 500 for seed 2
+    assert "1000 (1500), 500 (1000)" in row_with and row_with.endswith("| 42.4 |")
+    row_without = next(line for line in table.splitlines() if "| no |" in line)
+    assert "| 25.0 |" in row_without and row_without.endswith("| 40.7 |")
