@@ -38,11 +38,13 @@ def test_config_keys_match_the_component_dataclasses():
 
     from fgr2r.agents.selfmonitor import SelfMonitorConfig
     from fgr2r.agents.seq2seq import Seq2SeqConfig
+    from fgr2r.agents.speaker_follower import SpeakerFollowerConfig
 
     cfg = compose([])
     assert set(cfg.subinstr_module) == {f.name for f in fields(SubInstructionConfig)}
     assert set(compose(["agent=selfmonitor"]).agent.params) == {f.name for f in fields(SelfMonitorConfig)}
     assert set(compose(["agent=seq2seq"]).agent.params) == {f.name for f in fields(Seq2SeqConfig)}
+    assert set(compose(["agent=speaker_follower"]).agent.params) == {f.name for f in fields(SpeakerFollowerConfig)}
 
 
 def test_derived_config_is_frozen(real_root, tmp_path):

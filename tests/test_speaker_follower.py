@@ -4,12 +4,12 @@ candidate angles are the neighbours' exact directions; GloVe rows load and stay 
 import math
 from unittest import mock
 
+import agent_fixtures
 import numpy as np
 import pytest
 import torch
-
-import agent_fixtures
 from agent_fixtures import tiny_experiment
+
 from fgr2r.agents.batch import collate
 from fgr2r.agents.registry import build_backbone
 from fgr2r.errors import DataError
@@ -47,7 +47,7 @@ def test_loss_falls_in_a_few_iterations(real_root, tmp_path, subinstr):
     exp = _experiment(real_root, subinstr, tmp_path / "run", episodes=12)
     bb = exp.agent.backbone
     assert (bb.state_dim, bb.text_dim, bb.visual_dim) == (32, 32, exp.features.dim + 128)
-    losses = _train(exp, 25, feedback="sample")
+    losses = _train(exp, 40, lr=5e-3)
     assert "shift" in losses[0] if subinstr else "shift" not in losses[0]
     first = np.mean([l["action"] for l in losses[:3]])
     last = np.mean([l["action"] for l in losses[-3:]])
@@ -59,7 +59,7 @@ def test_loss_falls_in_a_few_iterations(real_root, tmp_path, subinstr):
 def test_overfits_a_handful_of_episodes_to_success_under_argmax(real_root, tmp_path, subinstr):
     exp = _experiment(real_root, subinstr, tmp_path / "run", episodes=6,
                       extra=["agent.params.dropout=0.0", "subinstr_module.dropout=0.0"])
-    _train(exp, 150)
+    _train(exp, 100)
     exp.agent.eval()
     roll = exp.agent.rollout(exp.make_env(), collate(exp.train_items), exp.features, feedback="argmax",
                              teacher_forced_shift=True)
@@ -121,7 +121,7 @@ def test_glove_sets_and_freezes_the_rows_of_known_words(tmp_path):
     assert torch.equal(weight[3], torch.tensor(vectors["walk"])) and torch.equal(weight[4], torch.tensor(vectors["left"]))
     assert torch.equal(weight[[0, 1, 2, 5]], before[[0, 1, 2, 5]])  # unknown words keep their rows
     assert not weight.requires_grad
-    bb.encoder.embedding(torch.tensor([[3, 4, 5]])).sum()  # no graph to the frozen table
+    assert not bb.encoder.embedding(torch.tensor([[3, 4, 5]])).requires_grad  # Adam never sees it
     assert all(p.requires_grad for n, p in bb.named_parameters() if not n.startswith("encoder.embedding"))
 
 

@@ -36,9 +36,9 @@ move the agent is level (elevation 0), not at the view's elevation; candidates a
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -49,7 +49,7 @@ from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
 from fgr2r.data.features import FeatureTable
 from fgr2r.errors import DataError
-from fgr2r.models.attention import SoftDotAttention, masked_softmax
+from fgr2r.models.attention import SoftDotAttention
 from fgr2r.models.encoder import EncodedInstruction, InstructionEncoder
 from fgr2r.sim.actions import NUM_VIEWS, StopLayout, angle_features, panorama_angles
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme

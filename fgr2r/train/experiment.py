@@ -118,6 +118,8 @@ def build_experiment(cfg: DictConfig, vocab: Vocab | None = None, log: Callable 
     features = load_features(cfg, graph, train_scans, log)
     backbone = build_backbone(cfg.agent.name, OmegaConf.to_container(cfg.agent.params), len(vocab),
                               features.dim, cfg.subinstr)
+    if hasattr(backbone, "load_glove"):  # pretrained word vectors (a no-op without glove_path)
+        backbone.load_glove(vocab)
     sub_cfg = SubInstructionConfig(**OmegaConf.to_container(cfg.subinstr_module)) if cfg.subinstr else None
     agent = Agent(backbone, sub_cfg).to(cfg.device)
     train_items = encode_episodes(train_episodes, graph, vocab, backbone.scheme, cfg.subinstr)
