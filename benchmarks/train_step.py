@@ -50,7 +50,7 @@ def main() -> None:
     args = parser.parse_args()
     root = real_data_root(args.data_dir)
     figures = {}
-    for agent in ("selfmonitor", "seq2seq"):
+    for agent in ("selfmonitor", "seq2seq", "speaker_follower"):
         for subinstr in (False, True):
             rate = measure(root, agent, subinstr, args.iterations, args.threads, args.work_dir)
             figures[f"{agent}_subinstr_{str(subinstr).lower()}_it_per_s"] = round(rate, 3)
