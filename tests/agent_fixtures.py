@@ -9,6 +9,8 @@ from fgr2r.train.experiment import build_experiment
 TINY = {
     "selfmonitor": ["agent.params.hidden=64", "agent.params.projection=64", "agent.params.word_embedding=32"],
     "seq2seq": ["agent.params.hidden=64", "agent.params.word_embedding=32", "agent.params.action_embedding=8"],
+    "speaker_follower": ["agent.params.hidden=32", "agent.params.word_embedding=16", "agent.params.attention=16",
+                         "agent.params.scoring=16"],
 }
 
 
@@ -26,3 +28,24 @@ def tiny_experiment(root, agent, subinstr, run_dir, episodes=16, extra=(), seed=
     torch.manual_seed(seed)  # the model's initial weights
     cfg = derive(compose(tiny_overrides(root, agent, subinstr, run_dir, episodes, extra)), log=lambda *a: None)
     return cfg, build_experiment(cfg, log=lambda *a: None)
+
+
+def train_agent(exp, iterations, lr=3e-3, feedback="teacher", seed=0):
+    """Full-batch updates on the experiment's training episodes; the losses of each update."""
+    import torch
+
+    from fgr2r.agents.batch import collate
+
+    torch.manual_seed(seed)
+    env = exp.make_env()
+    opt = torch.optim.Adam([p for p in exp.agent.parameters() if p.requires_grad], lr=lr)
+    batch = collate(exp.train_items, exp.device)
+    losses = []
+    exp.agent.train()
+    for _ in range(iterations):
+        roll = exp.agent.rollout(env, batch, exp.features, feedback=feedback)
+        opt.zero_grad()
+        roll.loss.backward()
+        opt.step()
+        losses.append({k: float(v.detach()) for k, v in roll.losses.items()})
+    return losses

@@ -5,27 +5,12 @@ import pytest
 import torch
 
 from agent_fixtures import tiny_experiment
+from agent_fixtures import train_agent as _train
 from fgr2r.agents.batch import collate
 from fgr2r.eval.evaluate import evaluate
 from fgr2r.models.subinstr import balanced_shift_loss, shift_targets
 
 BACKBONES = [("selfmonitor", False), ("selfmonitor", True), ("seq2seq", False), ("seq2seq", True)]
-
-
-def _train(exp, iterations, lr=3e-3, feedback="teacher", seed=0):
-    torch.manual_seed(seed)
-    env = exp.make_env()
-    opt = torch.optim.Adam(exp.agent.parameters(), lr=lr)
-    batch = collate(exp.train_items, exp.device)
-    losses = []
-    exp.agent.train()
-    for _ in range(iterations):
-        roll = exp.agent.rollout(env, batch, exp.features, feedback=feedback)
-        opt.zero_grad()
-        roll.loss.backward()
-        opt.step()
-        losses.append({k: float(v.detach()) for k, v in roll.losses.items()})
-    return losses
 
 
 @pytest.mark.realdata

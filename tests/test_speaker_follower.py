@@ -2,43 +2,20 @@
 candidate angles are the neighbours' exact directions; GloVe rows load and stay frozen."""
 
 import math
-from unittest import mock
 
-import agent_fixtures
 import numpy as np
 import pytest
 import torch
 from agent_fixtures import tiny_experiment
+from agent_fixtures import train_agent as _train
 
 from fgr2r.agents.batch import collate
 from fgr2r.agents.registry import build_backbone
 from fgr2r.errors import DataError
 
-TINY = {**agent_fixtures.TINY,
-        "speaker_follower": ["agent.params.hidden=32", "agent.params.word_embedding=16",
-                             "agent.params.attention=16", "agent.params.scoring=16"]}
-
-
 def _experiment(root, subinstr, run_dir, episodes, extra=()):
-    with mock.patch.dict(agent_fixtures.TINY, TINY):
-        _, exp = tiny_experiment(root, "speaker_follower", subinstr, run_dir, episodes=episodes, extra=extra)
+    _, exp = tiny_experiment(root, "speaker_follower", subinstr, run_dir, episodes=episodes, extra=extra)
     return exp
-
-
-def _train(exp, iterations, lr=3e-3, feedback="teacher", seed=0):
-    torch.manual_seed(seed)
-    env = exp.make_env()
-    opt = torch.optim.Adam([p for p in exp.agent.parameters() if p.requires_grad], lr=lr)
-    batch = collate(exp.train_items, exp.device)
-    losses = []
-    exp.agent.train()
-    for _ in range(iterations):
-        roll = exp.agent.rollout(env, batch, exp.features, feedback=feedback)
-        opt.zero_grad()
-        roll.loss.backward()
-        opt.step()
-        losses.append({k: float(v.detach()) for k, v in roll.losses.items()})
-    return losses
 
 
 @pytest.mark.realdata
