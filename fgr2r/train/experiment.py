@@ -109,9 +109,12 @@ def build_experiment(cfg: DictConfig, vocab: Vocab | None = None, log: Callable 
     """Build from a derived config. ``vocab`` (e.g. a run's saved one) skips building it."""
     graph = NavGraph.load(cfg.data.root)
     train_episodes = load_train_episodes(cfg, graph, log) if (with_train or vocab is None) else []
+    # R2R train gives the vocabulary and the object-vocabulary scans; without the module the
+    # training episodes already are R2R train, so it is not read a second time
+    reuse = train_episodes and not cfg.subinstr
+    r2r_train = train_episodes if reuse else load_r2r(cfg.data.train_split, cfg.data.root)
     if cfg.data.max_train_episodes is not None:
         train_episodes = train_episodes[: cfg.data.max_train_episodes]
-    r2r_train = load_r2r(cfg.data.train_split, cfg.data.root)
     if vocab is None:
         vocab = Vocab.build([e.instruction for e in r2r_train], min_count=5, specials=backbone_specials(cfg.agent.name))
     train_scans = sorted({e.scan for e in r2r_train})  # the object vocabulary comes from them
