@@ -46,6 +46,30 @@ def resolve_device(name: str) -> str:
     return name
 
 
+def resolve_data(data: DictConfig, log=print) -> tuple[Path, str]:
+    """``data.root`` / ``data.source`` (``auto | real | synthetic``) -> (data root, ``real`` or
+    ``synthetic``); the synthetic world (``data.synthetic_seed``) is generated on first use.
+    Shared by every derivation (the follower's, the speaker's)."""
+    root = data_root(data.root).resolve()
+    source = data.source
+    if source not in ("auto", "real", "synthetic"):
+        raise ValueError(f"data.source={source}; known: auto, real, synthetic")
+    if source == "auto":
+        source = "real" if real_data_present(root) else "synthetic"
+    if source == "real":
+        if not real_data_present(root):
+            raise DataError("data.source=real but no R2R data here; get it with "
+                            f"`python -m fgr2r.download --data-dir {root}`", file=str(root))
+        log(f"data: the real R2R data in {root}")
+        return root, source
+    from fgr2r.data.synthetic import synthetic_data_root
+
+    synthetic = synthetic_data_root(seed=int(data.synthetic_seed))
+    log(f"data: the synthetic world in {synthetic} (no R2R data under {data_root(data.root)}; "
+        "get it with `python -m fgr2r.download`)")
+    return synthetic, source
+
+
 def derive(cfg: DictConfig, log=print) -> DictConfig:
     """Fill the run-time values and freeze. ``log`` receives one line per decision worth knowing."""
     cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
@@ -54,23 +78,7 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
             OmegaConf.set_readonly(cfg, True)
             return cfg
         cfg.device = resolve_device(str(cfg.device))
-        root = data_root(cfg.data.root).resolve()
-        source = cfg.data.source
-        if source not in ("auto", "real", "synthetic"):
-            raise ValueError(f"data.source={source}; known: auto, real, synthetic")
-        if source == "auto":
-            source = "real" if real_data_present(root) else "synthetic"
-        if source == "real":
-            if not real_data_present(root):
-                raise DataError("data.source=real but no R2R data here; get it with "
-                                f"`python -m fgr2r.download --data-dir {root}`", file=str(root))
-            log(f"data: the real R2R data in {root}")
-        else:
-            from fgr2r.data.synthetic import synthetic_data_root
-
-            root = synthetic_data_root(seed=int(cfg.data.synthetic_seed))
-            log(f"data: the synthetic world in {root} (no R2R data under {data_root(cfg.data.root)}; "
-                "get it with `python -m fgr2r.download`)")
+        root, source = resolve_data(cfg.data, log)
         cfg.data.root = str(root)
         cfg.data.source = source
         if cfg.iterations is None:
