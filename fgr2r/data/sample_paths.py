@@ -23,7 +23,7 @@ import numpy as np
 
 from fgr2r.data.episodes import SPLITS, _check_path, _field, read_items, split_file
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, read_json
 
 FIRST_PATH_ID = 1_000_000  # above R2R's path ids, so augmented and real instr_ids never collide
 
@@ -167,8 +167,11 @@ def read_paths(file: str | os.PathLike, graph: NavGraph) -> list[PathItem]:
     malformed JSON, a missing or mistyped field, an unknown scan or viewpoint, a path with
     non-neighbours, a duplicate path_id are one :class:`DataError` naming the file, item and field."""
     file = str(file)
+    items = read_json(file, missing="no such paths file")
+    if not isinstance(items, list):
+        raise DataError("expected a list of items", file=file)
     out, seen = [], set()
-    for k, item in enumerate(read_items(file)):
+    for k, item in enumerate(items):
         scan = _field(item, "scan", str, file, k)
         path_id = _field(item, "path_id", int, file, k)
         path = _field(item, "path", list, file, k)

@@ -295,12 +295,14 @@ class Speaker(nn.Module):
         return (lp * (target != self.pad)).sum(1)
 
     @torch.no_grad()
-    def decode(self, inputs: PathInputs, features, max_decode: int | None = None) -> torch.Tensor:
+    def decode(self, inputs: PathInputs, features, max_decode: int | None = None,
+               min_words: int = 1) -> torch.Tensor:
         """Greedy decoding with dropout off (the module's training flag is restored after).
 
         -> ids (B, N) long, N <= ``max_decode`` (default ``cfg.max_decode``): each row is words
         then ``<EOS>`` (forced at position N - 1 if the speaker has not ended), ``<PAD>`` after.
-        ``<UNK>``, ``<PAD>`` and ``<BOS>`` are never produced.
+        ``<UNK>``, ``<PAD>`` and ``<BOS>`` are never produced, nor ``<EOS>`` before
+        ``min_words`` words (an empty instruction is no R2R item; ``max_decode`` still wins).
         """
         n_max = int(max_decode or self.cfg.max_decode)
         was_training = self.training
@@ -315,6 +317,8 @@ class Speaker(nn.Module):
             for step in range(n_max):
                 logits, state = self._decode(word, ctx, mask, state)  # (B, 1, V)
                 logits = logits[:, 0].index_fill(1, banned, float("-inf"))
+                if step < min_words:
+                    logits[:, self.eos] = float("-inf")
                 nxt = logits.argmax(-1)
                 if step == n_max - 1:
                     nxt = torch.full_like(nxt, self.eos)
@@ -337,6 +341,7 @@ class Speaker(nn.Module):
             out.append([self.vocab.words[i] for i in row if i not in specials])
         return out
 
-    def generate(self, inputs: PathInputs, features, max_decode: int | None = None) -> list[list[str]]:
+    def generate(self, inputs: PathInputs, features, max_decode: int | None = None,
+                 min_words: int = 1) -> list[list[str]]:
         """Greedy instructions for B paths: per path its words (no specials, no ``<EOS>``)."""
-        return self.words(self.decode(inputs, features, max_decode))
+        return self.words(self.decode(inputs, features, max_decode, min_words))
