@@ -11,6 +11,8 @@ TINY = {
     "seq2seq": ["agent.params.hidden=64", "agent.params.word_embedding=32", "agent.params.action_embedding=8"],
     "speaker_follower": ["agent.params.hidden=32", "agent.params.word_embedding=16", "agent.params.attention=16",
                          "agent.params.scoring=16"],
+    "envdrop": ["agent.params.hidden=32", "agent.params.word_embedding=16", "agent.params.action_embedding=8",
+                "agent.params.max_steps=12"],
 }
 
 

@@ -88,11 +88,64 @@ class Backbone(nn.Module):
         """The index of STOP for each agent (B,)."""
         raise NotImplementedError
 
+    def value(self, out: StepOutput) -> torch.Tensor:
+        """The critic's estimate (B,) of the discounted return from this step (A2C backbones)."""
+        raise NotImplementedError(f"{type(self).__name__} has no critic: A2C (agent.recipe=il_a2c) needs one")
+
     def auxiliary_losses(self, out: StepOutput, obs, first_obs, active: torch.Tensor,
                          denom: torch.Tensor) -> dict[str, torch.Tensor]:
         """Extra losses of this step (e.g. the progress monitor), weighted, summed over the
         ``active`` agents and divided by ``denom``."""
         return {}
+
+
+@dataclass(frozen=True)
+class A2CConfig:
+    """Advantage actor-critic on a sampled rollout (EnvDrop, ``shared/docs/agents.md`` §4.5).
+
+    Rewards: a move earns +1 when it brings the agent closer to the goal (graph distance), -1
+    when farther (0 when neither); STOP earns +``success_reward`` within ``success_distance``
+    metres of the goal and -``success_reward`` otherwise; nothing after the episode ends. An agent
+    still going after the last step is bootstrapped with the (detached) critic of one more step.
+    Returns R_t = r_t + gamma R_{t+1}; the loss per live step is
+    -log pi(a_t) (R_t - V_t).detach() + value_weight (R_t - V_t)^2 - entropy_weight H(pi_t),
+    summed and divided by the number of live steps.
+    """
+
+    gamma: float = 0.9
+    entropy_weight: float = 0.01
+    value_weight: float = 0.5
+    success_reward: float = 2.0
+    success_distance: float = 3.0  # metres
+
+
+def a2c_rewards(before: np.ndarray, after: np.ndarray, stopped: np.ndarray, active: np.ndarray,
+                cfg: A2CConfig) -> np.ndarray:
+    """One step's rewards (B,) float32 from the distances to the goal (metres) ``before`` and
+    ``after`` the step; ``stopped`` (B,) bool the agent chose STOP; ``active`` (B,) bool it was
+    still going."""
+    move = np.sign(before - after)
+    stop = np.where(before < cfg.success_distance, cfg.success_reward, -cfg.success_reward)
+    return (np.where(stopped, stop, move) * active).astype(np.float32)
+
+
+def a2c_losses(log_probs, entropies, values, rewards, masks, last_value, cfg: A2CConfig,
+               count_reducer=lambda n: n) -> dict[str, torch.Tensor]:
+    """The A2C losses from per-step lists of (B,) tensors: ``log_probs`` of the taken actions,
+    policy ``entropies``, critic ``values``, ``rewards`` and live ``masks`` (float); ``last_value``
+    (B,) the bootstrap (zeros for agents that stopped). -> policy, value and entropy terms."""
+    ret = last_value.detach()
+    policy = value = entropy = 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        ret = rewards[t] + cfg.gamma * ret
+        advantage = ret - values[t]
+        policy = policy + (-log_probs[t] * advantage.detach() * masks[t]).sum()
+        value = value + (advantage.pow(2) * masks[t]).sum()
+        entropy = entropy + (entropies[t] * masks[t]).sum()
+    # the (global, under DDP) number of live steps
+    total = count_reducer(torch.stack(masks).sum()).clamp(min=1.0)
+    return {"a2c_policy": policy / total, "a2c_value": cfg.value_weight * value / total,
+            "a2c_entropy": -cfg.entropy_weight * entropy / total}
 
 
 @dataclass
@@ -136,18 +189,27 @@ class Agent(nn.Module):
 
     def rollout(self, env, batch: Batch, features: FeatureTable, feedback: str = "sample",
                 generator: torch.Generator | None = None, teacher_forced_shift: bool | None = None,
-                record: bool = False) -> Rollout:
+                record: bool = False, a2c: A2CConfig | None = None) -> Rollout:
         """Run one batch of episodes to the end.
 
         ``feedback`` picks the executed action: the teacher's, a sample from the policy, or its
-        argmax. ``teacher_forced_shift`` (default: when training) advances the sub-instruction
-        pointer on the ground-truth shift signal; otherwise on the predicted one.
+        argmax. ``teacher_forced_shift`` (default: when training without ``a2c``) advances the
+        sub-instruction pointer on the ground-truth shift signal; otherwise on the predicted one.
+
+        Losses: by default imitation (the teacher's action, whatever is executed), the
+        backbone's auxiliary losses and the shift loss. With ``a2c`` the rollout is a
+        reinforcement pass instead: only the A2C losses (``a2c_policy``, ``a2c_value``,
+        ``a2c_entropy``), no imitation and no shift loss (the paper trains shifting on the
+        teacher-forced branch only), and the pointer follows the predicted shifts.
         """
         if feedback not in FEEDBACKS:
             raise ValueError(f"unknown feedback '{feedback}'; known: {', '.join(FEEDBACKS)}")
+        if a2c is not None and feedback == "teacher":
+            raise ValueError("A2C needs the policy's own actions: feedback=sample (or argmax)")
         bb, mod = self.backbone, self.subinstr
         if teacher_forced_shift is None:
-            teacher_forced_shift = self.training
+            teacher_forced_shift = self.training and a2c is None
+        imitation = a2c is None and (self.training or feedback == "teacher")
         device = batch.ids.device
         obs = env.reset_arrays(batch.start, batch.goal, batch.heading)
         first_obs = obs
@@ -162,6 +224,9 @@ class Agent(nn.Module):
             count = batch.sub_count
             positions = env.graph.positions
             boundary_prev = np.full((b, batch.spans.shape[1]), -1, dtype=np.int64)  # for re-reading
+        if a2c is not None:
+            log_probs, entropies, values, rewards, masks = [], [], [], [], []
+            stopped = np.zeros(b, dtype=bool)
         for t in range(bb.max_steps):
             active_np = ~obs.ended
             active = torch.from_numpy(active_np).to(device)
@@ -172,20 +237,36 @@ class Agent(nn.Module):
             inp = bb.observe(obs, features)
             word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer)
             out = bb.step(text, word_mask, inp, state)
-            if self.training or feedback == "teacher":
+            if imitation:
                 ce = F.cross_entropy(out.logits[active], inp.teacher[active], reduction="sum") / denom
                 losses["action"] = losses.get("action", 0.0) + ce
-            for name, value in bb.auxiliary_losses(out, obs, first_obs, active, denom).items():
-                losses[name] = losses.get(name, 0.0) + value
+                for name, value in bb.auxiliary_losses(out, obs, first_obs, active, denom).items():
+                    losses[name] = losses.get(name, 0.0) + value
             action = self._choose(out.logits, inp.teacher, feedback, generator)
             action = torch.where(active, action, bb.stop_action(inp))
             before = obs.viewpoint
+            if a2c is not None:
+                logp = torch.log_softmax(out.logits, -1)  # (B, A), -inf on invalid actions
+                log_probs.append(logp.gather(1, action[:, None]).squeeze(1))
+                # zeros, not -inf, on invalid actions: p log p there would make NaN gradients
+                safe = logp.masked_fill(~inp.valid, 0.0)
+                entropies.append(-(safe.exp() * safe * inp.valid).sum(1))
+                values.append(bb.value(out))
+                masks.append(active.float())
+                now_stopped = (action == bb.stop_action(inp)).cpu().numpy() & active_np
+                distance_before = obs.distance_to_goal
             if mod is not None:
                 shift_logit = mod(out.h, out.c, bb.chosen_visual(out, inp, action), out.attended, pointer, count)
             env_action = bb.env_actions(action, inp, obs)
             state = bb.commit(out, inp, action)
             obs = env.step(env_action)
             rec = {"viewpoint": before, "action": action.cpu().numpy(), "active": active_np} if record else None
+            if a2c is not None:
+                stopped |= now_stopped
+                reward = a2c_rewards(distance_before, obs.distance_to_goal, now_stopped, active_np, a2c)
+                rewards.append(torch.from_numpy(reward).to(device))
+                if record:
+                    rec["reward"] = reward
             if mod is not None:
                 ptr_np, cnt_np = pointer.cpu().numpy(), count.cpu().numpy()
                 gt = shift_targets(positions, before, obs.viewpoint, batch.sub_ends, ptr_np, cnt_np,
@@ -193,7 +274,7 @@ class Agent(nn.Module):
                 can_shift = active_np & (ptr_np < cnt_np - 1) & (batch.sub_ends[np.arange(b), ptr_np] >= 0)
                 gt_t = torch.from_numpy((gt > 0).astype(np.float32)).to(device)
                 valid = torch.from_numpy(can_shift).to(device)
-                if self.training:
+                if self.training and a2c is None:
                     bce = balanced_shift_loss(shift_logit, gt_t, valid, generator=None if generator is None
                                               or generator.device.type != "cpu" else generator)
                     if bce is not None:
@@ -217,6 +298,15 @@ class Agent(nn.Module):
             if record:
                 rec["text_attention"] = out.text_attention.detach().cpu().numpy()
                 records.append(rec)
+        if a2c is not None and rewards:
+            last_value = torch.zeros(b, device=device)
+            if not stopped.all():  # ran out of steps: bootstrap from the critic of one more step
+                with torch.no_grad():
+                    word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer)
+                    extra = bb.step(text, word_mask, bb.observe(obs, features), state)
+                    last_value = bb.value(extra) * torch.from_numpy(~stopped).to(device)
+            losses.update(a2c_losses(log_probs, entropies, values, rewards, masks, last_value, a2c,
+                                     self.count_reducer))
         return Rollout(losses, env.trajectories(), env.trajectory_indices(), records)
 
     @staticmethod

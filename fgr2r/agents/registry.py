@@ -62,3 +62,10 @@ def _load_builtin() -> None:
     def _speaker_follower(params, vocab_size, feature_dim, subinstr):
         # glove_path needs the vocabulary: the caller runs backbone.load_glove(vocab)
         return SpeakerFollower(SpeakerFollowerConfig(**params), vocab_size, feature_dim)
+
+    from fgr2r.agents import envdrop
+    from fgr2r.agents.envdrop import EnvDrop, EnvDropConfig
+
+    @register("envdrop", envdrop.SPECIALS)
+    def _envdrop(params, vocab_size, feature_dim, subinstr):
+        return EnvDrop(EnvDropConfig(**params), vocab_size, feature_dim)

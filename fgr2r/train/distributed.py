@@ -43,7 +43,9 @@ def wrap(agent: torch.nn.Module, cfg: DictConfig) -> torch.nn.Module:
 
     agent.count_reducer = global_count
     device_ids = [torch.cuda.current_device()] if str(cfg.device).startswith("cuda") else None
-    return torch.nn.parallel.DistributedDataParallel(agent, device_ids=device_ids)
+    # an A2C pass leaves the shift module without a loss, an imitation pass the critic
+    unused = str(cfg.agent.get("recipe", "imitation")) != "imitation"
+    return torch.nn.parallel.DistributedDataParallel(agent, device_ids=device_ids, find_unused_parameters=unused)
 
 
 def teardown() -> None:

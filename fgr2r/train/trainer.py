@@ -26,6 +26,7 @@ from fgr2r.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, 
 from fgr2r.train.config import derive
 from fgr2r.train.experiment import Experiment, build_experiment
 from fgr2r.train.logger import NullLogger, RunLogger
+from fgr2r.train.recipes import get_recipe
 
 
 class EpisodeSampler:
@@ -109,7 +110,8 @@ class Trainer:
         self.exp: Experiment = build_experiment(cfg, log=self.log)
         self.env = self.exp.make_env()
         self.model = distributed.wrap(self.exp.agent, cfg)
-        self.optimizer = make_optimizer(cfg, self.exp.agent.parameters())
+        self.optimizer = make_optimizer(cfg, [p for p in self.exp.agent.parameters() if p.requires_grad])
+        self.recipe = get_recipe(str(cfg.agent.get("recipe", "imitation")))
         self.sampler = EpisodeSampler(len(self.exp.train_items), self.np_rng)
         self.state = TrainState()
         self.logger = RunLogger(self.run_dir, cfg.tensorboard) if self.is_main else NullLogger()
@@ -148,20 +150,23 @@ class Trainer:
         self.log(f"resumed {path} at iteration {self.state.iteration}")
 
     # ------------------------------------------------------------------------------ the loop
+    def next_batch(self):
+        """The next training batch: this rank's shard of the next ``batch_size`` episodes."""
+        idx = self.sampler.next(self.cfg.batch_size)
+        idx = idx[self.rank::self.world]
+        return collate([self.exp.train_items[i] for i in idx], self.cfg.device)
+
     def train_step(self) -> dict[str, float]:
+        """One update: the agent's recipe runs its rollouts and backward passes, then one step."""
         cfg = self.cfg
-        idx = self.sampler.next(cfg.batch_size)
-        idx = idx[self.rank::self.world]  # this rank's shard of the global batch
-        batch = collate([self.exp.train_items[i] for i in idx], cfg.device)
         self.exp.agent.train()
-        roll = self.model(self.env, batch, self.exp.features, feedback=cfg.agent.feedback, generator=self.sample_gen)
         self.optimizer.zero_grad(set_to_none=True)
-        roll.loss.backward()
+        losses = self.recipe(self)
         if cfg.agent.optimizer.grad_clip:
             torch.nn.utils.clip_grad_norm_(self.exp.agent.parameters(), cfg.agent.optimizer.grad_clip)
         self.optimizer.step()
         self.state.iteration += 1
-        return {k: float(v.detach()) for k, v in roll.losses.items()}
+        return losses
 
     def run(self) -> dict:
         cfg = self.cfg

@@ -15,6 +15,7 @@ params:                   # fgr2r.agents.selfmonitor.SelfMonitorConfig
 batch_size: 64
 iterations: 60000          # 300 epochs x 200 iterations (the official schedule without augmentation)
 eval_every: 1000           # every 5 epochs of 200 iterations
+recipe: imitation          # fgr2r.train.recipes: one rollout, imitation losses
 feedback: sample           # student forcing
 eval_feedback: argmax
 optimizer:

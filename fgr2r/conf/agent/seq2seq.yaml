@@ -11,6 +11,7 @@ params:                   # fgr2r.agents.seq2seq.Seq2SeqConfig
 batch_size: 100
 iterations: 20000          # student forcing schedule
 eval_every: 1000
+recipe: imitation          # fgr2r.train.recipes: one rollout, imitation losses
 feedback: sample
 eval_feedback: argmax
 optimizer:

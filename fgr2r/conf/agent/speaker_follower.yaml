@@ -13,6 +13,7 @@ params:                   # fgr2r.agents.speaker_follower.SpeakerFollowerConfig
 batch_size: 100
 iterations: 20000          # the official schedule without augmentation
 eval_every: 100            # the official evaluation interval (iterations)
+recipe: imitation          # fgr2r.train.recipes: one rollout, imitation losses
 feedback: sample           # student forcing
 eval_feedback: argmax
 optimizer:

@@ -1,0 +1,172 @@
+"""Back-Translation / EnvDrop listener (Tan et al., NAACL 2019): a panoramic backbone with a critic.
+
+Facts from the official code (``shared/docs/agents.md`` §4.1-4.5):
+
+- instruction: ``<BOS>`` + words (not reversed) + ``<EOS>``, 80 positions; Embedding 256 ->
+  dropout -> bidirectional LSTM (256 per direction) -> dropout on the context (B, L, 512);
+  ``subout max``: h_tilde_0 = tanh(W max_l ctx_l), c_0 = the final cells of both directions;
+- panoramic candidates with STOP **last** (a zero feature, so its logit is exactly 0); a
+  candidate's feature is the feature of the view nearest the neighbour followed by the angles of
+  the neighbour's exact direction (heading relative to the agent, elevation absolute),
+  **interleaved** [sin h, cos h, sin e, cos e] x 32; the panorama: the 36 views followed by the
+  angles of their centres (heading relative to the agent, elevation absolute), same layout;
+- feature dropout (0.3) on the visual channels (not the angles) of the panorama and the
+  candidates; under environmental dropout (:mod:`fgr2r.data.feature_dropout`) it is skipped;
+- step t, with the previous *attended* state h_tilde_{t-1} and cell c_{t-1}:
+  a_emb = dropout(tanh(W_a angle(agent's absolute heading, elevation))) (128 -> 64);
+  visual attention over the 36 views with W_v dropout(h_tilde_{t-1}) (no bias), f_hat the
+  weighted sum of the raw views; (h_t, c_t) = LSTMCell([a_emb; f_hat], (h_tilde_{t-1}, c_{t-1}))
+  -- the recurrence feeds the attended state, not h_{t-1}; text attention with dropout(h_t):
+  h_tilde_t = tanh(W_o [ctx_t; dropout(h_t)]); logit_k = u_k . (W_c dropout(h_tilde_t)) (no bias);
+- the critic V(h_t) = Linear(512, 512) -> ReLU -> Dropout(0.5) -> Linear(512, 1), on h_t;
+- 35 steps; trained by imitation (teacher forcing, weight 0.2) + A2C on a second batch
+  (``agent.recipe: il_a2c``), RMSprop 1e-4, gradient-norm clip 40.
+
+With ``subinstr``: x_hat is the attended instruction vector ctx_t (``text_dim`` = 512) and v^a_t
+the raw candidate feature u_a of the chosen action (view feature + angles; zeros for STOP).
+
+Deviations, stated: after a move the agent faces the move's exact direction and is level
+(elevation 0), so the action angle is that direction, not MatterSim's discretised view; the
+official code feeds the low-level turns to the simulator one by one (no effect on the graph
+path or the metrics); candidates keep the graph's order, not the sweep's first-seen order (the
+scoring is per candidate, so the order does not change the model).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
+
+from fgr2r.agents.base import Backbone, StepInput, StepOutput
+from fgr2r.agents.batch import Batch
+from fgr2r.data.features import FeatureTable
+from fgr2r.models.attention import SoftDotAttention
+from fgr2r.models.encoder import EncodedInstruction
+from fgr2r.sim.actions import NUM_VIEWS, StopLayout, angle_features, panorama_angles
+from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, EncodingScheme
+
+SPECIALS = (PAD, UNK, EOS, BOS)
+
+
+@dataclass(frozen=True)
+class EnvDropConfig:
+    """Hyperparameters (official values)."""
+
+    word_embedding: int = 256  # word embedding size
+    hidden: int = 512  # decoder LSTM size = the bidirectional encoder's 2 x 256
+    action_embedding: int = 64  # a_emb, from the 128 angle features of the agent's heading
+    max_length: int = 80  # instruction positions (<BOS> + words + <EOS>)
+    max_steps: int = 35  # decoding steps (panoramic moves)
+    dropout: float = 0.5  # embeddings, context, a_emb, h_t, h_tilde and the critic
+    feature_dropout: float = 0.3  # on the visual channels of the views and candidates
+    angle_repeat: int = 32  # 4 x 32 = 128 angle features, interleaved
+
+
+class EnvDrop(Backbone):
+    action_space = "panoramic"
+
+    def __init__(self, cfg: EnvDropConfig, vocab_size: int, feature_dim: int):
+        super().__init__()
+        if cfg.hidden % 2:
+            raise ValueError("agent.params.hidden must be even (a bidirectional encoder: hidden / 2 per direction)")
+        self.cfg = cfg
+        self.scheme = EncodingScheme(reverse=False, start=BOS, eos=EOS, max_length=cfg.max_length)
+        self.specials = SPECIALS
+        self.max_steps = cfg.max_steps
+        self.layout = StopLayout("last")
+        h = cfg.hidden
+        self.feature_dim = feature_dim  # the visual channels; the angles follow them
+        self.input_dim = feature_dim + 4 * cfg.angle_repeat  # u_k and the 36 views
+        self.state_dim, self.visual_dim, self.text_dim = h, self.input_dim, h
+        self.embedding = nn.Embedding(vocab_size, cfg.word_embedding, padding_idx=0)
+        self.encoder = nn.LSTM(cfg.word_embedding, h // 2, batch_first=True, bidirectional=True)
+        self.init_h = nn.Linear(h, h)
+        self.action_embedding = nn.Linear(4 * cfg.angle_repeat, cfg.action_embedding)
+        self.visual_query = nn.Linear(h, self.input_dim, bias=False)
+        self.lstm = nn.LSTMCell(cfg.action_embedding + self.input_dim, h)
+        self.text_attention = SoftDotAttention(h, h)
+        self.attention_out = nn.Linear(2 * h, h, bias=False)
+        self.candidate_query = nn.Linear(h, self.input_dim, bias=False)
+        self.critic = nn.Sequential(nn.Linear(h, h), nn.ReLU(), nn.Dropout(cfg.dropout), nn.Linear(h, 1))
+        self.dropout = nn.Dropout(cfg.dropout)
+
+    # ---------------------------------------------------------------------------------- encoding
+    def encode(self, batch: Batch):
+        ids, lengths = batch.ids, batch.lengths
+        emb = self.dropout(self.embedding(ids))  # (B, L, E)
+        packed = pack_padded_sequence(emb, lengths.cpu(), batch_first=True, enforce_sorted=False)
+        out, (_, c) = self.encoder(packed)
+        context, _ = pad_packed_sequence(out, batch_first=True, total_length=ids.shape[1])  # (B, L, H)
+        mask = torch.arange(ids.shape[1], device=ids.device)[None, :] < lengths.to(ids.device)[:, None]
+        context = self.dropout(context)
+        # subout max: the element-wise max over the real positions
+        pooled = context.masked_fill(~mask.unsqueeze(2), float("-inf")).max(1).values  # (B, H)
+        h0 = torch.tanh(self.init_h(pooled))
+        c0 = torch.cat([c[0], c[1]], -1)  # (B, H): both directions' final cells
+        enc = EncodedInstruction(context, mask, h0, c0)
+        return enc, (h0, c0)
+
+    # ---------------------------------------------------------------------------------- observing
+    def observe(self, obs, features: FeatureTable) -> StepInput:
+        cands = self.layout.arrange(obs)
+        device = features.device
+        view = torch.from_numpy(cands.view).to(device)
+        rel_h = torch.from_numpy(cands.heading).float().to(device)
+        abs_e = torch.from_numpy(cands.elevation).float().to(device)
+        angles = angle_features(rel_h, abs_e, "interleaved", self.cfg.angle_repeat) * (view >= 0).unsqueeze(-1)
+        u = features.views_with(torch.from_numpy(cands.viewpoint).to(device), view, angles)  # (B, A, D+128)
+        pano_h, pano_e = panorama_angles(obs.heading)  # (B, 36)
+        pano_angles = angle_features(torch.from_numpy(pano_h).float(),
+                                     torch.from_numpy(np.ascontiguousarray(pano_e)).float(),
+                                     "interleaved", self.cfg.angle_repeat).to(device)
+        vp = torch.from_numpy(obs.viewpoint).to(device)
+        b = len(obs.viewpoint)
+        pano = features.views_with(vp[:, None].expand(b, NUM_VIEWS),
+                                   torch.arange(NUM_VIEWS, device=device)[None, :].expand(b, NUM_VIEWS),
+                                   pano_angles)  # (B, 36, D+128)
+        if self.training and not getattr(features, "replaces_feature_dropout", False):
+            # in place on fresh buffers that need no gradient: the visual channels only
+            F.dropout(u[..., : self.feature_dim], self.cfg.feature_dropout, True, inplace=True)
+            F.dropout(pano[..., : self.feature_dim], self.cfg.feature_dropout, True, inplace=True)
+        heading = torch.from_numpy(obs.heading).float().to(device)
+        elevation = torch.from_numpy(obs.elevation).float().to(device)
+        return StepInput(valid=torch.from_numpy(cands.mask).to(device),
+                         teacher=torch.from_numpy(cands.teacher).to(device),
+                         extra={"u": u, "pano": pano, "cands": cands,
+                                "heading_angles": angle_features(heading, elevation, "interleaved",
+                                                                 self.cfg.angle_repeat)})
+
+    # ---------------------------------------------------------------------------------- one step
+    def step(self, text, word_mask, inp: StepInput, state) -> StepOutput:
+        h_tilde0, c0 = state
+        u, pano = inp.extra["u"], inp.extra["pano"]
+        a_emb = self.dropout(torch.tanh(self.action_embedding(inp.extra["heading_angles"])))  # (B, 64)
+        query = self.visual_query(self.dropout(h_tilde0))  # (B, D+128)
+        beta = torch.softmax(torch.bmm(pano, query.unsqueeze(2)).squeeze(2), -1)  # (B, 36)
+        f_hat = torch.bmm(beta.unsqueeze(1), pano).squeeze(1)  # (B, D+128), raw
+        h1, c1 = self.lstm(torch.cat([a_emb, f_hat], -1), (h_tilde0, c0))  # the attended state recurs
+        h1_drop = self.dropout(h1)
+        ctx, alpha = self.text_attention(h1_drop, text.context, word_mask)  # (B, H), (B, L)
+        h_tilde = torch.tanh(self.attention_out(torch.cat([ctx, h1_drop], -1)))  # (B, H)
+        cand_query = self.candidate_query(self.dropout(h_tilde))  # (B, D+128)
+        logits = torch.bmm(u, cand_query.unsqueeze(2)).squeeze(2).masked_fill(~inp.valid, float("-inf"))
+        return StepOutput(logits, h1, c1, ctx, alpha, (h_tilde, c1), {"visual_attention": beta})
+
+    def value(self, out: StepOutput) -> torch.Tensor:
+        """The critic's estimate V(h_t) (B,) of the discounted return from this step."""
+        return self.critic(out.h).squeeze(1)
+
+    def chosen_visual(self, out: StepOutput, inp: StepInput, action: torch.Tensor) -> torch.Tensor:
+        """The raw feature u_a (view feature + angles) of the chosen candidate (zeros for STOP)."""
+        return inp.extra["u"][torch.arange(len(action), device=action.device), action]
+
+    def stop_action(self, inp: StepInput) -> torch.Tensor:
+        return torch.full((len(inp.teacher),), inp.valid.shape[1] - 1, dtype=torch.long, device=inp.teacher.device)
+
+    def env_actions(self, action: torch.Tensor, inp: StepInput, obs) -> np.ndarray:
+        return self.layout.to_env(action.cpu().numpy(), obs.candidate.shape[1])

@@ -1,0 +1,30 @@
+# Back-Translation / EnvDrop listener (Tan et al. 2019), official stage-1 hyperparameters
+# (shared/docs/agents.md §4.1-4.5): imitation + A2C on two batches per update.
+name: envdrop
+params:                   # fgr2r.agents.envdrop.EnvDropConfig
+  word_embedding: 256      # word embedding size
+  hidden: 512              # decoder LSTM size = the bidirectional encoder's 2 x 256
+  action_embedding: 64     # a_emb from the 128 angle features of the agent's heading
+  max_length: 80           # instruction positions (<BOS> + words + <EOS>, not reversed)
+  max_steps: 35            # decoding steps (panoramic moves)
+  dropout: 0.5             # embeddings, context, a_emb, h_t, h_tilde, critic
+  feature_dropout: 0.3     # on the visual channels of the views and candidates (not the angles)
+  angle_repeat: 32         # 4 x 32 angle features, interleaved [sin h, cos h, sin e, cos e]
+batch_size: 64             # per pass: each update draws one batch for imitation and one for A2C
+iterations: 80000          # the official stage-1 schedule
+eval_every: 1000           # the official code evaluates every 100; 1000 keeps CPU runs affordable
+recipe: il_a2c             # fgr2r.train.recipes: a teacher-forced imitation pass + a sampled A2C pass
+imitation_weight: 0.2      # mlWeight: the imitation loss's weight beside A2C
+feedback: sample           # the A2C pass samples its actions
+eval_feedback: argmax
+a2c:                       # fgr2r.agents.base.A2CConfig
+  gamma: 0.9               # discount
+  entropy_weight: 0.01     # entropy bonus
+  value_weight: 0.5        # critic's squared error weight
+  success_reward: 2.0      # +/- on STOP within / beyond success_distance
+  success_distance: 3.0    # [m]
+optimizer:
+  name: rmsprop
+  lr: 1.0e-4
+  weight_decay: 0.0        # not passed to the official optimisers
+  grad_clip: 40.0          # gradient-norm clip
