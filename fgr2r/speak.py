@@ -12,8 +12,8 @@ Commands:
 - ``bleu --speaker CKPT --split val_unseen``: corpus BLEU-4 of the greedy instructions against
   the split's human ones.
 
-Bad input (a missing or malformed file, an unknown scan or viewpoint, a corrupt checkpoint) is
-one line on stderr naming the file and field, exit code 1.
+Bad input (a missing or malformed file, an unknown scan or viewpoint, a corrupt checkpoint, an
+invalid override) is one line on stderr naming the file and field, exit code 1.
 """
 
 from __future__ import annotations
@@ -100,7 +100,7 @@ def _run_generate(args: argparse.Namespace) -> int:
 def _add_common(p) -> None:
     p.add_argument("--speaker", required=True, help="speaker checkpoint (last.pt or best_val_unseen_bleu.pt)")
     p.add_argument("--data-root", default=None, help="data root (default: the training run's)")
-    p.add_argument("--device", default=None, help="cpu | cuda (default: the training run's)")
+    p.add_argument("--device", default="auto", help="auto (cuda when available) | cpu | cuda | cuda:N")
     p.add_argument("--batch-size", type=int, default=64, help="paths decoded at once")
     p.add_argument("--progress", action="store_true", help="a progress bar")
 
@@ -147,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except DataError as exc:  # bad input: one line, no traceback
+    except (DataError, ValueError) as exc:  # bad input or an invalid combination: one line, no traceback
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
