@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 from fgr2r.errors import DataError
 
@@ -84,7 +84,7 @@ def _run_generate(args: argparse.Namespace) -> int:
     from fgr2r.data.sample_paths import read_paths, write_paths
     from fgr2r.train.speaker import SpeakerPath, generate_for
 
-    loaded, cfg, graph, env, features = _load(args)
+    loaded, _, graph, env, features = _load(args)
     items = read_paths(args.paths, graph)
     paths = [SpeakerPath(p.path_id, p.scan, p.path, p.heading) for p in items]
     words = generate_for(loaded.speaker, env, features, paths, args.batch_size, progress=args.progress)

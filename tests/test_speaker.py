@@ -6,6 +6,7 @@ distinct per viewpoint); the command-line test trains a tiny speaker on the synt
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 
@@ -19,10 +20,17 @@ from fgr2r.data.features import FeatureTable, RandomFeatureStore
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.sample_paths import PathShape, read_paths, sample_paths, write_paths
 from fgr2r.errors import DataError
-from fgr2r.models.speaker import SPECIALS, Speaker, SpeakerConfig, encode_instructions, path_inputs
+from fgr2r.models.speaker import (
+    SPECIALS,
+    Speaker,
+    SpeakerConfig,
+    encode_instructions,
+    path_inputs,
+)
 from fgr2r.sim.panoramic import nearest_view
 from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, Vocab, tokenize
 from fgr2r.train.speaker import corpus_bleu4, load_speaker
+
 
 @pytest.fixture(scope="module", autouse=True)
 def _module_cache(tmp_path_factory):
@@ -163,7 +171,7 @@ def test_sampled_paths_are_shortest_and_shaped_like_r2r(real_root):
     for item in items:
         path, net = item["path"], nets[item["scan"]]
         assert shape.min_viewpoints <= len(path) <= shape.max_viewpoints
-        length = sum(net[a][b]["weight"] for a, b in zip(path, path[1:]))  # it walks real edges
+        length = sum(net[a][b]["weight"] for a, b in itertools.pairwise(path))  # it walks real edges
         best = nx.dijkstra_path_length(net, path[0], path[-1])
         assert math.isclose(length, best, rel_tol=1e-9) and math.isclose(item["distance"], best, abs_tol=0.005)
         assert shape.min_distance <= best <= shape.max_distance

@@ -99,7 +99,7 @@ class PathInputs:
         t = self.viewpoint.shape[1]
         return torch.arange(t, device=self.lengths.device)[None, :] < self.lengths[:, None]
 
-    def to(self, device: torch.device | str) -> "PathInputs":
+    def to(self, device: torch.device | str) -> PathInputs:
         return PathInputs(*(getattr(self, f).to(device) for f in
                             ("viewpoint", "heading", "action_view", "action_heading", "action_elevation",
                              "lengths")))
@@ -156,7 +156,7 @@ def path_inputs(env: PanoramicEnv | NavGraph, paths: Sequence[Sequence[int]],
         act_h[m, t] = obs.candidate_heading[m, slot[m]]
         act_e[m, t] = obs.candidate_elevation[m, slot[m]]
         obs = env.step(slot)
-    as_f = lambda a: torch.from_numpy(a).float()  # noqa: E731
+    as_f = lambda a: torch.from_numpy(a).float()
     return PathInputs(torch.from_numpy(viewpoint), as_f(heading), torch.from_numpy(view), as_f(act_h), as_f(act_e),
                       torch.from_numpy(lengths))
 

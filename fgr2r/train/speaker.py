@@ -15,9 +15,9 @@ import json
 import random
 import time
 import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -26,7 +26,14 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from fgr2r.data.episodes import load_r2r
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
-from fgr2r.models.speaker import SPECIALS, PathInputs, Speaker, SpeakerConfig, encode_instructions, path_inputs
+from fgr2r.models.speaker import (
+    SPECIALS,
+    PathInputs,
+    Speaker,
+    SpeakerConfig,
+    encode_instructions,
+    path_inputs,
+)
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab, tokenize
 from fgr2r.train.checkpoint import load_checkpoint, save_checkpoint
