@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from dataclasses import replace
 
 import networkx as nx
 import numpy as np
@@ -100,6 +101,24 @@ def test_stop_step_reads_zeros_and_missing_edge_is_a_clear_error(few):
     path = graph.indices(episodes[0].scan, episodes[0].path)
     with pytest.raises(DataError, match="item 7: field 'path'.*not neighbours"):
         path_inputs(graph, [[path[0], path[-1]]], [0.0], names=[7])
+
+
+@pytest.mark.realdata
+def test_environmental_dropout_wrapper_masks_what_the_speaker_reads(few):
+    from fgr2r.data.feature_dropout import ChannelMaskedFeatures
+
+    _, _, features, vocab, inputs, _ = few
+    mask = torch.zeros(features.dim)
+    mask[3] = 2.0
+    masked = ChannelMaskedFeatures(features, mask)
+    speaker = Speaker(replace(TINY, feature_dropout=0.5), vocab, features.dim).train()
+    plain_actions, plain_pano = speaker.path_features(inputs, features)
+    actions, pano = speaker.path_features(inputs, masked)
+    assert torch.equal(pano[..., : features.dim], plain_pano[..., : features.dim] * mask)
+    assert torch.equal(actions[..., features.dim:], plain_actions[..., features.dim:])  # angles untouched
+    # training mode, feature dropout 0.5, no other dropout: only the plain table is dropped out
+    assert not torch.equal(speaker.encode(inputs, features)[0], speaker.encode(inputs, features)[0])
+    assert torch.equal(speaker.encode(inputs, masked)[0], speaker.encode(inputs, masked)[0])
 
 
 @pytest.mark.realdata

@@ -20,8 +20,10 @@ Facts from the official code (``shared/docs/agents.md`` §4.6, §4.7):
 
 Features are read only through the ``features`` argument's ``views_with`` (and its ``dim`` and
 ``device``), so a wrapper that masks channels (environmental dropout, §4.7: one channel mask
-per batch, shared by every view and step) can stand in for a
-:class:`~fgr2r.data.features.FeatureTable`.
+per batch, shared by every view and step;
+:class:`~fgr2r.data.feature_dropout.ChannelMaskedFeatures`) can stand in for a
+:class:`~fgr2r.data.features.FeatureTable`; on a wrapper with ``replaces_feature_dropout`` the
+speaker's own feature dropout is skipped, as the listener's is.
 
 The path inputs come from stepping :class:`~fgr2r.sim.panoramic.PanoramicEnv` along the path
 (:func:`path_inputs`), so the speaker sees exactly the candidates, views and angles the
@@ -255,7 +257,8 @@ class Speaker(nn.Module):
     def encode(self, inputs: PathInputs, features) -> tuple[torch.Tensor, torch.Tensor]:
         """-> the path context (B, T, H) and its mask (B, T) bool."""
         actions, pano = self.path_features(inputs, features)
-        actions, pano = self._visual_dropout(actions), self._visual_dropout(pano)
+        if not getattr(features, "replaces_feature_dropout", False):  # an environmental-dropout mask does
+            actions, pano = self._visual_dropout(actions), self._visual_dropout(pano)
         lengths = inputs.lengths.to(actions.device)
         b, t = actions.shape[:2]
         x = self.drop(self._bilstm(self.action_lstm, actions, lengths))  # (B, T, H)
