@@ -1,8 +1,10 @@
 """``python -m fgr2r.plot RUN_DIR --split val_unseen --instr-id 4332_0``: trajectory pictures.
 
-Reads an evaluation of the run (``RUN_DIR/eval/<name>``: the newest unless ``--eval NAME``) and
-draws each chosen episode on its floor plan (``fgr2r.viz.trajectory``). Batch modes:
-``--best N`` / ``--worst N`` (by nDTW) and ``--random N``. PNGs go to ``RUN_DIR/plots`` or ``--out``.
+Reads an evaluation of the run (``RUN_DIR/eval/<name>``: ``--eval NAME``, else the best
+checkpoint's, else the latest; as ``python -m fgr2r.analyze``) and draws each chosen episode on
+its floor plan (``fgr2r.viz.trajectory``). Batch modes: ``--best N`` / ``--worst N`` (by nDTW, or
+``--by ne``: navigation error, lower is better) and ``--random N`` (``--seed``). PNGs go to
+``RUN_DIR/plots`` or ``--out``.
 """
 
 from __future__ import annotations
@@ -10,25 +12,38 @@ from __future__ import annotations
 import argparse
 import random
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from fgr2r.data.episodes import load_fgr2r, load_r2r, split_file
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError, read_json
+from fgr2r.errors import DataError
+from fgr2r.eval.analysis import load_evaluation, load_split_episodes
 from fgr2r.eval.score import score
 from fgr2r.viz.trajectory import plot_episode
+
+HIGHER_IS_BETTER = {"ndtw": True, "ne": False}
+
+
+def rank_episodes(per_episode: Mapping[str, Mapping[str, float]], by: str = "ndtw") -> list[str]:
+    """instr_ids best first by ``by`` (ties by instr_id, so the order is reproducible)."""
+    if by not in HIGHER_IS_BETTER:
+        raise ValueError(f"cannot rank by '{by}'; known: {', '.join(HIGHER_IS_BETTER)}")
+    sign = -1.0 if HIGHER_IS_BETTER[by] else 1.0
+    return sorted(per_episode, key=lambda i: (sign * per_episode[i][by], i))
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m fgr2r.plot", description=__doc__.splitlines()[0])
     parser.add_argument("run_dir")
     parser.add_argument("--split", default="val_unseen")
-    parser.add_argument("--eval", default=None, help="evaluation folder under RUN_DIR/eval (default: newest)")
+    parser.add_argument("--eval", "--eval-dir", dest="eval", default=None,
+                        help="evaluation folder under RUN_DIR/eval (default: the best checkpoint's, else the latest)")
     parser.add_argument("--instr-id", nargs="*", default=[])
     parser.add_argument("--best", type=int, default=0)
     parser.add_argument("--worst", type=int, default=0)
+    parser.add_argument("--by", choices=sorted(HIGHER_IS_BETTER), default="ndtw", help="ranking of --best/--worst")
     parser.add_argument("--random", type=int, default=0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--data-dir", default=None, help="data root (default: the run's)")
@@ -36,37 +51,35 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         run = Path(args.run_dir)
+        if not run.is_dir():
+            raise DataError("no such run directory", file=str(run))
+        if not (run / "config.yaml").exists():
+            raise DataError("not a run directory (no config.yaml)", file=str(run / "config.yaml"))
         cfg = OmegaConf.load(run / "config.yaml")
-        evals = sorted((run / "eval").glob("*/trajectories_%s.json" % args.split), key=lambda p: p.stat().st_mtime)
-        if args.eval:
-            evals = [run / "eval" / args.eval / f"trajectories_{args.split}.json"]
-        if not evals or not evals[-1].exists():
-            raise DataError(f"no evaluation of {args.split} here (run python -m fgr2r.eval)", file=str(run / "eval"))
-        folder = evals[-1].parent
-        board = {e["instr_id"]: [s[0] for s in e["trajectory"]] for e in read_json(evals[-1])}
-        steps_file = folder / f"steps_{args.split}.json"
-        steps = read_json(steps_file) if steps_file.exists() else {}
+        ev = load_evaluation(run, args.split, args.eval)
         root = args.data_dir or cfg.data.root
         graph = NavGraph.load(root)
-        fine = split_file("fgr2r", args.split, root).exists()
-        episodes = load_fgr2r(args.split, root, graph) if fine else load_r2r(args.split, root, graph)
-        by_id = {e.instr_id: e for e in episodes if e.instr_id in board}
+        by_id = {e.instr_id: e for e in load_split_episodes(args.split, root, graph) if e.instr_id in ev.trajectories}
         chosen = list(args.instr_id)
         if args.best or args.worst:
-            per = score(graph, list(by_id.values()), board).per_episode
-            ranked = sorted(per, key=lambda i: per[i]["ndtw"])
-            chosen += ranked[::-1][: args.best] + ranked[: args.worst]
+            per = score(graph, list(by_id.values()), ev.trajectories).per_episode
+            ranked = rank_episodes(per, args.by)
+            chosen += ranked[: args.best] + ranked[::-1][: args.worst]
         if args.random:
             chosen += random.Random(args.seed).sample(sorted(by_id), min(args.random, len(by_id)))
         if not chosen:
             raise DataError("name episodes with --instr-id, or ask for --best/--worst/--random N")
         out = Path(args.out) if args.out else run / "plots"
-        for iid in chosen:
+        for iid in dict.fromkeys(chosen):
             if iid not in by_id:
-                raise DataError(f"not in the evaluation of {args.split}", item=iid, field="instr_id")
+                raise DataError(f"not in the evaluation of {args.split}", file=str(ev.folder), item=iid,
+                                field="instr_id")
             path = out / f"{args.split}_{iid}.png"
-            plot_episode(graph, by_id[iid], board[iid], steps.get(iid), path,
-                         title=f"{iid}  {cfg.agent.name} subinstr={cfg.subinstr}  ({folder.name})")
+            fig = plot_episode(graph, by_id[iid], ev.trajectories[iid], ev.steps.get(iid), path,
+                               title=f"{iid}  {cfg.agent.name} subinstr={cfg.subinstr}  ({ev.folder.name})")
+            import matplotlib.pyplot as plt
+
+            plt.close(fig)
             print(path)
     except DataError as exc:
         print(f"error: {exc}", file=sys.stderr)

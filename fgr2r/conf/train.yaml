@@ -24,6 +24,7 @@ log_every: 50              # iterations between loss logs
 resume: false              # continue the run in run_dir from its last checkpoint
 run_dir: null              # null: Hydra's output directory (runs/<agent>/<subinstr>-seed<seed>)
 tensorboard: true
+tb_pictures: 4             # episodes of select.split drawn to TensorBoard after each evaluation (0: none)
 progress: true             # tqdm bars
 deterministic: false       # torch.use_deterministic_algorithms (CPU tests)
 

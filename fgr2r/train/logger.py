@@ -32,6 +32,11 @@ class RunLogger:
         if self._tb is not None:
             self._tb.add_text(tag, text, step)
 
+    def figure(self, tag: str, fig, step: int = 0) -> None:
+        """A matplotlib figure as a TensorBoard image (the figure is closed)."""
+        if self._tb is not None:
+            self._tb.add_figure(tag, fig, step, close=True)
+
     def close(self) -> None:
         self._history.close()
         if self._tb is not None:
@@ -43,6 +48,9 @@ class NullLogger:
         pass
 
     def text(self, tag: str, text: str, step: int = 0) -> None:
+        pass
+
+    def figure(self, tag: str, fig, step: int = 0) -> None:
         pass
 
     def close(self) -> None:
