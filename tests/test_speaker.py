@@ -292,3 +292,24 @@ def test_bad_paths_file_names_file_item_and_field(tiny_run, tmp_path):
             read_paths(file, graph)
     with pytest.raises(DataError, match="missing.json: no such paths file"):
         read_paths(tmp_path / "missing.json", graph)
+
+
+@pytest.mark.realdata
+def test_real_data_gets_the_official_schedule_and_a_frozen_config(real_root, tmp_path):
+    from dataclasses import fields
+
+    from omegaconf.errors import ReadonlyConfigError
+
+    from fgr2r.train.config import compose
+    from fgr2r.train.speaker import derive_speaker
+
+    cfg = derive_speaker(compose([f"data.root={real_root}", f"run_dir={tmp_path}"], config_name="speaker"),
+                         log=lambda *a: None)
+    assert (cfg.iterations, cfg.batch_size, cfg.optimizer.lr, cfg.optimizer.grad_clip) == (80000, 64, 1e-4, 40.0)
+    assert set(cfg.speaker) == {f.name for f in fields(SpeakerConfig)}
+    assert SpeakerConfig(**cfg.speaker) == SpeakerConfig()  # the yaml's values are the dataclass's
+    with pytest.raises(ReadonlyConfigError):
+        cfg.seed = 2
+    with pytest.raises(ValueError, match="select_split=val_unseen is not among eval_splits"):
+        derive_speaker(compose([f"data.root={real_root}", "eval_splits=[val_seen]", f"run_dir={tmp_path}"],
+                               config_name="speaker"), log=lambda *a: None)

@@ -17,10 +17,12 @@ official:                  # the schedule on the real R2R data (EnvDrop's run/sp
   iterations: 80000
   batch_size: 64
   eval_every: 2000         # our choice (the fact sheet gives no evaluation interval)
+  lr: 1.0e-4
 synthetic:                 # the small default on the synthetic world (a few minutes on 2 CPU cores)
   iterations: 400
   batch_size: 32
   eval_every: null         # null: iterations / 4
+  lr: 1.0e-3               # 400 updates at 1e-4 leave BLEU near 0 on the synthetic world
 eval_splits: [val_seen, val_unseen]
 select_split: val_unseen   # best_<split>_bleu.pt is kept on this split's BLEU-4 (official: val unseen)
 max_eval_paths: null       # evaluate the first N paths of each split (debugging); null: all
@@ -41,6 +43,6 @@ speaker:                   # fgr2r.models.speaker.SpeakerConfig (official EnvDro
   max_decode: 120          # greedy decoding: at most this many tokens, the final <EOS> included
 
 optimizer:                 # Adam
-  lr: 1.0e-4
+  lr: null                 # null: official.lr on real data, synthetic.lr on the synthetic world
   weight_decay: 0.0
   grad_clip: 40.0          # gradient-norm clip; null or 0: none

@@ -61,6 +61,8 @@ def derive_speaker(cfg: DictConfig, log: Callable = print) -> DictConfig:
         for key in ("iterations", "batch_size"):
             if cfg[key] is None:
                 cfg[key] = int(schedule[key])
+        if cfg.optimizer.lr is None:
+            cfg.optimizer.lr = float(schedule.lr)
         if cfg.eval_every is None:
             cfg.eval_every = int(schedule.eval_every) if schedule.eval_every is not None else max(1, cfg.iterations // 4)
         if cfg.run_dir is None:
