@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from fgr2r.errors import DataError
-from fgr2r.text.chunker import Word, chunk_instructions
+from fgr2r.text.chunker import Word, chunk, chunk_instructions
 from fgr2r.text.parsers import (
     ConllUParser,
     ParserUnavailableError,
@@ -136,6 +136,35 @@ def test_adapter_dep_clause_is_conj_after_a_connective_and_parataxis_otherwise()
     assert bare[2] == ("turn", "parataxis", 1)
 
 
+def test_adapter_coordinates_a_second_prepositional_phrase_with_the_first_object():
+    # spaCy: "past" is a conj of the verb, as if "and past the area" were a second clause
+    spec = ("Go/go/VB/VERB/ROOT>0 down/down/IN/ADP/prep>0 the/the/DT/DET/det>3 hall/hall/NN/NOUN/pobj>1 "
+            "and/and/CC/CCONJ/cc>0 past/past/IN/ADP/conj>0 the/the/DT/DET/det>7 area/area/NN/NOUN/pobj>5")
+    words = ud(spec)
+    assert words[5] == ("past", "conj", 4)  # under "hall", not the root: no clause conjunct
+    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["go", "down", "the", "hall", "and", "past",
+                                                              "the", "area"]]
+    # a real second clause (a verb) still opens a chunk
+    verb = ("Go/go/VB/VERB/ROOT>0 down/down/IN/ADP/prep>0 the/the/DT/DET/det>3 hall/hall/NN/NOUN/pobj>1 "
+            "and/and/CC/CCONJ/cc>0 enter/enter/VB/VERB/conj>0 the/the/DT/DET/det>7 room/room/NN/NOUN/dobj>5")
+    assert chunk([sentence_to_ud(spacy_sentence(verb))]) == [["go", "down", "the", "hall"],
+                                                             ["and", "enter", "the", "room"]]
+    # after the verb's object: "pass the tub and into the hall"
+    obj = ud("Pass/pass/VB/VERB/ROOT>0 the/the/DT/DET/det>2 tub/tub/NN/NOUN/dobj>0 and/and/CC/CCONJ/cc>0 "
+             "into/into/IN/ADP/conj>0 the/the/DT/DET/det>6 hall/hall/NN/NOUN/pobj>4")
+    assert obj[4] == ("into", "conj", 3)
+
+
+def test_adapter_directional_particle_is_an_advmod_so_turn_around_is_a_lone_action():
+    spec = ("Turn/turn/VB/VERB/ROOT>0 around/around/RP/ADP/prt>0 ,/,/,/PUNCT/punct>0 go/go/VB/VERB/dep>0 "
+            "past/past/IN/ADP/prep>3 the/the/DT/DET/det>6 bed/bed/NN/NOUN/pobj>4")
+    assert ud(spec)[1] == ("around", "advmod", 1)
+    # the released chunker glues the lone "turn around" to what follows
+    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["turn", "around", "go", "past", "the", "bed"]]
+    # a non-directional particle stays compound:prt
+    assert ud("Set/set/VB/VERB/ROOT>0 off/off/RP/ADP/prt>0")[1] == ("off", "compound:prt", 1)
+
+
 def test_adapter_normalises_lemmas_toward_the_released_ones():
     words = sentence_to_ud(spacy_sentence(
         "Pass/pass/VB/VERB/ROOT>0 an/an/DT/DET/det>3 larger/large/JJR/ADJ/amod>3 "
@@ -197,6 +226,25 @@ def test_spacy_backend_splits_sentences_only_at_end_punctuation(spacy_parser):
 
 def test_spacy_backend_returns_one_parse_per_text(spacy_parser):
     assert len(spacy_parser.parse(["Go.", "", "Turn left."])) == 3
+
+
+def test_spacy_token_cache_is_reused_and_dropped_when_its_key_changes(tmp_path, monkeypatch):
+    if not HAS_SPACY:
+        pytest.skip("spaCy is not installed (pip install 'fgr2r[spacy]')")
+    from fgr2r.text import parsers
+
+    cache = tmp_path / "tokens.pkl"
+    first = get_parser("spacy", token_cache=cache)
+    texts = ["Walk down the hall and turn left.", "Stop at the sink."]
+    parsed = first.parse(texts)
+    assert cache.exists()
+    again = get_parser("spacy", token_cache=cache)
+    monkeypatch.setattr(again._nlp, "pipe", lambda *a, **k: pytest.fail("parsed again"))
+    assert again.parse(texts) == parsed  # read from the cache, no parse
+    monkeypatch.setattr(parsers, "SPACY_TOKENS_VERSION", parsers.SPACY_TOKENS_VERSION + 1)
+    stale = get_parser("spacy", token_cache=cache)
+    assert stale._load_cache() == {}  # another key: the file is not trusted
+    assert stale.parse(texts) == parsed
 
 
 def test_missing_spacy_model_names_the_extra(monkeypatch):

@@ -116,6 +116,7 @@ class StanzaParser:
 # ---------------------------------------------------------------------------------------- spaCy
 
 _SENT_END = frozenset({".", "!", "?"})
+SPACY_TOKENS_VERSION = 1  # bump when normalise_text or the sentence splitting changes
 _GLUED_STOP = re.compile(r"(?<=[a-z])\.(?=[A-Za-z])")
 
 
@@ -166,7 +167,8 @@ class SpacyParser:
 
     name = "spacy"
 
-    def __init__(self, model: str | os.PathLike | None = None, batch_size: int = 64):
+    def __init__(self, model: str | os.PathLike | None = None, batch_size: int = 64,
+                 token_cache: str | os.PathLike | None = None):
         try:
             import spacy
         except ImportError as exc:
@@ -191,6 +193,8 @@ class SpacyParser:
         self._lemmatizer = self._nlp.get_pipe("lemmatizer") if "lemmatizer" in self._nlp.pipe_names else None
         self._verb_lemmas: dict[str, str] = {}
         self.batch_size = batch_size
+        self.token_cache = Path(token_cache) if token_cache is not None else None
+        self._cached: dict[str, list] | None = None
 
     def verb_lemma(self, word: str) -> str:
         """The lemma spaCy's lemmatizer gives ``word`` as a verb ("framed" -> "frame")."""
@@ -206,11 +210,62 @@ class SpacyParser:
             self._verb_lemmas[word] = lemma
         return self._verb_lemmas[word]
 
-    def parse(self, texts: Sequence[str]) -> list[Parsed]:
-        from fgr2r.text.spacy_ud import doc_tokens, sentences_to_ud
+    def cache_key(self) -> str:
+        """What the recorded tokens depend on: spaCy's version, the pipeline, the text clean-up and
+        sentence splitting (:data:`SPACY_TOKENS_VERSION`)."""
+        import spacy
 
-        docs = self._nlp.pipe([normalise_text(t) for t in texts], batch_size=self.batch_size)
-        return [sentences_to_ud(doc_tokens(doc, self.verb_lemma)) for doc in docs]
+        meta = self._nlp.meta
+        return (f"spacy-{spacy.__version__}|{meta.get('name')}-{meta.get('version')}|"
+                f"tokens-v{SPACY_TOKENS_VERSION}")
+
+    def _load_cache(self) -> dict[str, list]:
+        if self._cached is None:
+            self._cached = {}
+            if self.token_cache is not None and self.token_cache.exists():
+                import pickle
+
+                try:
+                    with open(self.token_cache, "rb") as f:
+                        key, table = pickle.load(f)
+                    if key == self.cache_key():
+                        self._cached = table
+                except (OSError, EOFError, pickle.UnpicklingError, ValueError, TypeError):
+                    self._cached = {}
+        return self._cached
+
+    def _save_cache(self) -> None:
+        import pickle
+
+        self.token_cache.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.token_cache.with_name(f".{self.token_cache.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            pickle.dump((self.cache_key(), self._cached), f)
+        os.replace(tmp, self.token_cache)
+
+    def parse_tokens(self, texts: Sequence[str]) -> list[list[list]]:
+        """Per text, its sentences of :class:`~fgr2r.text.spacy_ud.SpacyToken` (spaCy's own
+        parse, before the UD adapter). With ``token_cache`` (a file) the records are kept there
+        per text and reused while :meth:`cache_key` is unchanged; parsing is the slow part, the
+        adapter is ~10x faster."""
+        from fgr2r.text.spacy_ud import doc_tokens
+
+        clean = [normalise_text(t) for t in texts]
+        if self.token_cache is None:
+            docs = self._nlp.pipe(clean, batch_size=self.batch_size)
+            return [doc_tokens(doc, self.verb_lemma) for doc in docs]
+        table = self._load_cache()
+        todo = list(dict.fromkeys(t for t in clean if t not in table))
+        if todo:
+            for t, doc in zip(todo, self._nlp.pipe(todo, batch_size=self.batch_size)):
+                table[t] = doc_tokens(doc, self.verb_lemma)
+            self._save_cache()
+        return [table[t] for t in clean]
+
+    def parse(self, texts: Sequence[str]) -> list[Parsed]:
+        from fgr2r.text.spacy_ud import sentences_to_ud
+
+        return [sentences_to_ud(s) for s in self.parse_tokens(texts)]
 
 
 # -------------------------------------------------------------------------------------- CoNLL-U
