@@ -170,6 +170,24 @@ def test_generated_train_file_is_cached_and_resolved(world):
     assert al.generated_train_path(root) != path
 
 
+def test_generated_train_key_changes_with_the_chunker_and_aligner_code(world, tmp_path, monkeypatch):
+    root, vps, _ = world
+    (root / "R2R").mkdir()
+    (root / "R2R" / "R2R_train.json").write_text(json.dumps(_items(vps)))
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in al.PIPELINE_SOURCES:
+        (src / name).write_text(f"# {name}\n")
+    before = al.text_pipeline_fingerprint("spacy", src)
+    assert al.text_pipeline_fingerprint("spacy", src) == before
+    (src / "spacy_ud.py").write_text("# spacy_ud.py, a new adapter rule\n")
+    assert al.text_pipeline_fingerprint("spacy", src) != before
+    # and the cache path follows the fingerprint
+    path = al.generated_train_path(root)
+    monkeypatch.setattr(al, "text_pipeline_fingerprint", lambda parser="spacy", directory=None: "edited")
+    assert al.generated_train_path(root) != path
+
+
 def test_released_train_file_wins_under_auto(tmp_path):
     with pytest.raises(DataError, match="download"):
         training_fgr2r_file(tmp_path, "released")
