@@ -2,10 +2,11 @@
 
 For each backbone with and without the sub-instruction module (train sub-instructions and
 sub-paths from the chunker and aligner when FGR2R_train.json is absent), the official model
-sizes, the official feedback (student forcing), 3 warm-up and N timed updates. Target: >= 5 it/s
+sizes, the official recipe (student forcing; EnvDrop: a teacher-forced imitation pass and a sampled
+A2C pass on two batches of 64 per update), 3 warm-up and N timed updates. Target: >= 5 it/s
 for Self-Monitoring with the module.
 
-    python benchmarks/train_step.py [--iterations 20] [--threads 2] [--data-dir DIR]
+    python benchmarks/train_step.py [--iterations 20] [--threads 2] [--data-dir DIR] [--agents A ...]
 """
 
 from __future__ import annotations
@@ -47,10 +48,11 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--data-dir", default=None)
     parser.add_argument("--work-dir", default="/tmp/fgr2r_bench_train")
+    parser.add_argument("--agents", nargs="+", default=["selfmonitor", "seq2seq", "speaker_follower", "envdrop"])
     args = parser.parse_args()
     root = real_data_root(args.data_dir)
     figures = {}
-    for agent in ("selfmonitor", "seq2seq", "speaker_follower"):
+    for agent in args.agents:
         for subinstr in (False, True):
             rate = measure(root, agent, subinstr, args.iterations, args.threads, args.work_dir)
             figures[f"{agent}_subinstr_{str(subinstr).lower()}_it_per_s"] = round(rate, 3)

@@ -17,6 +17,10 @@ iterations: null           # training updates; null: the agent's official count 
 batch_size: null           # null: the agent's official batch size (data.synthetic_batch_size on the synthetic world)
 eval_every: null           # evaluate every N iterations; null: agent.eval_every (or iterations/4 on synthetic)
 eval_splits: [val_seen, val_unseen]
+augment:                   # speaker-generated training episodes (the Speaker-Follower schedule)
+  file: null               # R2R-format JSON, instructions for sampled paths (python -m fgr2r.speak generate)
+  pretrain_iterations: 50000  # the first N updates draw from train + augmented, the rest from train;
+                           # with iterations=null they are added to the agent's count
 select:                    # checkpoint selection (the official codes select on val unseen SR)
   split: val_unseen
   metric: sr

@@ -81,8 +81,13 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
         root, source = resolve_data(cfg.data, log)
         cfg.data.root = str(root)
         cfg.data.source = source
+        augment = OmegaConf.select(cfg, "augment.file", default=None)
+        if augment is not None:
+            cfg.augment.file = str(Path(augment).resolve())
         if cfg.iterations is None:
             cfg.iterations = int(cfg.agent.iterations if source == "real" else cfg.data.synthetic_iterations)
+            if augment is not None:  # pre-training on train + augmented, then the agent's own schedule
+                cfg.iterations += int(cfg.augment.pretrain_iterations)
         if cfg.batch_size is None:
             cfg.batch_size = int(cfg.agent.batch_size if source == "real" else cfg.data.synthetic_batch_size)
         if cfg.eval_every is None:

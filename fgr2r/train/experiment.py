@@ -33,6 +33,7 @@ class Experiment:
     agent: Agent
     train_items: list[EncodedEpisode]
     eval_items: dict[str, list[EncodedEpisode]] = field(default_factory=dict)
+    augment_items: list[EncodedEpisode] = field(default_factory=list)  # speaker-generated (augment.file)
 
     @property
     def device(self) -> torch.device:
@@ -126,10 +127,18 @@ def build_experiment(cfg: DictConfig, vocab: Vocab | None = None, log: Callable 
     sub_cfg = SubInstructionConfig(**OmegaConf.to_container(cfg.subinstr_module)) if cfg.subinstr else None
     agent = Agent(backbone, sub_cfg).to(cfg.device)
     train_items = encode_episodes(train_episodes, graph, vocab, backbone.scheme, cfg.subinstr)
+    augment_items = []
+    augment_file = OmegaConf.select(cfg, "augment.file", default=None)
+    if with_train and augment_file is not None:
+        from fgr2r.train.augment import load_augmented_episodes
+
+        augmented = load_augmented_episodes(augment_file, cfg.data.root, graph, cfg.subinstr, log)
+        log(f"augmentation: {len(augmented)} episodes from {augment_file}")
+        augment_items = encode_episodes(augmented, graph, vocab, backbone.scheme, cfg.subinstr)
     eval_items = {}
     for split in cfg.eval_splits:
         episodes = load_eval_episodes(cfg, split, graph)
         if not episodes:
             raise DataError(f"no episodes to evaluate in split {split}")
         eval_items[split] = encode_episodes(episodes, graph, vocab, backbone.scheme, cfg.subinstr)
-    return Experiment(cfg, graph, vocab, features, agent, train_items, eval_items)
+    return Experiment(cfg, graph, vocab, features, agent, train_items, eval_items, augment_items)

@@ -25,6 +25,7 @@ from fgr2r.train import distributed
 from fgr2r.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from fgr2r.train.config import derive
 from fgr2r.train.experiment import Experiment, build_experiment
+from fgr2r.train.callbacks_viz import tensorboard_pictures
 from fgr2r.train.logger import NullLogger, RunLogger
 from fgr2r.train.recipes import get_recipe
 
@@ -113,9 +114,13 @@ class Trainer:
         self.optimizer = make_optimizer(cfg, [p for p in self.exp.agent.parameters() if p.requires_grad])
         self.recipe = get_recipe(str(cfg.agent.get("recipe", "imitation")))
         self.sampler = EpisodeSampler(len(self.exp.train_items), self.np_rng)
+        # pre-training on train + augmented episodes (augment.file), then train alone
+        self.pretrain_pool = self.exp.train_items + self.exp.augment_items if self.exp.augment_items else None
+        self.pretrain_sampler = EpisodeSampler(len(self.pretrain_pool), self.np_rng) if self.pretrain_pool else None
         self.state = TrainState()
         self.logger = RunLogger(self.run_dir, cfg.tensorboard) if self.is_main else NullLogger()
-        self.callbacks: list[Callable] = [log_losses, evaluate_and_select]
+        # pictures read the evaluation files evaluate_and_select has just written
+        self.callbacks: list[Callable] = [log_losses, evaluate_and_select, tensorboard_pictures]
         if self.is_main:
             self._write_run_files(overrides or [])
         if cfg.resume and (self.run_dir / "checkpoints" / "last.pt").exists():
@@ -136,6 +141,7 @@ class Trainer:
             self.run_dir / "checkpoints" / f"{name}.pt",
             model=self.exp.agent.state_dict(), optimizer=self.optimizer.state_dict(),
             iteration=self.state.iteration, best=self.state.best, sampler=self.sampler.state_dict(),
+            **({"pretrain_sampler": self.pretrain_sampler.state_dict()} if self.pretrain_sampler else {}),
             rng=rng_state(self.np_rng, self.sample_gen),
             config=OmegaConf.to_container(self.cfg), vocab=self.exp.vocab.words)
 
@@ -144,6 +150,8 @@ class Trainer:
         self.exp.agent.load_state_dict(ckpt["model"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.sampler.load_state_dict(ckpt["sampler"])
+        if self.pretrain_sampler is not None and "pretrain_sampler" in ckpt:
+            self.pretrain_sampler.load_state_dict(ckpt["pretrain_sampler"])
         set_rng_state(ckpt["rng"], self.np_rng, self.sample_gen)
         self.state.iteration = int(ckpt["iteration"])
         self.state.best = dict(ckpt["best"])
@@ -151,10 +159,14 @@ class Trainer:
 
     # ------------------------------------------------------------------------------ the loop
     def next_batch(self):
-        """The next training batch: this rank's shard of the next ``batch_size`` episodes."""
-        idx = self.sampler.next(self.cfg.batch_size)
+        """The next training batch: this rank's shard of the next ``batch_size`` episodes (from
+        train + augmented during the first ``augment.pretrain_iterations`` updates)."""
+        pool, sampler = self.exp.train_items, self.sampler
+        if self.pretrain_sampler is not None and self.state.iteration < int(self.cfg.augment.pretrain_iterations):
+            pool, sampler = self.pretrain_pool, self.pretrain_sampler
+        idx = sampler.next(self.cfg.batch_size)
         idx = idx[self.rank::self.world]
-        return collate([self.exp.train_items[i] for i in idx], self.cfg.device)
+        return collate([pool[i] for i in idx], self.cfg.device)
 
     def train_step(self) -> dict[str, float]:
         """One update: the agent's recipe runs its rollouts and backward passes, then one step."""
