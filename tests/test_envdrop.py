@@ -174,3 +174,76 @@ def test_one_mask_covers_every_item_view_and_step_and_replaces_feature_dropout(r
     # on plain features in training mode the backbone drops channels itself, differently each time
     a, b = bb.observe(obs, exp.features).extra["pano"], bb.observe(obs, exp.features).extra["pano"]
     assert not torch.equal(a, b)
+
+
+# ------------------------------------------------------------------------- stage 2: back-translation
+def _bt_trainer(root, tmp_path, subinstr):
+    import json
+
+    from omegaconf import OmegaConf
+
+    from fgr2r.data.episodes import read_items
+    from fgr2r.models.speaker import Speaker, SpeakerConfig
+    from fgr2r.text.tokenizer import Vocab, tokenize
+    from fgr2r.train.speaker import save_speaker
+
+    items = read_items(root / "R2R" / "R2R_val_seen.json")[:6]
+    paths = tmp_path / "paths.json"
+    paths.write_text(json.dumps([{k: it[k] for k in ("path_id", "scan", "path", "heading", "distance")}
+                                 for it in items]))
+    words = Vocab.build([t for it in items for t in it["instructions"]], min_count=1,
+                        specials=("<PAD>", "<UNK>", "<EOS>", "<BOS>"))
+    assert all(tokenize(t) for it in items for t in it["instructions"])
+    speaker_file = tmp_path / "speaker.pt"
+    over = tiny_overrides(root, "envdrop", subinstr, tmp_path / "run", episodes=8,
+                          extra=["iterations=2", "batch_size=4", "eval_every=1000", "agent.recipe=bt_envdrop",
+                                 f"agent.bt.speaker={speaker_file}", f"agent.bt.paths={paths}"])
+    cfg = derive(compose(over), log=QUIET)
+    from fgr2r.train.experiment import build_experiment
+
+    dim = build_experiment(cfg, log=QUIET, with_train=False).features.dim
+    torch.manual_seed(0)
+    speaker = Speaker(SpeakerConfig(word_embedding=8, hidden=16, max_decode=12), words, dim)
+    save_speaker(speaker_file, speaker, OmegaConf.create({"note": "test"}), [])
+    return Trainer(cfg, log=QUIET)
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("subinstr", [False, True])
+def test_a_back_translation_update_adds_the_pair_on_speaker_written_instructions(real_root, tmp_path, subinstr):
+    from fgr2r.text.tokenizer import tokenize
+
+    trainer = _bt_trainer(real_root, tmp_path, subinstr)
+    # an untrained speaker writes one-chunk gibberish; let it say what a person said of the path
+    # (several sub-instructions), so that the augmented batch has shifts to learn
+    from fgr2r.data.episodes import read_items
+
+    human = {tuple(it["path"]): tokenize(it["instructions"][0])
+             for it in read_items(real_root / "R2R" / "R2R_val_seen.json")[:6]}
+    keys = trainer.exp.graph.keys
+    generate = trainer.recipe.speaker.generate
+    trainer.recipe.speaker.generate = lambda inputs, features: (generate(inputs, features) and [
+        human[tuple(keys[v].split("_", 1)[1] for v in row[: n].tolist())]
+        for row, n in zip(inputs.viewpoint, inputs.lengths.tolist())])
+    losses = trainer.train_step()
+    pair = {"action", "a2c_policy", "a2c_value", "a2c_entropy"} | ({"shift"} if subinstr else set())
+    assert set(losses) == pair | {f"aug_{k}" for k in pair}
+    assert all(np.isfinite(v) for v in losses.values())
+
+
+@pytest.mark.realdata
+def test_speaker_and_listener_see_one_mask_per_augmented_batch_and_a_new_one_next_update(real_root, tmp_path):
+    trainer = _bt_trainer(real_root, tmp_path, False)
+    seen = {"speaker": [], "listener": []}
+    speaker, generate = trainer.recipe.speaker, trainer.recipe.speaker.generate
+    speaker.generate = lambda inputs, features, *a, **k: seen["speaker"].append(features) or generate(inputs, features, *a, **k)
+    model = trainer.model
+    trainer.model = lambda env, batch, features, **k: seen["listener"].append(features) or model(env, batch, features, **k)
+    for _ in range(2):
+        trainer.train_step()
+    masks = [getattr(f, "mask", None) for f in seen["listener"]]
+    # per update: two passes on plain features (train), two on the masked ones (augmented)
+    assert [m is None for m in masks] == [True, True, False, False] * 2
+    assert torch.equal(masks[2], masks[3]) and not torch.equal(masks[2], masks[6])
+    assert [f.mask for f in seen["speaker"]] == [masks[2], masks[3], masks[6], masks[7]] or all(
+        torch.equal(s.mask, m) for s, m in zip(seen["speaker"], [masks[2], masks[3], masks[6], masks[7]]))

@@ -87,3 +87,17 @@ def load_augmented_episodes(file: str | os.PathLike, data_root: str | os.PathLik
     fine = fine_grained_file(file, data_root, log=log)
     return load_fgr2r("augment", data_root, graph, file=fine, merge_single_viewpoint=True, require_fine_grained=True)
 
+
+
+def episodes_from_items(items: list[dict], file: str, graph: NavGraph, subinstr: bool,
+                        chunk_fn: Callable[[list[str]], list] | None = None, aligner=None) -> list[Episode]:
+    """R2R-format ``items`` in memory (e.g. instructions a speaker just generated) -> episodes,
+    with chunked sub-instructions and aligned sub-paths (single-viewpoint ones merged) when
+    ``subinstr``."""
+    from fgr2r.data.episodes import attach_fine_grained, merge_single_viewpoint_sub_paths, parse_items
+
+    if not subinstr:
+        return parse_items(items, file, graph)
+    fine = chunk_and_align(items, file, chunk_fn, aligner)
+    episodes = attach_fine_grained(parse_items(fine, file, graph), fine, file)
+    return [merge_single_viewpoint_sub_paths(ep) for ep in episodes]

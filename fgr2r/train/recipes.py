@@ -10,6 +10,13 @@ returns the weighted losses it back-propagated, for logging. The trainer then cl
   ``agent.imitation_weight``, and a sampled A2C pass on a second batch
   (``shared/docs/agents.md`` §4.5). With the sub-instruction module, the shift loss comes from
   the teacher-forced pass only, and the A2C pass follows the predicted shifts (the paper).
+- ``bt_envdrop`` (EnvDrop stage 2, §4.7): the ``il_a2c`` pair on a train batch, then the pair
+  again on a batch of sampled paths whose instructions the speaker writes on the fly, both
+  speaker and listener seeing the batch through one environmental-dropout channel mask; the
+  gradients of both batches accumulate into one update (``--accumulateGrad``).
+
+A recipe that keeps state (a speaker, a path sampler) is a class built once with the trainer;
+its state is rebuilt, not checkpointed (the sampled-path order restarts on resume).
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ from __future__ import annotations
 import contextlib
 from typing import TYPE_CHECKING, Callable
 
+import numpy as np
 import torch
 from omegaconf import OmegaConf
 
@@ -41,24 +49,115 @@ def imitation(trainer: "Trainer") -> dict[str, float]:
     return _backward(trainer, roll.losses, sync=True)
 
 
-def il_a2c(trainer: "Trainer") -> dict[str, float]:
+def _il_a2c_pair(trainer: "Trainer", batches, features, weight: float, last: bool, prefix: str = "") -> dict[str, float]:
+    """The teacher-forced imitation pass on ``batches()`` then the sampled A2C pass on the next."""
     cfg = trainer.cfg.agent
     a2c = A2CConfig(**OmegaConf.to_container(cfg.a2c))
-    weight = float(cfg.imitation_weight)
-    teacher = trainer.model(trainer.env, trainer.next_batch(), trainer.exp.features, feedback="teacher",
-                            generator=trainer.sample_gen)
+    teacher = trainer.model(trainer.env, batches(), features, feedback="teacher", generator=trainer.sample_gen)
     losses = {k: weight * v if k == "action" else v for k, v in teacher.losses.items()}
     logged = _backward(trainer, losses, sync=False)
-    sampled = trainer.model(trainer.env, trainer.next_batch(), trainer.exp.features, feedback=cfg.feedback,
-                            generator=trainer.sample_gen, a2c=a2c)
-    logged.update(_backward(trainer, sampled.losses, sync=True))
-    return logged
+    sampled = trainer.model(trainer.env, batches(), features, feedback=cfg.feedback, generator=trainer.sample_gen,
+                            a2c=a2c)
+    logged.update(_backward(trainer, sampled.losses, sync=last))
+    return {prefix + k: v for k, v in logged.items()}
 
 
-RECIPES: dict[str, Callable[["Trainer"], dict[str, float]]] = {"imitation": imitation, "il_a2c": il_a2c}
+def il_a2c(trainer: "Trainer") -> dict[str, float]:
+    return _il_a2c_pair(trainer, trainer.next_batch, trainer.exp.features, float(trainer.cfg.agent.imitation_weight),
+                        last=True)
 
 
-def get_recipe(name: str) -> Callable[["Trainer"], dict[str, float]]:
+class BackTranslation:
+    """EnvDrop's stage 2 (``agent.recipe=bt_envdrop``, settings under ``agent.bt``).
+
+    Built with the trainer: loads the speaker (``bt.speaker``), the sampled paths
+    (``bt.paths``) and, unless the run resumes, the stage-1 listener (``bt.listener``). Each
+    update: the ``il_a2c`` pair on train batches, then on augmented batches: sampled paths, one
+    channel mask m = Dropout_p(1) (p = ``bt.env_dropout``), the speaker's greedy instructions
+    for the paths under m (with the module: chunked and aligned on the fly), and the listener's
+    pair under m, its imitation weighted by ``bt.augmented_weight``. Losses of the augmented
+    batches are logged with the prefix ``aug_``.
+    """
+
+    def __init__(self, trainer: "Trainer"):
+        from fgr2r.data.episodes import read_items
+        from fgr2r.errors import DataError
+        from fgr2r.train.checkpoint import load_checkpoint
+        from fgr2r.train.speaker import load_speaker
+
+        bt = trainer.cfg.agent.bt
+        for key in ("speaker", "paths"):
+            if bt[key] is None:
+                raise ValueError(f"agent.recipe=bt_envdrop needs agent.bt.{key} (see fgr2r/conf/agent/envdrop.yaml)")
+        self.speaker = load_speaker(bt.speaker, trainer.cfg.device).speaker
+        if self.speaker.feature_dim != trainer.exp.features.dim:
+            raise DataError(f"the speaker reads {self.speaker.feature_dim}-dim features, the listener "
+                            f"{trainer.exp.features.dim}-dim", file=str(bt.speaker), field="feature_dim")
+        self.paths_file = str(bt.paths)
+        self.items = read_items(bt.paths)
+        if not self.items:
+            raise DataError("no sampled paths", file=self.paths_file)
+        graph = trainer.exp.graph
+        for k, item in enumerate(self.items):  # validate once, not per batch
+            for key in ("scan", "path", "heading"):
+                if key not in item:
+                    raise DataError("missing key", file=self.paths_file, item=str(item.get("path_id", k)), field=key)
+            graph.indices(item["scan"], item["path"])
+        from fgr2r.train.trainer import EpisodeSampler
+
+        self.sampler = EpisodeSampler(len(self.items), np.random.default_rng(int(trainer.cfg.seed) + 2))
+        self.mask_gen = torch.Generator(device="cpu").manual_seed(int(trainer.cfg.seed) + 3)
+        self.chunk_fn = self.aligner = None
+        if trainer.cfg.subinstr:
+            from fgr2r.text.aligner import SubPathAligner
+            from fgr2r.text.chunker import chunk_instructions
+            from fgr2r.text.parsers import get_parser
+
+            parser = get_parser(str(bt.parser))
+            self.chunk_fn = lambda texts: chunk_instructions(texts, parser)
+            self.aligner = SubPathAligner.from_data_root(trainer.cfg.data.root, graph)
+        resuming = trainer.cfg.resume and (trainer.run_dir / "checkpoints" / "last.pt").exists()
+        if bt.listener is not None and not resuming:  # a resumed run has its own weights
+            trainer.exp.agent.load_state_dict(load_checkpoint(bt.listener, trainer.cfg.device)["model"])
+            trainer.log(f"back-translation: listener from {bt.listener}")
+
+    def augmented_batch(self, trainer: "Trainer", features):
+        """A batch of sampled paths with the speaker's instructions for them (seen through ``features``)."""
+        from fgr2r.agents.batch import collate, encode_episodes
+        from fgr2r.models.speaker import path_inputs
+        from fgr2r.train.augment import episodes_from_items
+
+        exp = trainer.exp
+        idx = self.sampler.next(trainer.cfg.batch_size)[trainer.rank::trainer.world]
+        chosen = [self.items[i] for i in idx]
+        inputs = path_inputs(trainer.env.graph, [exp.graph.indices(it["scan"], it["path"]) for it in chosen],
+                             [float(it["heading"]) for it in chosen], [it.get("path_id") for it in chosen])
+        words = self.speaker.generate(inputs.to(exp.device), features)
+        items = [{**it, "path_id": k, "instructions": [" ".join(w)]} for k, (it, w) in enumerate(zip(chosen, words))]
+        episodes = episodes_from_items(items, self.paths_file, exp.graph, trainer.cfg.subinstr, self.chunk_fn,
+                                       self.aligner)
+        return collate(encode_episodes(episodes, exp.graph, exp.vocab, exp.agent.backbone.scheme, trainer.cfg.subinstr),
+                       trainer.cfg.device)
+
+    def __call__(self, trainer: "Trainer") -> dict[str, float]:
+        from fgr2r.data.feature_dropout import ChannelMaskedFeatures, environment_dropout_mask
+
+        bt, features = trainer.cfg.agent.bt, trainer.exp.features
+        logged = _il_a2c_pair(trainer, trainer.next_batch, features, float(trainer.cfg.agent.imitation_weight),
+                              last=False)
+        mask = environment_dropout_mask(features.dim, float(bt.env_dropout), self.mask_gen, features.device)
+        masked = ChannelMaskedFeatures(features, mask)  # one mask: speaker and listener, both batches
+        logged.update(_il_a2c_pair(trainer, lambda: self.augmented_batch(trainer, masked), masked,
+                                   float(bt.augmented_weight), last=True, prefix="aug_"))
+        return logged
+
+
+RECIPES: dict[str, Callable] = {"imitation": imitation, "il_a2c": il_a2c, "bt_envdrop": BackTranslation}
+STATEFUL = {"bt_envdrop"}
+
+
+def get_recipe(name: str, trainer: "Trainer") -> Callable[["Trainer"], dict[str, float]]:
+    """The update function of recipe ``name`` (a stateful recipe is built here, with ``trainer``)."""
     if name not in RECIPES:
         raise ValueError(f"agent.recipe={name}; known: {', '.join(sorted(RECIPES))}")
-    return RECIPES[name]
+    return RECIPES[name](trainer) if name in STATEFUL else RECIPES[name]

@@ -112,11 +112,11 @@ class Trainer:
         self.env = self.exp.make_env()
         self.model = distributed.wrap(self.exp.agent, cfg)
         self.optimizer = make_optimizer(cfg, [p for p in self.exp.agent.parameters() if p.requires_grad])
-        self.recipe = get_recipe(str(cfg.agent.get("recipe", "imitation")))
         self.sampler = EpisodeSampler(len(self.exp.train_items), self.np_rng)
         # pre-training on train + augmented episodes (augment.file), then train alone
         self.pretrain_pool = self.exp.train_items + self.exp.augment_items if self.exp.augment_items else None
         self.pretrain_sampler = EpisodeSampler(len(self.pretrain_pool), self.np_rng) if self.pretrain_pool else None
+        self.recipe = get_recipe(str(cfg.agent.get("recipe", "imitation")), self)
         self.state = TrainState()
         self.logger = RunLogger(self.run_dir, cfg.tensorboard) if self.is_main else NullLogger()
         # pictures read the evaluation files evaluate_and_select has just written

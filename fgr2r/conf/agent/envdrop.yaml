@@ -28,3 +28,10 @@ optimizer:
   lr: 1.0e-4
   weight_decay: 0.0        # not passed to the official optimisers
   grad_clip: 40.0          # gradient-norm clip
+bt:                        # stage 2 (agent.recipe=bt_envdrop): back-translation + environmental dropout
+  speaker: null            # speaker checkpoint (python -m fgr2r.speak train ...): required
+  paths: null              # sampled paths, R2R format without instructions (python -m fgr2r.speak sample-paths): required
+  listener: null           # the stage-1 checkpoint to start from (null: from scratch)
+  augmented_weight: 0.6    # imitation weight on the augmented batches (mlWeight there)
+  env_dropout: 0.4         # p of the batch's channel mask (featdropout of bt_envdrop.bash)
+  parser: spacy            # chunker backend for the generated instructions (subinstr=true)
