@@ -45,6 +45,26 @@ def test_config_keys_match_the_component_dataclasses():
     assert set(compose(["agent=selfmonitor"]).agent.params) == {f.name for f in fields(SelfMonitorConfig)}
     assert set(compose(["agent=seq2seq"]).agent.params) == {f.name for f in fields(Seq2SeqConfig)}
     assert set(compose(["agent=speaker_follower"]).agent.params) == {f.name for f in fields(SpeakerFollowerConfig)}
+    from fgr2r.agents.base import A2CConfig
+    from fgr2r.agents.envdrop import EnvDropConfig
+
+    envdrop = compose(["agent=envdrop"]).agent
+    assert set(envdrop.params) == {f.name for f in fields(EnvDropConfig)}
+    assert set(envdrop.a2c) == {f.name for f in fields(A2CConfig)}
+
+
+def test_the_synthetic_world_replaces_the_learning_rate_and_the_real_data_keeps_the_official_one(real_root, tmp_path):
+    quiet = lambda *a: None  # noqa: E731
+    real = derive(compose([f"data.root={real_root}", f"run_dir={tmp_path}"]), log=quiet)
+    synthetic = derive(compose(["data.source=synthetic", f"run_dir={tmp_path}"]), log=quiet)
+    kept = derive(compose(["data.source=synthetic", "data.synthetic_lr=null", f"run_dir={tmp_path}"]), log=quiet)
+    assert (real.agent.optimizer.lr, synthetic.agent.optimizer.lr, kept.agent.optimizer.lr) == (1e-4, 1e-3, 1e-4)
+
+
+def test_augmentation_adds_its_pre_training_updates_to_the_agents_schedule(real_root, tmp_path):
+    cfg = derive(compose([f"data.root={real_root}", f"run_dir={tmp_path}", "agent=speaker_follower",
+                          f"augment.file={tmp_path / 'aug.json'}"]), log=lambda *a: None)
+    assert cfg.iterations == 20000 + 50000
 
 
 def test_derived_config_is_frozen(real_root, tmp_path):

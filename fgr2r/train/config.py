@@ -88,6 +88,11 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
             cfg.iterations = int(cfg.agent.iterations if source == "real" else cfg.data.synthetic_iterations)
             if augment is not None:  # pre-training on train + augmented, then the agent's own schedule
                 cfg.iterations += int(cfg.augment.pretrain_iterations)
+        synthetic_lr = OmegaConf.select(cfg, "data.synthetic_lr", default=None)
+        if source == "synthetic" and synthetic_lr is not None and "optimizer" in cfg.agent:
+            log(f"synthetic world: agent.optimizer.lr={synthetic_lr} (data.synthetic_lr; null keeps the agent's "
+                f"{cfg.agent.optimizer.lr})")
+            cfg.agent.optimizer.lr = float(synthetic_lr)
         if cfg.batch_size is None:
             cfg.batch_size = int(cfg.agent.batch_size if source == "real" else cfg.data.synthetic_batch_size)
         if cfg.eval_every is None:

@@ -8,3 +8,5 @@ max_eval_episodes: null    # keep the first N episodes of each evaluation split
 synthetic_seed: 0          # the synthetic world's seed
 synthetic_iterations: 300  # training updates on the synthetic world when iterations is null
 synthetic_batch_size: 32   # batch on the synthetic world when batch_size is null (a few minutes on 2 cores)
+synthetic_lr: 1.0e-3       # on the synthetic world this replaces agent.optimizer.lr (300 updates at the
+                           # official 1e-4 learn little); null keeps the agent's
