@@ -697,14 +697,10 @@ class FeatureTable:
         pad = (vp < 0) | (view_ix < 0)
         return self._gather(vp, pad, torch.where(pad, 0, view_ix))
 
-
-    def views_with(self, vp: torch.Tensor, view_ix: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
-        """Model inputs in one buffer: the features of ``views(vp, view_ix)`` (..., D) followed by
-        ``extra`` (..., E) (angle features, say) -> (..., D + E).
-
-        The gather writes straight into the output's first D columns (``index_select`` with a
-        strided ``out``), so each byte is written once: no (..., D) temporary and no ``cat``.
-        """
+    def _views_into(self, vp: torch.Tensor, view_ix: torch.Tensor, extra_width: int):
+        """The features of ``views(vp, view_ix)`` gathered into the first D columns of a fresh
+        (N, D + extra_width) buffer (``index_select`` with a strided ``out``: each byte written
+        once, no temporary) -> (buffer, broadcast shape, padded row indices)."""
         import torch
 
         vp = vp.to(device=self.device, dtype=torch.long)
@@ -715,11 +711,17 @@ class FeatureTable:
         if self._rows is not None:
             index = self._rows[index]
         flat = (index * self.num_views + torch.where(view_ix < 0, 0, view_ix)).reshape(-1)  # (N,)
-        extra = extra.to(self.device)
-        out = torch.empty((flat.numel(), self.dim + extra.shape[-1]), dtype=torch.float32, device=self.device)
+        out = torch.empty((flat.numel(), self.dim + extra_width), dtype=torch.float32, device=self.device)
         torch.index_select(self._data.view(-1, self.dim), 0, flat, out=out[:, : self.dim])
-        out[:, self.dim:] = extra.reshape(flat.numel(), -1)
-        padded = torch.nonzero(pad).squeeze(1)  # padded viewpoints and STOP's view -1: few rows,
-        if padded.numel():                      # so zero those rather than mask every row
-            out[padded, : self.dim] = 0.0
-        return out.view(*vp.shape, -1)
+        return out, vp.shape, torch.nonzero(pad).squeeze(1)
+
+    def views_with(self, vp: torch.Tensor, view_ix: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
+        """Model inputs in one buffer: the features of ``views(vp, view_ix)`` (..., D) followed by
+        ``extra`` (..., E) (angle features, say) -> (..., D + E). Padded entries (``vp`` or
+        ``view_ix`` < 0) have zero features and ``extra`` as given."""
+        out, shape, padded = self._views_into(vp, view_ix, extra.shape[-1])
+        out[:, self.dim:] = extra.to(self.device).reshape(out.shape[0], -1)
+        if padded.numel():  # padded viewpoints and STOP's view -1: few rows, zero those only
+            out[:, : self.dim].index_fill_(0, padded, 0.0)  # (advanced-index assignment is 10x slower)
+        return out.view(*shape, -1)
+
