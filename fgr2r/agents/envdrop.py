@@ -29,7 +29,10 @@ Deviations, stated: after a move the agent faces the move's exact direction and 
 (elevation 0), so the action angle is that direction, not MatterSim's discretised view; the
 official code feeds the low-level turns to the simulator one by one (no effect on the graph
 path or the metrics); candidates keep the graph's order, not the sweep's first-seen order (the
-scoring is per candidate, so the order does not change the model).
+scoring is per candidate, so the order does not change the model). The imitation loss is the
+skeleton's (per step, the mean over the agents still going; the official divides each step's sum
+by the batch size), and one RMSprop covers listener and critic with the norm clip over both (the
+official keeps three optimisers and clips encoder and decoder only).
 """
 
 from __future__ import annotations
