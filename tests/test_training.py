@@ -132,3 +132,23 @@ def test_evaluating_the_test_split_writes_a_valid_submission(real_root, tmp_path
     episodes = load_r2r("test", real_root, graph)[:6]
     validate_submission(graph, episodes, entries)  # every id once, right start, moves on edges
     assert [e["instr_id"] for e in entries] == [e.instr_id for e in episodes]
+
+
+@pytest.mark.realdata
+def test_oracle_shifting_follows_the_truth_and_a_threshold_above_one_never_shifts(real_root, tmp_path):
+    train(_cfg(real_root, tmp_path / "run", 2), log=QUIET)
+    ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
+    # walking the teacher's path, so that there are sub-path ends to pass
+    oracle = evaluate_checkpoint(ckpt, ["val_seen"], log=QUIET, max_episodes=6, oracle_shift=True,
+                                 feedback="teacher")["val_seen"]
+    never = evaluate_checkpoint(ckpt, ["val_seen"], log=QUIET, max_episodes=6, shift_threshold=1.01,
+                                feedback="teacher")["val_seen"]
+    assert (tmp_path / "run" / "eval" / "last_oracle_shift").is_dir()
+    moved = 0
+    for steps in oracle.steps.values():
+        for now, nxt in zip(steps, steps[1:]):
+            expected = now["pointer"] + (now["shift_gt"] if now["shift_valid"] else 0)
+            assert nxt["pointer"] == expected
+            moved += expected - now["pointer"]
+    assert moved > 0
+    assert all(s["pointer"] == 0 and not s["shift"] for steps in never.steps.values() for s in steps)

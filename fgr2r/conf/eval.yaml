@@ -6,6 +6,8 @@ data_root: null            # where the data is on this machine (null: the run's 
 device: auto
 batch_size: 64
 feedback: argmax
+oracle_shift: false        # move the sub-instruction pointer on the ground-truth shifts (a diagnostic)
+shift_threshold: null      # replace the trained p_shift threshold (null: the run's subinstr_module.threshold)
 out_dir: null              # null: <run dir>/eval/<checkpoint name>
 progress: true
 

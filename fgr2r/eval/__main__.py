@@ -18,7 +18,8 @@ def main(cfg: DictConfig) -> None:
     splits = [cfg.split] if cfg.split else list(cfg.splits)
     try:
         results = evaluate_checkpoint(cfg.ckpt, splits, cfg.data_root, cfg.device, cfg.out_dir, cfg.batch_size,
-                                      cfg.feedback, cfg.progress)
+                                      cfg.feedback, cfg.progress, oracle_shift=cfg.oracle_shift,
+                                      shift_threshold=cfg.shift_threshold)
     except (DataError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)

@@ -67,8 +67,11 @@ def _write(path: Path, obj) -> None:
 
 @torch.no_grad()
 def evaluate(agent: Agent, env, items: Sequence[EncodedEpisode], features, split: str, batch_size: int = 64,
-             feedback: str = "argmax", record_steps: bool = True, progress: bool = False) -> EvalResult:
-    """Roll out every episode once (dropout off, predicted shifting) and score it."""
+             feedback: str = "argmax", record_steps: bool = True, progress: bool = False,
+             oracle_shift: bool = False) -> EvalResult:
+    """Roll out every episode once (dropout off) and score it. The pointer follows the predicted
+    shifts, or with ``oracle_shift`` the ground-truth ones (a diagnostic: the policy's score when
+    shifting is perfect; the shift statistics still compare the predictions with the truth)."""
     was_training = agent.training
     agent.eval()
     device = features.device
@@ -83,7 +86,7 @@ def evaluate(agent: Agent, env, items: Sequence[EncodedEpisode], features, split
     for start in chunks:
         chunk = items[start:start + batch_size]
         batch = collate(chunk, device)
-        roll = agent.rollout(env, batch, features, feedback=feedback, teacher_forced_shift=False, record=True)
+        roll = agent.rollout(env, batch, features, feedback=feedback, teacher_forced_shift=oracle_shift, record=True)
         for b, it in enumerate(chunk):
             trajectories[it.episode.instr_id] = roll.trajectories[b]
         if stats is not None:

@@ -38,18 +38,29 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
 def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root: str | None = None,
                         device: str = "auto", out_dir: str | Path | None = None, batch_size: int = 64,
                         feedback: str = "argmax", progress: bool = False, log: Callable = print,
-                        max_episodes: int | None = None) -> dict[str, EvalResult]:
+                        max_episodes: int | None = None, oracle_shift: bool = False,
+                        shift_threshold: float | None = None) -> dict[str, EvalResult]:
     """Evaluate and write, per split, ``trajectories_<split>.json`` (leaderboard format),
     ``metrics_<split>.json`` and ``steps_<split>.json``; the test split writes
-    ``submission_test.json`` instead of metrics."""
+    ``submission_test.json`` instead of metrics. ``oracle_shift`` moves the pointer on the
+    ground-truth shifts; ``shift_threshold`` replaces the trained p_shift threshold (both for
+    agents with the module; the default output folder names them)."""
     ckpt_path = Path(ckpt_path)
     exp = load_experiment(ckpt_path, splits, data_root, device, log, max_episodes)
-    out = Path(out_dir) if out_dir is not None else ckpt_path.parent.parent / "eval" / ckpt_path.stem
+    if (oracle_shift or shift_threshold is not None) and exp.agent.subinstr is None:
+        raise ValueError("oracle_shift and shift_threshold need an agent with the sub-instruction module")
+    if shift_threshold is not None:
+        import dataclasses
+
+        exp.agent.subinstr.cfg = dataclasses.replace(exp.agent.subinstr.cfg, threshold=float(shift_threshold))
+    name = ckpt_path.stem + ("_oracle_shift" if oracle_shift else "") + \
+        (f"_threshold{shift_threshold:g}" if shift_threshold is not None else "")
+    out = Path(out_dir) if out_dir is not None else ckpt_path.parent.parent / "eval" / name
     env = exp.make_env()
     results = {}
     for split in splits:
         result = evaluate(exp.agent, env, exp.eval_items[split], exp.features, split, batch_size, feedback,
-                          progress=progress)
+                          progress=progress, oracle_shift=oracle_shift)
         result.save(out)
         if split == "test":
             episodes = [it.episode for it in exp.eval_items[split]]
