@@ -22,7 +22,7 @@ def test_every_agent_yaml_has_a_registered_backbone():
     assert AGENTS == known_backbones()
 
 
-@pytest.mark.parametrize("agent,subinstr,features", itertools.product(AGENTS, [False, True], FEATURES))
+@pytest.mark.parametrize("agent,subinstr,features", list(itertools.product(AGENTS, [False, True], FEATURES)))
 def test_every_combination_composes_and_instantiates(agent, subinstr, features):
     cfg = compose([f"agent={agent}", f"subinstr={str(subinstr).lower()}", f"features={features}"])
     assert cfg.agent.name == agent and cfg.subinstr is subinstr
