@@ -7,6 +7,10 @@
 >>> result = api.evaluate(exp, "val_unseen")       # metrics, trajectories, shift records
 >>> result.metrics["sr"], result.shift["f1"]
 >>> results = api.evaluate_checkpoint("runs/.../checkpoints/best_val_unseen_sr.pt", ["val_unseen"])
+>>> ev = api.load_evaluation("runs/selfmonitor/subinstr_True-seed1", "val_unseen")   # saved files
+>>> api.shift_confusion(ev.steps)                  # Table 3's row
+>>> fig = api.plot_episode(exp.graph, episode, trajectory, steps)                    # Figure 3
+>>> speaker = api.load_speaker("runs/speaker/seed1/checkpoints/best_val_unseen_bleu.pt").speaker
 """
 
 from __future__ import annotations
@@ -15,14 +19,19 @@ from typing import Callable, Sequence
 
 from omegaconf import DictConfig
 
+from fgr2r.eval.analysis import cluster_sub_instructions, load_evaluation, shift_confusion, trace
 from fgr2r.eval.evaluate import EvalResult
 from fgr2r.eval.evaluate import evaluate as _evaluate
 from fgr2r.eval.run import evaluate_checkpoint, load_experiment
 from fgr2r.train.config import compose, derive
 from fgr2r.train.experiment import Experiment, build_experiment
+from fgr2r.train.speaker import load_speaker, train_speaker
 from fgr2r.train.trainer import train
+from fgr2r.viz.trajectory import plot_episode
 
-__all__ = ["compose", "derive", "build", "train", "evaluate", "evaluate_checkpoint", "load_experiment", "Experiment"]
+__all__ = ["compose", "derive", "build", "train", "evaluate", "evaluate_checkpoint", "load_experiment", "Experiment",
+           "load_evaluation", "shift_confusion", "trace", "cluster_sub_instructions", "plot_episode",
+           "load_speaker", "train_speaker"]
 
 
 def build(cfg: DictConfig, log: Callable = print) -> Experiment:
