@@ -21,7 +21,12 @@ from torch.nn import functional as F
 
 from fgr2r.agents.batch import Batch
 from fgr2r.data.features import FeatureTable
-from fgr2r.models.subinstr import SubInstructionConfig, SubInstructionModule, balanced_shift_loss, shift_targets
+from fgr2r.models.subinstr import (
+    SubInstructionConfig,
+    SubInstructionModule,
+    balanced_shift_loss,
+    shift_targets,
+)
 
 FEEDBACKS = ("teacher", "sample", "argmax")
 
@@ -179,7 +184,7 @@ class Agent(nn.Module):
         if subinstr is not None:
             self.subinstr = SubInstructionModule(subinstr, backbone.state_dim, backbone.visual_dim, backbone.text_dim)
 
-    def forward(self, *args, **kwargs) -> "Rollout":
+    def forward(self, *args, **kwargs) -> Rollout:
         """``rollout``: DistributedDataParallel synchronises gradients through ``forward``."""
         return self.rollout(*args, **kwargs)
 

@@ -47,10 +47,11 @@ from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
+from fgr2r.agents.inputs import candidate_and_panorama_inputs
 from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import SoftDotAttention
 from fgr2r.models.encoder import EncodedInstruction
-from fgr2r.sim.actions import NUM_VIEWS, StopLayout, angle_features, panorama_angles
+from fgr2r.sim.actions import StopLayout, angle_features
 from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, EncodingScheme
 
 SPECIALS = (PAD, UNK, EOS, BOS)
@@ -116,22 +117,9 @@ class EnvDrop(Backbone):
 
     # ---------------------------------------------------------------------------------- observing
     def observe(self, obs, features: FeatureTable) -> StepInput:
-        cands = self.layout.arrange(obs)
+        cands, u, pano = candidate_and_panorama_inputs(obs, features, self.layout, "interleaved",
+                                                       self.cfg.angle_repeat)  # (B, A, D+128), (B, 36, D+128)
         device = features.device
-        view = torch.from_numpy(cands.view).to(device)
-        rel_h = torch.from_numpy(cands.heading).float().to(device)
-        abs_e = torch.from_numpy(cands.elevation).float().to(device)
-        angles = angle_features(rel_h, abs_e, "interleaved", self.cfg.angle_repeat) * (view >= 0).unsqueeze(-1)
-        u = features.views_with(torch.from_numpy(cands.viewpoint).to(device), view, angles)  # (B, A, D+128)
-        pano_h, pano_e = panorama_angles(obs.heading)  # (B, 36)
-        pano_angles = angle_features(torch.from_numpy(pano_h).float(),
-                                     torch.from_numpy(np.ascontiguousarray(pano_e)).float(),
-                                     "interleaved", self.cfg.angle_repeat).to(device)
-        vp = torch.from_numpy(obs.viewpoint).to(device)
-        b = len(obs.viewpoint)
-        pano = features.views_with(vp[:, None].expand(b, NUM_VIEWS),
-                                   torch.arange(NUM_VIEWS, device=device)[None, :].expand(b, NUM_VIEWS),
-                                   pano_angles)  # (B, 36, D+128)
         if self.training and not getattr(features, "replaces_feature_dropout", False):
             # in place on fresh buffers that need no gradient: the visual channels only
             F.dropout(u[..., : self.feature_dim], self.cfg.feature_dropout, True, inplace=True)

@@ -47,11 +47,12 @@ from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
+from fgr2r.agents.inputs import candidate_and_panorama_inputs
 from fgr2r.data.features import FeatureTable
 from fgr2r.errors import DataError
 from fgr2r.models.attention import SoftDotAttention
 from fgr2r.models.encoder import EncodedInstruction, InstructionEncoder
-from fgr2r.sim.actions import NUM_VIEWS, StopLayout, angle_features, panorama_angles
+from fgr2r.sim.actions import StopLayout
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
 
 SPECIALS = (PAD, UNK, EOS)
@@ -169,23 +170,8 @@ class SpeakerFollower(Backbone):
 
     # ---------------------------------------------------------------------------------- observing
     def observe(self, obs, features: FeatureTable) -> StepInput:
-        cands = self.layout.arrange(obs)
+        cands, u, pano = candidate_and_panorama_inputs(obs, features, self.layout, "blocks", self.cfg.angle_repeat)
         device = features.device
-        view = torch.from_numpy(cands.view).to(device)
-        # the neighbour's exact direction: heading relative to the agent, elevation absolute
-        # (STOP and padding: zeros, as their features)
-        rel_h = torch.from_numpy(cands.heading).float().to(device)
-        abs_e = torch.from_numpy(cands.elevation).float().to(device)
-        angles = angle_features(rel_h, abs_e, "blocks", self.cfg.angle_repeat) * (view >= 0).unsqueeze(-1)
-        u = features.views_with(torch.from_numpy(cands.viewpoint).to(device), view, angles)  # (B, A, D+128)
-        pano_h, pano_e = panorama_angles(obs.heading)  # (B, 36) relative heading, absolute elevation
-        pano_angles = angle_features(torch.from_numpy(pano_h).float(), torch.from_numpy(np.ascontiguousarray(pano_e))
-                                     .float(), "blocks", self.cfg.angle_repeat).to(device)
-        vp = torch.from_numpy(obs.viewpoint).to(device)
-        b = len(obs.viewpoint)
-        pano = features.views_with(vp[:, None].expand(b, NUM_VIEWS),
-                                   torch.arange(NUM_VIEWS, device=device)[None, :].expand(b, NUM_VIEWS),
-                                   pano_angles)  # (B, 36, D+128)
         return StepInput(valid=torch.from_numpy(cands.mask).to(device),
                          teacher=torch.from_numpy(cands.teacher).to(device),
                          extra={"u": u, "pano": pano, "cands": cands})
