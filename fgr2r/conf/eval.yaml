@@ -1,4 +1,8 @@
 # python -m fgr2r.eval ckpt=PATH [split=val_unseen | splits=[val_seen,val_unseen,test]]
+defaults:
+  - _self_
+  - override hydra/job_logging: stdout  # no __main__.log in the working directory
+
 ckpt: ???                  # a checkpoint written by training (runs/.../checkpoints/best_val_unseen_sr.pt)
 split: null                # one split; or
 splits: [val_seen, val_unseen]
