@@ -8,7 +8,7 @@ DATA=${DATA:-data}
 ITERATIONS=${ITERATIONS:-}
 THREADS=${THREADS:-1}
 OUT=${OUT:-runs/table}
-for agent in ${AGENTS:-selfmonitor seq2seq speaker_follower}; do
+for agent in ${AGENTS:-selfmonitor seq2seq speaker_follower envdrop}; do
   for subinstr in false true; do
     for seed in ${SEEDS:-1 2 3}; do
       dir="$OUT/$agent-subinstr_$subinstr-seed$seed"
