@@ -859,17 +859,44 @@ def _fallback_words(text: str) -> list[str]:
     return [w for w in "".join(c if c.isalnum() else " " for c in text.lower()).split()]
 
 
+def chunk_and_align(items: list[dict], file: str, chunk_fn: Callable[[list[str]], list],
+                    aligner: SubPathAligner, log: Callable[[str], None] | None = None) -> list[dict]:
+    """R2R-format ``items`` -> FGR2R-format copies: ``new_instructions`` from ``chunk_fn(texts)``
+    (per text, its sub-instructions of lower-cased words) and ``chunk_view`` from ``aligner``.
+    An instruction the chunker leaves without words becomes one sub-instruction of its
+    lower-cased words; an empty instruction is a :class:`DataError` naming ``file``."""
+    texts, owners = [], []
+    for k, item in enumerate(items):
+        if not isinstance(item, dict) or not isinstance(item.get("instructions"), list):
+            raise DataError("missing key", file=file, item=str(k), field="instructions")
+        for text in item["instructions"]:
+            if not isinstance(text, str) or not text.strip():
+                raise DataError("empty instruction", file=file, item=str(item.get("path_id", k)), field="instructions")
+            texts.append(text)
+            owners.append(k)
+    chunks = chunk_fn(texts)
+    if len(chunks) != len(texts):
+        raise DataError(f"the chunk function returned {len(chunks)} results for {len(texts)} instructions", file=file)
+    per_item: list[list] = [[] for _ in items]
+    for k, text, subs in zip(owners, texts, chunks):
+        subs = [list(w) for w in subs if w] or [_fallback_words(text) or ["go"]]
+        per_item[k].append(subs)
+    fine = [{**item, "new_instructions": str(subs)} for item, subs in zip(items, per_item)]
+    if log:
+        log(f"aligning {len(texts)} instructions of {file}")
+    return aligner.align_items(fine, file)
+
+
 def make_generated_train(root: str | os.PathLike | None = None,
                          chunk_fn: Callable[[list[str]], list[list[list[str]]]] | None = None,
                          out_path: str | os.PathLike | None = None, *, parser: str = DEFAULT_PARSER,
                          aligner: SubPathAligner | None = None, overwrite: bool = False,
-                         log: Callable[[str], None] | None = None) -> Path:
-    """Write the generated FGR2R train file: ``R2R_train.json`` items plus ``new_instructions``
-    (``chunk_fn(texts)``, per text its sub-instructions of lower-cased words; default the chunker,
-    :func:`fgr2r.text.chunker.chunk_instructions` with ``parser``) and ``chunk_view`` (this
-    aligner). Default ``out_path``: :func:`generated_train_path` in the cache, reused when present
-    (unless ``overwrite``). An instruction the chunker leaves without words becomes one
-    sub-instruction of its lower-cased words. Returns the path."""
+                         log: Callable[[str], None] | None = None, src: str | os.PathLike | None = None) -> Path:
+    """Write the generated FGR2R train file: the items of ``src`` (default ``R2R_train.json``)
+    through :func:`chunk_and_align` (``chunk_fn`` default: the chunker,
+    :func:`fgr2r.text.chunker.chunk_instructions` with ``parser``; this aligner). Default
+    ``out_path``: :func:`generated_train_path` in the cache, reused when present (unless
+    ``overwrite``). Returns the path."""
     from fgr2r.data.episodes import read_items
 
     root = data_root(root)
@@ -882,26 +909,8 @@ def make_generated_train(root: str | os.PathLike | None = None,
         from fgr2r.text.chunker import chunk_instructions
 
         chunk_fn = lambda texts: chunk_instructions(texts, parser)
-    src = root / "R2R" / "R2R_train.json"
-    items = read_items(src)
-    texts, owners = [], []
-    for k, item in enumerate(items):
-        if not isinstance(item, dict) or not isinstance(item.get("instructions"), list):
-            raise DataError("missing key", file=str(src), item=str(k), field="instructions")
-        for text in item["instructions"]:
-            texts.append(text)
-            owners.append(k)
-    chunks = chunk_fn(texts)
-    if len(chunks) != len(texts):
-        raise DataError(f"the chunk function returned {len(chunks)} results for {len(texts)} instructions")
-    per_item: list[list] = [[] for _ in items]
-    for k, text, subs in zip(owners, texts, chunks):
-        subs = [list(w) for w in subs if w] or [_fallback_words(text) or ["go"]]
-        per_item[k].append(subs)
-    fg_items = [{**item, "new_instructions": str(subs)} for item, subs in zip(items, per_item)]
-    if log:
-        log(f"aligning {len(texts)} instructions of {src}")
-    fg_items = aligner.align_items(fg_items, str(src))
+    src = Path(src) if src is not None else root / "R2R" / "R2R_train.json"
+    fg_items = chunk_and_align(read_items(src), str(src), chunk_fn, aligner, log)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(fg_items))
