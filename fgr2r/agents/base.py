@@ -247,8 +247,9 @@ class Agent(nn.Module):
                 losses["action"] = losses.get("action", 0.0) + ce
                 for name, value in bb.auxiliary_losses(out, obs, first_obs, active, denom).items():
                     losses[name] = losses.get(name, 0.0) + value
+            stop = bb.stop_action(inp)
             action = self._choose(out.logits, inp.teacher, feedback, generator)
-            action = torch.where(active, action, bb.stop_action(inp))
+            action = torch.where(active, action, stop)
             before = obs.viewpoint
             if a2c is not None:
                 logp = torch.log_softmax(out.logits, -1)  # (B, A), -inf on invalid actions
@@ -258,7 +259,7 @@ class Agent(nn.Module):
                 entropies.append(-(safe.exp() * safe * inp.valid).sum(1))
                 values.append(bb.value(out))
                 masks.append(active.float())
-                now_stopped = (action == bb.stop_action(inp)).cpu().numpy() & active_np
+                now_stopped = (action == stop).cpu().numpy() & active_np
                 distance_before = obs.distance_to_goal
             if mod is not None:
                 shift_logit = mod(out.h, out.c, bb.chosen_visual(out, inp, action), out.attended, pointer, count)

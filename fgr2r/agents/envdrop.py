@@ -42,12 +42,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import nn
-from torch.nn import functional as F
 from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
 from fgr2r.agents.inputs import candidate_and_panorama_inputs
+from fgr2r.data.feature_dropout import drop_visual_channels
 from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import SoftDotAttention
 from fgr2r.models.encoder import EncodedInstruction
@@ -120,10 +120,8 @@ class EnvDrop(Backbone):
         cands, u, pano = candidate_and_panorama_inputs(obs, features, self.layout, "interleaved",
                                                        self.cfg.angle_repeat)  # (B, A, D+128), (B, 36, D+128)
         device = features.device
-        if self.training and not getattr(features, "replaces_feature_dropout", False):
-            # in place on fresh buffers that need no gradient: the visual channels only
-            F.dropout(u[..., : self.feature_dim], self.cfg.feature_dropout, True, inplace=True)
-            F.dropout(pano[..., : self.feature_dim], self.cfg.feature_dropout, True, inplace=True)
+        for x in (u, pano):
+            drop_visual_channels(x, self.feature_dim, self.cfg.feature_dropout, self.training, features)
         heading = torch.from_numpy(obs.heading).float().to(device)
         elevation = torch.from_numpy(obs.elevation).float().to(device)
         return StepInput(valid=torch.from_numpy(cands.mask).to(device),

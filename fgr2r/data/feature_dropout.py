@@ -54,3 +54,13 @@ class ChannelMaskedFeatures:
         out = self.table.views_with(vp, view_ix, extra)
         out[..., : self.dim].mul_(self.mask)  # a fresh buffer: in place
         return out
+
+
+def drop_visual_channels(x: torch.Tensor, dim: int, p: float, training: bool, features) -> torch.Tensor:
+    """Feature dropout (element-wise, ``p``) on the first ``dim`` (visual) channels of model
+    inputs ``x`` (..., dim + E), the angles untouched; in place, as ``x`` is a fresh buffer from
+    ``features.views_with`` that needs no gradient. A no-op outside training, and on features
+    that carry an environmental-dropout mask (it replaces the ordinary dropout). -> ``x``."""
+    if training and p > 0 and not getattr(features, "replaces_feature_dropout", False):
+        torch.nn.functional.dropout(x[..., :dim], p, True, inplace=True)
+    return x

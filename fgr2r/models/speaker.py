@@ -43,6 +43,7 @@ from torch import nn
 from torch.nn import functional as F
 from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
+from fgr2r.data.feature_dropout import drop_visual_channels
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
 from fgr2r.models.attention import masked_softmax
@@ -212,7 +213,6 @@ class Speaker(nn.Module):
         self.pad, self.unk, self.eos, self.bos = (vocab.id(s) for s in SPECIALS)
         h = cfg.hidden
         self.input_dim = self.feature_dim + 4 * cfg.angle_repeat  # a_t and the 36 views
-        self.feature_drop = nn.Dropout(cfg.feature_dropout)
         self.drop = nn.Dropout(cfg.dropout)
         self.action_lstm = nn.LSTM(self.input_dim, h // 2, batch_first=True, bidirectional=True)
         self.view_attention = _Attention(h, self.input_dim)
@@ -225,12 +225,6 @@ class Speaker(nn.Module):
     # ------------------------------------------------------------------------------ encoder
     def _angles(self, heading: torch.Tensor, elevation: torch.Tensor) -> torch.Tensor:
         return angle_features(heading, elevation, self.cfg.angle_layout, self.cfg.angle_repeat)
-
-    def _visual_dropout(self, x: torch.Tensor) -> torch.Tensor:
-        """Feature dropout on the first D (visual) channels only; the angles pass untouched."""
-        if not self.training or self.cfg.feature_dropout == 0:
-            return x
-        return torch.cat([self.feature_drop(x[..., : self.feature_dim]), x[..., self.feature_dim:]], -1)
 
     def path_features(self, inputs: PathInputs, features) -> tuple[torch.Tensor, torch.Tensor]:
         """-> action features (B, T, D + 4r) (zeros on STOP's visual channels and angles) and the
@@ -257,8 +251,8 @@ class Speaker(nn.Module):
     def encode(self, inputs: PathInputs, features) -> tuple[torch.Tensor, torch.Tensor]:
         """-> the path context (B, T, H) and its mask (B, T) bool."""
         actions, pano = self.path_features(inputs, features)
-        if not getattr(features, "replaces_feature_dropout", False):  # an environmental-dropout mask does
-            actions, pano = self._visual_dropout(actions), self._visual_dropout(pano)
+        for x in (actions, pano):  # the visual channels; not under an environmental-dropout mask
+            drop_visual_channels(x, self.feature_dim, self.cfg.feature_dropout, self.training, features)
         lengths = inputs.lengths.to(actions.device)
         b, t = actions.shape[:2]
         x = self.drop(self._bilstm(self.action_lstm, actions, lengths))  # (B, T, H)
