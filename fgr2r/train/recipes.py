@@ -98,11 +98,11 @@ class BackTranslation:
         if not self.items:
             raise DataError("no sampled paths", file=self.paths_file)
         graph = trainer.exp.graph
-        for k, item in enumerate(self.items):  # validate once, not per batch
+        for k, item in enumerate(self.items):  # validated once, not per batch
             for key in ("scan", "path", "heading"):
                 if key not in item:
                     raise DataError("missing key", file=self.paths_file, item=str(item.get("path_id", k)), field=key)
-            graph.indices(item["scan"], item["path"])
+        self.path_indices = [graph.indices(item["scan"], item["path"]) for item in self.items]  # global viewpoints
         from fgr2r.train.trainer import EpisodeSampler
 
         self.sampler = EpisodeSampler(len(self.items), np.random.default_rng(int(trainer.cfg.seed) + 2))
@@ -130,7 +130,7 @@ class BackTranslation:
         exp = trainer.exp
         idx = self.sampler.next(trainer.cfg.batch_size)[trainer.rank::trainer.world]
         chosen = [self.items[i] for i in idx]
-        inputs = path_inputs(trainer.env.graph, [exp.graph.indices(it["scan"], it["path"]) for it in chosen],
+        inputs = path_inputs(trainer.env.graph, [self.path_indices[i] for i in idx],
                              [float(it["heading"]) for it in chosen], [it.get("path_id") for it in chosen])
         words = self.speaker.generate(inputs.to(exp.device), features)
         items = [{**it, "path_id": k, "instructions": [" ".join(w)]} for k, (it, w) in enumerate(zip(chosen, words))]
