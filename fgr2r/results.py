@@ -15,10 +15,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m fgr2r.results", description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run directories")
     parser.add_argument("--split", default="val_unseen")
+    parser.add_argument("--max-iteration", type=int, default=None,
+                        help="ignore evaluations after this iteration (compare runs at one budget)")
     parser.add_argument("-o", "--output", default=None)
     args = parser.parse_args(argv)
     try:
-        table = results_table(args.runs, args.split)
+        table = results_table(args.runs, args.split, args.max_iteration)
     except DataError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -3,7 +3,9 @@
 import json
 
 import numpy as np
+import pytest
 
+from fgr2r.errors import DataError
 from fgr2r.eval.results import results_table
 
 
@@ -37,3 +39,23 @@ def test_table_takes_each_runs_best_iteration_and_averages_seeds(tmp_path):
     assert "1000 (1500), 500 (1000)" in row_with and row_with.endswith("| 42.4 |")
     row_without = next(line for line in table.splitlines() if "| no |" in line)
     assert "| 25.0 |" in row_without and row_without.endswith("| 40.7 |")
+
+
+def test_max_iteration_compares_runs_at_one_budget(tmp_path):
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40), 1000: _m(0.42, 0.50), 1500: _m(0.40, 0.55)})
+    b = _run(tmp_path, 2, True, {500: _m(0.38, 0.45), 1000: _m(0.36, 0.44)})
+    row = next(line for line in results_table([a, b], max_iteration=500).splitlines() if "| yes |" in line)
+    sr = np.array([30.0, 38.0])  # both at iteration 500: seed 1's better 1000 is past the budget
+    assert f"{sr.mean():.1f} ± {sr.std():.1f}" in row and "500 (500), 500 (500)" in row
+
+
+def test_a_budget_before_any_evaluation_is_a_clear_error(tmp_path):
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40)})
+    with pytest.raises(DataError, match="before iteration 100") as err:
+        results_table([a], max_iteration=100)
+    assert "metrics.jsonl" in str(err.value)
+
+
+def test_a_folder_that_is_not_a_run_names_the_missing_file(tmp_path):
+    with pytest.raises(DataError, match="config.yaml"):
+        results_table([tmp_path])

@@ -4,6 +4,8 @@ A run directory (written by training) holds ``config.yaml``, ``metrics.jsonl`` a
 ``eval/iterNNNNNN/metrics_<split>.json``. Each run contributes the evaluation at the iteration
 its selection metric was best (``select.split`` / ``select.metric`` of its config), as the
 official codes report; runs are grouped by (agent, subinstr, features) and averaged over seeds.
+``max_iteration`` compares runs at an equal training budget: evaluations after it are ignored, so
+a run trained longer contributes its best evaluation up to that iteration.
 """
 
 from __future__ import annotations
@@ -24,13 +26,19 @@ PAPER_SR = {"seq2seq": (21.8, 22.9), "speaker_follower": (29.8, 34.7), "selfmoni
 COLUMNS = ("pl", "ne", "osr", "sr", "spl", "ndtw")
 
 
-def best_evaluation(run: Path) -> dict:
-    """The run's config and its metrics per split at the best iteration."""
+def best_evaluation(run: Path, max_iteration: int | None = None) -> dict:
+    """The run's config and its metrics per split at the best iteration (≤ ``max_iteration``)."""
+    for name in ("config.yaml", "metrics.jsonl"):
+        if not (run / name).is_file():
+            raise DataError("not a training run directory (missing file)", file=str(run / name))
     cfg = OmegaConf.load(run / "config.yaml")
     key = f"{cfg.select.split}/{cfg.select.metric}"
     rows = [json.loads(line) for line in open(run / "metrics.jsonl") if key in line]
+    if max_iteration is not None:
+        rows = [r for r in rows if r["iteration"] <= max_iteration]
     if not rows:
-        raise DataError(f"no evaluation logged for {key}", file=str(run / "metrics.jsonl"))
+        bound = f" at or before iteration {max_iteration}" if max_iteration is not None else ""
+        raise DataError(f"no evaluation logged for {key}{bound}", file=str(run / "metrics.jsonl"))
     lower = cfg.select.metric in ("ne", "pl")
     best = min(rows, key=lambda r: r[key]) if lower else max(rows, key=lambda r: r[key])
     folder = run / "eval" / f"iter{best['iteration']:06d}"
@@ -40,13 +48,15 @@ def best_evaluation(run: Path) -> dict:
             "seed": int(cfg.seed), "iteration": best["iteration"], "last_evaluated": last, "splits": splits}
 
 
-def results_table(runs: Sequence[str | Path], split: str = "val_unseen") -> str:
-    """Markdown: one row per (agent, subinstr, features), mean ± std over seeds, the paper's SR."""
+def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
+                  max_iteration: int | None = None) -> str:
+    """Markdown: one row per (agent, subinstr, features), mean ± std over seeds (population std),
+    and the paper's val unseen SR (Table 1; the paper reports no val seen column for it)."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for run in runs:
-        r = best_evaluation(Path(run))
+        r = best_evaluation(Path(run), max_iteration)
         groups[(r["agent"], r["subinstr"], r["features"])].append(r)
-    head = ["agent", "module", "features", "seeds", "best iter (of)"] + [c.upper() for c in COLUMNS] + ["paper SR"]
+    head = ["agent", "module", "features", "seeds", "best iter (of)"] + [c.upper() for c in COLUMNS] + ["paper SR (val unseen)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for (agent, sub, feats), rs in sorted(groups.items()):
         cells = [agent, "yes" if sub else "no", feats, ",".join(str(r["seed"]) for r in rs),
