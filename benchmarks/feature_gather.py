@@ -3,8 +3,9 @@
 For a batch of 64 agents (val_unseen starts, random walks), the model inputs of one step are
 the candidates (B, K+1, D + 128) with STOP first and the panorama (B, 36, D + 128), each view
 or candidate feature followed by its 128 angle features (4 blocks of 32). They are built with
-``FeatureTable.views_with`` from (a) the object-feature store (D = 196) and (b) a ResNet-size
-store (D = 2048, random values, 10,567 viewpoints, 3.1 GB in memory). The physical limit is a
+``FeatureTable.views_with_angles``, as the backbones build them, from (a) the object-feature
+store (D = 196) and (b) a ResNet-size store (D = 2048, random values, 10,567 viewpoints,
+3.1 GB in memory). The physical limit is a
 plain ``copy_`` of the same number of bytes as one step on the same machine, measured twice:
 from a source that stays in the CPU caches, and from a source rotating through 1 GiB (main
 memory, where a gather from a 3 GB table reads). Target: >= 50% of the copy.
@@ -31,7 +32,7 @@ from fgr2r.data.features import FeatureTable, InMemoryFeatureStore, RandomFeatur
 from fgr2r.data.graph import NavGraph  # noqa: E402
 from fgr2r.data.object_features import build_object_features  # noqa: E402
 from fgr2r.perf import keep_freed_memory  # noqa: E402
-from fgr2r.sim.actions import StopLayout, angle_features, panorama_angles  # noqa: E402
+from fgr2r.sim.actions import StopLayout, panorama_angles  # noqa: E402
 from fgr2r.sim.panoramic import PanoramicEnv  # noqa: E402
 
 
@@ -47,13 +48,15 @@ def observations(graph, batch, steps, seed=0):
 
 
 def model_inputs(table, vp, heading, cands):
-    """Candidate inputs (B, K+1, D+128) and panorama inputs (B, 36, D+128)."""
-    cand_angles = angle_features(torch.from_numpy(cands.heading).float(), torch.from_numpy(cands.elevation).float())
-    cand = table.views_with(torch.from_numpy(cands.viewpoint), torch.from_numpy(cands.view), cand_angles)
+    """Candidate inputs (B, K+1, D+128) and panorama inputs (B, 36, D+128), built as the
+    Speaker-Follower backbone builds them (``views_with_angles``: features and the angle
+    features of each view written into one buffer)."""
+    cand = table.views_with_angles(torch.from_numpy(cands.viewpoint), torch.from_numpy(cands.view),
+                                   torch.from_numpy(cands.heading), torch.from_numpy(cands.elevation))
     rel_h, rel_e = panorama_angles(heading.numpy())
-    pano_angles = angle_features(torch.from_numpy(rel_h).float(), torch.from_numpy(np.ascontiguousarray(rel_e)).float())
     views = torch.arange(36).expand(len(vp), 36)
-    pano = table.views_with(vp[:, None].expand(-1, 36), views, pano_angles)
+    pano = table.views_with_angles(vp[:, None].expand(-1, 36), views, torch.from_numpy(rel_h),
+                                   torch.from_numpy(np.ascontiguousarray(rel_e)))
     return cand, pano
 
 

@@ -365,6 +365,35 @@ def test_views_with_appends_extra_columns_in_one_buffer(store, rows):
             np.testing.assert_array_equal(got[b, k, DIM:].numpy(), extra[b, k].numpy())
 
 
+
+@pytest.mark.parametrize("layout", ["blocks", "interleaved"])
+def test_views_with_angles_writes_features_then_angle_features_zero_on_padding(store, rows, layout):
+    by_key = {viewpoint_key(s, v): f for s, v, f in rows}
+    sim_keys = [store.keys[i] for i in (3, 1, 0)]
+    table = FeatureTable(store, sim_keys, "cpu")
+    vp = torch.tensor([[0, -1, 2], [1, 1, 0]])
+    view = torch.tensor([[4, 0, -1], [35, 2, 9]])
+    heading = np.array([[0.3, 1.0, 2.0], [-1.2, 4.0, 6.1]])  # radians
+    elevation = np.array([[0.5, 0.0, -0.5], [0.1, -0.52, 0.52]])
+    got = table.views_with_angles(vp, view, torch.from_numpy(heading), torch.from_numpy(elevation), layout, repeat=3)
+    assert got.shape == (2, 3, DIM + 12)
+    for b in range(2):
+        for k in range(3):
+            v, ix = int(vp[b, k]), int(view[b, k])
+            four = [np.sin(heading[b, k]), np.cos(heading[b, k]), np.sin(elevation[b, k]), np.cos(elevation[b, k])]
+            angles = np.repeat(four, 3) if layout == "blocks" else np.tile(four, 3)
+            if v < 0 or ix < 0:
+                np.testing.assert_array_equal(got[b, k].numpy(), np.zeros(DIM + 12, np.float32))
+            else:
+                np.testing.assert_array_equal(got[b, k, :DIM].numpy(), by_key[sim_keys[v]][ix])
+                np.testing.assert_allclose(got[b, k, DIM:].numpy(), angles, rtol=0, atol=1e-6)
+
+
+def test_views_with_angles_rejects_an_unknown_layout(store):
+    table = FeatureTable(store, store.keys, "cpu")
+    with pytest.raises(ValueError, match="unknown angle layout 'spiral'"):
+        table.views_with_angles(torch.tensor([0]), torch.tensor([1]), torch.zeros(1), torch.zeros(1), "spiral")
+
 def test_feature_table_on_cpu_shares_an_in_memory_array(rows):
     store = InMemoryFeatureStore(keys_of(rows), np.stack([f for _, _, f in rows]))
     table = FeatureTable(store, store.keys, torch.device("cpu"))

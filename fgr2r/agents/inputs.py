@@ -7,13 +7,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from fgr2r.sim.actions import (
-    NUM_VIEWS,
-    Candidates,
-    StopLayout,
-    angle_features,
-    panorama_angles,
-)
+from fgr2r.sim.actions import NUM_VIEWS, Candidates, StopLayout, panorama_angles
 
 
 def candidate_and_panorama_inputs(obs, features, layout: StopLayout, angle_layout: str,
@@ -28,16 +22,13 @@ def candidate_and_panorama_inputs(obs, features, layout: StopLayout, angle_layou
     """
     cands = layout.arrange(obs)
     device = features.device
-    view = torch.from_numpy(cands.view).to(device)
-    rel_h = torch.from_numpy(cands.heading).float().to(device)
-    abs_e = torch.from_numpy(cands.elevation).float().to(device)
-    angles = angle_features(rel_h, abs_e, angle_layout, repeat) * (view >= 0).unsqueeze(-1)
-    u = features.views_with(torch.from_numpy(cands.viewpoint).to(device), view, angles)
+    u = features.views_with_angles(torch.from_numpy(cands.viewpoint).to(device), torch.from_numpy(cands.view).to(device),
+                                   torch.from_numpy(cands.heading), torch.from_numpy(cands.elevation),
+                                   angle_layout, repeat)
     pano_h, pano_e = panorama_angles(obs.heading)  # (B, 36)
-    pano_angles = angle_features(torch.from_numpy(pano_h).float(), torch.from_numpy(np.ascontiguousarray(pano_e))
-                                 .float(), angle_layout, repeat).to(device)
     vp = torch.from_numpy(obs.viewpoint).to(device)
     b = len(obs.viewpoint)
-    pano = features.views_with(vp[:, None].expand(b, NUM_VIEWS),
-                               torch.arange(NUM_VIEWS, device=device)[None, :].expand(b, NUM_VIEWS), pano_angles)
+    pano = features.views_with_angles(vp[:, None].expand(b, NUM_VIEWS),
+                                      torch.arange(NUM_VIEWS, device=device)[None, :].expand(b, NUM_VIEWS),
+                                      torch.from_numpy(pano_h), torch.from_numpy(np.ascontiguousarray(pano_e)), angle_layout, repeat)
     return cands, u, pano

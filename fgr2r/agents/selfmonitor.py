@@ -35,7 +35,7 @@ from fgr2r.agents.batch import Batch
 from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import PositionalEncoding, SoftDotAttention, masked_softmax
 from fgr2r.models.encoder import InstructionEncoder
-from fgr2r.sim.actions import VIEW_ELEVATIONS, VIEW_HEADINGS, StopLayout, angle_features
+from fgr2r.sim.actions import VIEW_ELEVATIONS, VIEW_HEADINGS, StopLayout
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
 
 SPECIALS = (PAD, "<START>", EOS, UNK)
@@ -96,13 +96,12 @@ class SelfMonitor(Backbone):
     def observe(self, obs, features: FeatureTable) -> StepInput:
         cands = self.layout.arrange(obs)
         device = features.device
-        view = torch.from_numpy(cands.view).to(device)
         # the angles of the view centre, relative to the agent (STOP: zeros, as its feature)
-        rel_h = torch.from_numpy(np.mod(VIEW_HEADINGS[np.maximum(cands.view, 0)] - obs.heading[:, None],
-                                        2 * np.pi)).float().to(device)
-        rel_e = torch.from_numpy(VIEW_ELEVATIONS[np.maximum(cands.view, 0)] - obs.elevation[:, None]).float().to(device)
-        angles = angle_features(rel_h, rel_e, "blocks", self.cfg.angle_repeat) * (view >= 0).unsqueeze(-1)
-        u = features.views_with(torch.from_numpy(cands.viewpoint).to(device), view, angles)  # (B, A, D+128)
+        rel_h = np.mod(VIEW_HEADINGS[np.maximum(cands.view, 0)] - obs.heading[:, None], 2 * np.pi)
+        rel_e = VIEW_ELEVATIONS[np.maximum(cands.view, 0)] - obs.elevation[:, None]
+        u = features.views_with_angles(torch.from_numpy(cands.viewpoint).to(device), torch.from_numpy(cands.view).to(device),
+                                       torch.from_numpy(rel_h), torch.from_numpy(rel_e), "blocks",
+                                       self.cfg.angle_repeat)  # (B, A, D+128)
         return StepInput(valid=torch.from_numpy(cands.mask).to(device),
                          teacher=torch.from_numpy(cands.teacher).to(device), extra={"u": u, "cands": cands})
 

@@ -8,7 +8,7 @@ listener's ordinary feature dropout on that batch.
 
 :class:`ChannelMaskedFeatures` wraps a :class:`~fgr2r.data.features.FeatureTable`: models read
 it through the same methods and see masked visual channels (the angle features a model
-appends with ``views_with`` are left alone).
+appends with ``views_with`` or ``views_with_angles`` are left alone).
 """
 
 from __future__ import annotations
@@ -55,11 +55,18 @@ class ChannelMaskedFeatures:
         out[..., : self.dim].mul_(self.mask)  # a fresh buffer: in place
         return out
 
+    def views_with_angles(self, vp: torch.Tensor, view_ix: torch.Tensor, heading: torch.Tensor,
+                          elevation: torch.Tensor, layout: str = "blocks", repeat: int = 32) -> torch.Tensor:
+        """(..., D + 4 repeat): the masked features, then the angle features unchanged."""
+        out = self.table.views_with_angles(vp, view_ix, heading, elevation, layout, repeat)
+        out[..., : self.dim].mul_(self.mask)
+        return out
+
 
 def drop_visual_channels(x: torch.Tensor, dim: int, p: float, training: bool, features) -> torch.Tensor:
     """Feature dropout (element-wise, ``p``) on the first ``dim`` (visual) channels of model
     inputs ``x`` (..., dim + E), the angles untouched; in place, as ``x`` is a fresh buffer from
-    ``features.views_with`` that needs no gradient. A no-op outside training, and on features
+    ``features.views_with_angles`` that needs no gradient. A no-op outside training, and on features
     that carry an environmental-dropout mask (it replaces the ordinary dropout). -> ``x``."""
     if training and p > 0 and not getattr(features, "replaces_feature_dropout", False):
         torch.nn.functional.dropout(x[..., :dim], p, True, inplace=True)

@@ -660,6 +660,10 @@ class FeatureTable:
                 data[start:start + len(chunk)] = torch.from_numpy(chunk).to(self.device)
             self._data = data
             self._rows = None
+        # Row of view 0 of each table index in the flat (rows * 36, D) view of ``_data``; the
+        # last entry is padding's row, so index -1 lands there without a ``where``.
+        rows_or_self = self._rows if self._rows is not None else torch.arange(num + 1)
+        self._first_view = (rows_or_self * self.num_views).to(self.device)  # (V + 1,)
 
     def __len__(self) -> int:
         return len(self.keys)
@@ -706,11 +710,9 @@ class FeatureTable:
         vp = vp.to(device=self.device, dtype=torch.long)
         view_ix = view_ix.to(device=self.device, dtype=torch.long)
         vp, view_ix = torch.broadcast_tensors(vp, view_ix)
-        pad = ((vp < 0) | (view_ix < 0)).reshape(-1)
-        index = torch.where(vp < 0, self._pad, vp)
-        if self._rows is not None:
-            index = self._rows[index]
-        flat = (index * self.num_views + torch.where(view_ix < 0, 0, view_ix)).reshape(-1)  # (N,)
+        # few small ops: on CPU their dispatch, not the bytes, is most of a small store's step
+        flat = (self._first_view[vp] + view_ix.clamp(min=0)).reshape(-1)  # (N,); vp -1: padding's row
+        pad = ((vp | view_ix) < 0).reshape(-1)  # either index negative (two's complement)
         out = torch.empty((flat.numel(), self.dim + extra_width), dtype=torch.float32, device=self.device)
         torch.index_select(self._data.view(-1, self.dim), 0, flat, out=out[:, : self.dim])
         return out, vp.shape, torch.nonzero(pad).squeeze(1)
@@ -723,5 +725,33 @@ class FeatureTable:
         out[:, self.dim:] = extra.to(self.device).reshape(out.shape[0], -1)
         if padded.numel():  # padded viewpoints and STOP's view -1: few rows, zero those only
             out[:, : self.dim].index_fill_(0, padded, 0.0)  # (advanced-index assignment is 10x slower)
+        return out.view(*shape, -1)
+
+    def views_with_angles(self, vp: torch.Tensor, view_ix: torch.Tensor, heading: torch.Tensor,
+                          elevation: torch.Tensor, layout: str = "blocks", repeat: int = 32) -> torch.Tensor:
+        """Model inputs in one buffer: the features of ``views(vp, view_ix)`` (..., D) followed by
+        ``angle_features(heading, elevation, layout, repeat)`` (..., 4 repeat) -> (..., D + 4 repeat).
+
+        ``heading`` and ``elevation`` (radians) broadcast with ``vp`` and ``view_ix``. Padded
+        entries (``vp`` or ``view_ix`` < 0: padding and STOP) are zero in features and angles.
+        Equal to ``views_with`` over ``angle_features(...) * valid``; the sines and cosines are
+        written straight into the buffer, so the repeated angle block is never materialised.
+        """
+        import torch
+
+        if layout not in ("blocks", "interleaved"):
+            raise ValueError(f"unknown angle layout '{layout}'; known: blocks, interleaved")
+        out, shape, padded = self._views_into(vp, view_ix, 4 * repeat)
+        heading = torch.as_tensor(heading, dtype=torch.float32, device=self.device)
+        elevation = torch.as_tensor(elevation, dtype=torch.float32, device=self.device)
+        heading, elevation = (a.expand(shape).reshape(-1) for a in (heading, elevation))
+        parts = torch.stack([heading.sin(), heading.cos(), elevation.sin(), elevation.cos()], 1)  # (N, 4)
+        n, cols = len(parts), out[:, self.dim:]
+        if layout == "blocks":  # [sin h]*r [cos h]*r [sin e]*r [cos e]*r
+            cols.view(n, 4, repeat).copy_(parts[:, :, None].expand(n, 4, repeat))
+        else:  # [sin h, cos h, sin e, cos e]*r
+            cols.view(n, repeat, 4).copy_(parts[:, None, :].expand(n, repeat, 4))
+        if padded.numel():
+            out.index_fill_(0, padded, 0.0)  # whole rows: features and angles
         return out.view(*shape, -1)
 
