@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, run_command
 from fgr2r.paths import data_root
 from fgr2r.text.aligner import (
     SubPathAligner,
@@ -77,23 +77,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--parser", default="spacy", help="chunker backend for --make-train (default spacy)")
     ap.add_argument("--force", action="store_true", help="with --make-train: regenerate even if cached")
     args = ap.parse_args(argv)
-    try:
+    if args.make_train and args.input:
+        ap.error("--make-train takes no input file")
+    if not args.make_train and (not args.input or not args.output):
+        ap.error("give IN.json and -o OUT.json (or --make-train)")
+
+    def run() -> None:
         t0 = time.perf_counter()
         if args.make_train:
-            if args.input:
-                ap.error("--make-train takes no input file")
             path = make_generated_train(args.data_dir, parser=args.parser, overwrite=args.force,
                                         log=lambda m: print(m, file=sys.stderr))
             print(f"generated train file: {path} ({time.perf_counter() - t0:.1f}s)")
-            return 0
-        if not args.input or not args.output:
-            ap.error("give IN.json and -o OUT.json (or --make-train)")
+            return
         n = align_file(args.input, args.output, args.data_dir, args.decode)
         print(f"aligned {n} instructions -> {args.output} ({time.perf_counter() - t0:.1f}s)")
-        return 0
-    except DataError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+
+    return run_command(run)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import math
 import sys
 from pathlib import Path
 
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, run_command
 from fgr2r.eval import analysis as an
 
 SHIFT_KEYS = ("tp", "tn", "fp", "fn")
@@ -133,14 +133,12 @@ def main(argv: list[str] | None = None) -> int:
             p.add_argument("--no-cache", action="store_true", help="do not read or write the BLEU matrix cache")
             p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
-    try:
+
+    def run() -> None:
         ev = an.load_evaluation(args.run_dir, args.split, args.eval_dir)
-        out = Path(args.out) if args.out else ev.folder
-        COMMANDS[args.command](args, ev, out)
-    except (DataError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+        COMMANDS[args.command](args, ev, Path(args.out) if args.out else ev.folder)
+
+    return run_command(run, ValueError)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from fgr2r.data.episodes import read_items
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, run_command
 from fgr2r.text.chunker import chunk
 
 BATCH = 256  # instructions per parser call (the progress bar's step)
@@ -85,23 +85,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from fgr2r.text.parsers import ParserUnavailableError
 
-    try:
+    def run() -> None:
         items = read_items(args.input)
         instruction_texts(items, args.input)  # fail on bad input before loading a parser
         parser = _parser(args)
         t0 = time.perf_counter()
         out = chunk_items(items, parser, args.input, progress=not args.quiet)
         seconds = time.perf_counter() - t0
-    except (DataError, ParserUnavailableError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-    with open(args.output, "w") as f:
-        json.dump(out, f, ensure_ascii=False, indent=4)
-    n = sum(len(item["instructions"]) for item in out)
-    print(f"wrote {len(out)} items ({n} instructions) to {args.output}: "
-          f"{n / max(seconds, 1e-9):.0f} instructions/s with the {parser.name} parser")
-    return 0
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+        with open(args.output, "w") as f:
+            json.dump(out, f, ensure_ascii=False, indent=4)
+        n = sum(len(item["instructions"]) for item in out)
+        print(f"wrote {len(out)} items ({n} instructions) to {args.output}: "
+              f"{n / max(seconds, 1e-9):.0f} instructions/s with the {parser.name} parser")
+
+    return run_command(run, ParserUnavailableError)
 
 
 if __name__ == "__main__":

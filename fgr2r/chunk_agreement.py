@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from fgr2r.data.episodes import parse_new_instructions, read_items, split_file
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, run_command
 from fgr2r.text.agreement import Agreement, Released, agreement, load_released
 from fgr2r.text.chunker import chunk
 
@@ -83,7 +83,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error("--hyp and --released need exactly one --split")
     from fgr2r.text.parsers import ParserUnavailableError, get_parser
 
-    try:
+    def run() -> None:
         parser = None
         if args.hyp is None:
             options = {"spacy": {"model": args.spacy_model}, "stanza": {"model_dir": args.stanza_dir},
@@ -98,10 +98,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.json:
                 print(json.dumps({**extra, **result.as_dict()}))
             print()
-    except (DataError, ParserUnavailableError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+
+    return run_command(run, ParserUnavailableError)
 
 
 if __name__ == "__main__":

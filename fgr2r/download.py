@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fgr2r.errors import run_command
 from fgr2r.paths import DATA_ENV, data_root
 
 MANIFEST_PATH = Path(__file__).resolve().parent / "data" / "manifest.json"
@@ -597,26 +598,22 @@ def _print_list(entries: Sequence[Entry], root: Path) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    try:
+
+    def run() -> None:
         if args.pin_from:
             changed = pin(args.manifest or MANIFEST_PATH, args.pin_from)
             print(f"pinned {changed} entries from {args.pin_from}")
-            return 0
+            return
         if args.list:
             entries = select(load_manifest(args.manifest), args.only,
                              features=args.features, objects=args.objects)
             _print_list(entries, data_root(args.data_dir))
-            return 0
+            return
         download(args.only, args.data_dir, args.mirror, manifest=args.manifest,
                  features=args.features, objects=args.objects, workers=args.workers,
                  timeout=args.timeout, progress=not args.no_progress)
-    except DownloadError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
-    return 0
+
+    return run_command(run, DownloadError, interrupted="interrupted; rerun the same command to resume")
 
 
 if __name__ == "__main__":

@@ -41,3 +41,22 @@ def read_json(path, missing: str = "no such file"):
     except json.JSONDecodeError as exc:
         raise DataError(f"malformed JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})",
                         file=str(path)) from None
+
+
+def run_command(action, *also: type[BaseException], interrupted: str = "interrupted") -> int:
+    """Run a command-line ``action`` (no arguments, returns an exit code or None) and return its
+    exit code. Bad input — a :class:`DataError` or one of the exception types ``also`` — is one
+    line ``error: ...`` on stderr and code 2 (argparse's code for a bad command line), never a
+    traceback; Ctrl-C prints ``interrupted`` and gives 130. Every ``python -m fgr2r.*`` command
+    ends this way."""
+    import sys
+
+    try:
+        code = action()
+    except (DataError, *also) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(interrupted, file=sys.stderr)
+        return 130
+    return 0 if code is None else int(code)

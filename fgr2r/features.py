@@ -21,7 +21,7 @@ import sys
 from typing import Callable, Sequence
 
 from fgr2r.data.features import convert_tsv, open_store
-from fgr2r.errors import DataError
+from fgr2r.errors import run_command
 
 
 def _run_convert_tsv(args: argparse.Namespace) -> int:
@@ -85,14 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``), run the command, return the exit code."""
     args = build_parser().parse_args(argv)
-    try:
-        return args.run(args)
-    except DataError as exc:  # bad input: one line, no traceback
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    return run_command(lambda: args.run(args))
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, run_command
 from fgr2r.eval.analysis import load_evaluation, load_split_episodes
 from fgr2r.eval.score import score
 from fgr2r.viz.trajectory import plot_episode
@@ -49,42 +49,42 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data-dir", default=None, help="data root (default: the run's)")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
-    try:
-        run = Path(args.run_dir)
-        if not run.is_dir():
-            raise DataError("no such run directory", file=str(run))
-        if not (run / "config.yaml").exists():
-            raise DataError("not a run directory (no config.yaml)", file=str(run / "config.yaml"))
-        cfg = OmegaConf.load(run / "config.yaml")
-        ev = load_evaluation(run, args.split, args.eval)
-        root = args.data_dir or cfg.data.root
-        graph = NavGraph.load(root)
-        by_id = {e.instr_id: e for e in load_split_episodes(args.split, root, graph) if e.instr_id in ev.trajectories}
-        chosen = list(args.instr_id)
-        if args.best or args.worst:
-            per = score(graph, list(by_id.values()), ev.trajectories).per_episode
-            ranked = rank_episodes(per, args.by)
-            chosen += ranked[: args.best] + ranked[::-1][: args.worst]
-        if args.random:
-            chosen += random.Random(args.seed).sample(sorted(by_id), min(args.random, len(by_id)))
-        if not chosen:
-            raise DataError("name episodes with --instr-id, or ask for --best/--worst/--random N")
-        out = Path(args.out) if args.out else run / "plots"
-        for iid in dict.fromkeys(chosen):
-            if iid not in by_id:
-                raise DataError(f"not in the evaluation of {args.split}", file=str(ev.folder), item=iid,
-                                field="instr_id")
-            path = out / f"{args.split}_{iid}.png"
-            fig = plot_episode(graph, by_id[iid], ev.trajectories[iid], ev.steps.get(iid), path,
-                               title=f"{iid}  {cfg.agent.name} subinstr={cfg.subinstr}  ({ev.folder.name})")
-            import matplotlib.pyplot as plt
+    return run_command(lambda: _plot(args))
 
-            plt.close(fig)
-            print(path)
-    except DataError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+
+def _plot(args) -> None:
+    """The chosen episodes' pictures, one PNG each; their paths printed."""
+    run = Path(args.run_dir)
+    if not run.is_dir():
+        raise DataError("no such run directory", file=str(run))
+    if not (run / "config.yaml").exists():
+        raise DataError("not a run directory (no config.yaml)", file=str(run / "config.yaml"))
+    cfg = OmegaConf.load(run / "config.yaml")
+    ev = load_evaluation(run, args.split, args.eval)
+    root = args.data_dir or cfg.data.root
+    graph = NavGraph.load(root)
+    by_id = {e.instr_id: e for e in load_split_episodes(args.split, root, graph) if e.instr_id in ev.trajectories}
+    chosen = list(args.instr_id)
+    if args.best or args.worst:
+        per = score(graph, list(by_id.values()), ev.trajectories).per_episode
+        ranked = rank_episodes(per, args.by)
+        chosen += ranked[: args.best] + ranked[::-1][: args.worst]
+    if args.random:
+        chosen += random.Random(args.seed).sample(sorted(by_id), min(args.random, len(by_id)))
+    if not chosen:
+        raise DataError("name episodes with --instr-id, or ask for --best/--worst/--random N")
+    out = Path(args.out) if args.out else run / "plots"
+    for iid in dict.fromkeys(chosen):
+        if iid not in by_id:
+            raise DataError(f"not in the evaluation of {args.split}", file=str(ev.folder), item=iid,
+                            field="instr_id")
+        path = out / f"{args.split}_{iid}.png"
+        fig = plot_episode(graph, by_id[iid], ev.trajectories[iid], ev.steps.get(iid), path,
+                           title=f"{iid}  {cfg.agent.name} subinstr={cfg.subinstr}  ({ev.folder.name})")
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+        print(path)
 
 
 if __name__ == "__main__":

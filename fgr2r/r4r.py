@@ -12,7 +12,7 @@ import sys
 from fgr2r.data.episodes import parse_items, read_items, split_file
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.r4r import R4R_DISTANCE_THRESHOLD, generate_r4r, write_r4r
-from fgr2r.errors import DataError
+from fgr2r.errors import run_command
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -23,7 +23,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--distance-threshold", type=float, default=R4R_DISTANCE_THRESHOLD,
                         help="join when the connector is at most this long, metres (default 3.0)")
     args = parser.parse_args(argv)
-    try:
+
+    def run() -> None:
         src = split_file("r2r", args.split, args.data_dir)
         items = read_items(src)
         scans = sorted({item["scan"] for item in items if isinstance(item, dict) and "scan" in item})
@@ -31,11 +32,9 @@ def main(argv: list[str] | None = None) -> int:
         parse_items(items, str(src), graph)  # validates every field before joining
         joined = generate_r4r(items, graph, args.distance_threshold)
         out = write_r4r(joined, args.output or split_file("r4r", args.split, args.data_dir))
-    except DataError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(f"wrote {len(joined)} R4R paths ({9 * len(joined)} instructions) from {len(items)} R2R paths to {out}")
-    return 0
+        print(f"wrote {len(joined)} R4R paths ({9 * len(joined)} instructions) from {len(items)} R2R paths to {out}")
+
+    return run_command(run)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from fgr2r.errors import DataError
+from fgr2r.errors import run_command
 from fgr2r.eval.results import results_table
 
 
@@ -19,15 +19,14 @@ def main(argv: list[str] | None = None) -> int:
                         help="ignore evaluations after this iteration (compare runs at one budget)")
     parser.add_argument("-o", "--output", default=None)
     args = parser.parse_args(argv)
-    try:
+
+    def run() -> None:
         table = results_table(args.runs, args.split, args.max_iteration)
-    except DataError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    if args.output:
-        Path(args.output).write_text(table + "\n")
-    print(table)
-    return 0
+        if args.output:
+            Path(args.output).write_text(table + "\n")
+        print(table)
+
+    return run_command(run)
 
 
 if __name__ == "__main__":

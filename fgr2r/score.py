@@ -14,7 +14,7 @@ import sys
 
 from fgr2r.data.episodes import load_r2r, read_items, split_file
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError
+from fgr2r.errors import run_command
 from fgr2r.eval.metrics import METRIC_KEYS
 from fgr2r.eval.score import score_file
 
@@ -37,7 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--r4r-file", default=None, help="R4R JSON (default: <data root>/R4R/R4R_<split>.json)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
-    try:
+
+    def run() -> None:
         if args.dataset == "r4r":
             source = args.r4r_file or split_file("r4r", args.split, args.data_dir)
         else:
@@ -46,17 +47,15 @@ def main(argv: list[str] | None = None) -> int:
         graph = NavGraph.load(args.data_dir, scans)
         episodes = load_r2r(args.split, args.data_dir, graph, file=source)
         result = score_file(graph, episodes, args.trajectories)
-    except DataError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    if result.ignored_ids:
-        print(f"warning: ignored {len(result.ignored_ids)} instr_id(s) not in the split, "
-              f"e.g. {result.ignored_ids[0]}", file=sys.stderr)
-    if args.json:
-        print(json.dumps({k: result.summary[k] for k in (*METRIC_KEYS, "n")}))
-    else:
-        print(format_table(result.summary))
-    return 0
+        if result.ignored_ids:
+            print(f"warning: ignored {len(result.ignored_ids)} instr_id(s) not in the split, "
+                  f"e.g. {result.ignored_ids[0]}", file=sys.stderr)
+        if args.json:
+            print(json.dumps({k: result.summary[k] for k in (*METRIC_KEYS, "n")}))
+        else:
+            print(format_table(result.summary))
+
+    return run_command(run)
 
 
 if __name__ == "__main__":

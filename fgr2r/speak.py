@@ -23,7 +23,7 @@ import json
 import sys
 from collections.abc import Sequence
 
-from fgr2r.errors import DataError
+from fgr2r.errors import run_command
 
 
 def _run_sample_paths(args: argparse.Namespace) -> int:
@@ -145,14 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``), run the command, return the exit code."""
     args = build_parser().parse_args(argv)
-    try:
-        return args.run(args)
-    except (DataError, ValueError) as exc:  # bad input or an invalid combination: one line, no traceback
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    return run_command(lambda: args.run(args), ValueError)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from dataclasses import fields
 
 from fgr2r.data.synthetic import WorldSizes, generate_world, synthetic_data_root
+from fgr2r.errors import run_command
 
 _OPTIONS = {  # command-line flag -> WorldSizes field
     "--train-houses": "num_train_houses",
@@ -62,21 +63,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     sizes = {name: getattr(args, name) for name in _OPTIONS.values()}
     t0 = time.perf_counter()
-    try:
+
+    def run() -> None:
         if args.out is None:
             root = synthetic_data_root(args.seed, **sizes)
         else:
             root = generate_world(args.out, args.seed, overwrite=args.force, **sizes)
-    except (FileExistsError, TypeError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    if not args.quiet:
-        world = json.loads((root / "world.json").read_text())
-        print(format_statistics(world))
-        print(f"seed {args.seed}, generator version {world['version']}, {time.perf_counter() - t0:.1f}s")
-    print(root)
-    return 0
+        if not args.quiet:
+            world = json.loads((root / "world.json").read_text())
+            print(format_statistics(world))
+            print(f"seed {args.seed}, generator version {world['version']}, {time.perf_counter() - t0:.1f}s")
+        print(root)
 
+    return run_command(run, FileExistsError, TypeError, ValueError)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -134,7 +134,7 @@ def test_bad_input_names_file_item_and_field(world, tmp_path, capsys, change, fi
     assert err.value.item.startswith("7") and words in str(err.value)
     src = tmp_path / "bad.json"
     src.write_text(json.dumps(items))
-    assert main([str(src), "-o", str(tmp_path / "o.json"), "--data-dir", str(root)]) == 1
+    assert main([str(src), "-o", str(tmp_path / "o.json"), "--data-dir", str(root)]) == 2
     msg = capsys.readouterr().err
     assert str(src) in msg and "item 7" in msg and f"field '{field}'" in msg
 

@@ -425,7 +425,7 @@ def test_cli_convert_tsv(tmp_path, tsv, rows, capsys):
 
 def test_cli_reports_data_errors_in_one_line(tmp_path, rows, capsys):
     bad = write_tsv(tmp_path / "bad.tsv", rows, {2: "only\tthree\tcolumns"})
-    assert main(["convert-tsv", str(bad), str(tmp_path / "store"), "--no-progress"]) == 1
+    assert main(["convert-tsv", str(bad), str(tmp_path / "store"), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
     assert "Traceback" not in err and len(err.splitlines()) == 1
     assert str(bad) in err and "line 2" in err and "'columns'" in err

@@ -312,7 +312,7 @@ def test_main_build_objects(world, tmp_path, capsys):
     assert "4 viewpoints x 36 views x 17" in capsys.readouterr().out
     assert load_vocabulary(out)["vocab"] == ["chair"]
     assert main(["--data-dir", str(root), "--out", str(tmp_path / "o2"),
-                 "--vocab-scans-from", "val_seen"]) == 1
+                 "--vocab-scans-from", "val_seen"]) == 2
     assert "R2R_val_seen.json" in capsys.readouterr().err
 
 

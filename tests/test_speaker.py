@@ -273,7 +273,7 @@ def test_corrupt_or_foreign_checkpoint_is_a_clear_error(tiny_run, tmp_path, caps
     save_checkpoint(tmp_path / "bad_weights.pt", **{k: v for k, v in ckpt.items() if k != "format"})
     with pytest.raises(DataError, match="bad_weights.pt: field 'model': weights do not fit"):
         load_speaker(tmp_path / "bad_weights.pt")
-    assert main(["bleu", "--speaker", str(cut)]) == 1
+    assert main(["bleu", "--speaker", str(cut)]) == 2
     assert f"error: {cut}: not a readable checkpoint" in capsys.readouterr().err
 
 

@@ -101,7 +101,7 @@ def test_command_line_writes_a_root_and_refuses_to_overwrite(tmp_path, capsys):
     for rel in ("connectivity/scans.txt", "objects", "R2R/R2R_val_seen.json", "FGR2R/FGR2R_train.json",
                 "world.json", "README"):
         assert (out / rel).exists(), rel
-    assert main(args) == 1  # not empty
+    assert main(args) == 2  # not empty
     assert "--force" in capsys.readouterr().err
     assert main(args + ["--force"]) == 0
 

@@ -72,7 +72,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError, read_json
+from fgr2r.errors import DataError, read_json, run_command
 from fgr2r.paths import data_root
 
 NUM_VIEWS = 36
@@ -467,11 +467,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="build-objects",
         description="Build object + geometry view features (36 x D per viewpoint) as a memmap store."))
     args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except DataError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    return run_command(lambda: run(args))
 
 
 if __name__ == "__main__":

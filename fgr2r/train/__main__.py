@@ -9,7 +9,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, open_dict
 
-from fgr2r.errors import DataError
+from fgr2r.errors import run_command
 
 
 @hydra.main(config_path="pkg://fgr2r.conf", config_name="train", version_base="1.3")
@@ -20,11 +20,12 @@ def main(cfg: DictConfig) -> None:
     with open_dict(cfg):
         if cfg.run_dir is None:
             cfg.run_dir = hc.runtime.output_dir
-    try:
+    def run() -> None:
         train(cfg, overrides=list(hc.overrides.task))
-    except (DataError, ValueError) as exc:  # bad input or an invalid combination: one line
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
+
+    code = run_command(run, ValueError)  # bad input or an invalid combination: one line, exit 2
+    if code:
+        sys.exit(code)
 
 
 if __name__ == "__main__":
