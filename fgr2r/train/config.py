@@ -70,17 +70,36 @@ def resolve_data(data: DictConfig, log=print) -> tuple[Path, str]:
     return synthetic, source
 
 
-def derive(cfg: DictConfig, log=print) -> DictConfig:
-    """Fill the run-time values and freeze. ``log`` receives one line per decision worth knowing."""
+def start_derivation(cfg: DictConfig, log=print) -> tuple[DictConfig, bool]:
+    """The part every run's derivation shares -> (a copy of ``cfg``, fresh). Not derived yet
+    (fresh): ``device``, ``data.root`` and ``data.source`` resolved, the rest still to fill.
+    Derived already: the copy, read-only, to be returned as it is."""
     cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+    if OmegaConf.select(cfg, "_derived", default=False):
+        OmegaConf.set_readonly(cfg, True)
+        return cfg, False
     with open_dict(cfg):
-        if OmegaConf.select(cfg, "_derived", default=False):
-            OmegaConf.set_readonly(cfg, True)
-            return cfg
         cfg.device = resolve_device(str(cfg.device))
         root, source = resolve_data(cfg.data, log)
-        cfg.data.root = str(root)
-        cfg.data.source = source
+        cfg.data.root, cfg.data.source = str(root), source
+    return cfg, True
+
+
+def finish_derivation(cfg: DictConfig) -> DictConfig:
+    """Mark ``cfg`` derived and freeze it: configs are read-only after their one derivation."""
+    with open_dict(cfg):
+        cfg._derived = True
+    OmegaConf.set_readonly(cfg, True)
+    return cfg
+
+
+def derive(cfg: DictConfig, log=print) -> DictConfig:
+    """Fill the run-time values and freeze. ``log`` receives one line per decision worth knowing."""
+    cfg, fresh = start_derivation(cfg, log)
+    if not fresh:
+        return cfg
+    source = cfg.data.source
+    with open_dict(cfg):
         augment = OmegaConf.select(cfg, "augment.file", default=None)
         if augment is not None:
             cfg.augment.file = str(Path(augment).resolve())
@@ -104,9 +123,7 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
             raise ValueError(f"select.split={cfg.select.split} is not among eval_splits={list(cfg.eval_splits)}")
         if cfg.select.metric not in ("pl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "cls"):
             raise ValueError(f"select.metric={cfg.select.metric}; known: sr, spl, ndtw, sdtw, cls, osr, ne, pl")
-        cfg._derived = True
-    OmegaConf.set_readonly(cfg, True)
-    return cfg
+    return finish_derivation(cfg)
 
 
 def world_info() -> tuple[int, int]:

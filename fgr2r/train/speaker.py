@@ -37,7 +37,7 @@ from fgr2r.models.speaker import (
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab, tokenize
 from fgr2r.train.checkpoint import load_checkpoint, save_checkpoint
-from fgr2r.train.config import resolve_data, resolve_device
+from fgr2r.train.config import finish_derivation, resolve_device, start_derivation
 from fgr2r.train.experiment import load_features
 from fgr2r.train.logger import RunLogger
 from fgr2r.train.trainer import EpisodeSampler, describe_run
@@ -49,14 +49,11 @@ CHECKPOINT_KIND = "speaker"
 def derive_speaker(cfg: DictConfig, log: Callable = print) -> DictConfig:
     """The speaker's one derivation step (as :func:`fgr2r.train.config.derive` for followers):
     device, data root and source, the real or synthetic schedule, run directory; read-only after."""
-    cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+    cfg, fresh = start_derivation(cfg, log)
+    if not fresh:
+        return cfg
+    source = cfg.data.source
     with open_dict(cfg):
-        if OmegaConf.select(cfg, "_derived", default=False):
-            OmegaConf.set_readonly(cfg, True)
-            return cfg
-        cfg.device = resolve_device(str(cfg.device))
-        root, source = resolve_data(cfg.data, log)
-        cfg.data.root, cfg.data.source = str(root), source
         schedule = cfg.official if source == "real" else cfg.synthetic
         for key in ("iterations", "batch_size"):
             if cfg[key] is None:
@@ -71,9 +68,7 @@ def derive_speaker(cfg: DictConfig, log: Callable = print) -> DictConfig:
         if cfg.select_split not in cfg.eval_splits:
             raise ValueError(f"select_split={cfg.select_split} is not among eval_splits={list(cfg.eval_splits)}")
         SpeakerConfig(**OmegaConf.to_container(cfg.speaker))  # invalid sizes fail here, clearly
-        cfg._derived = True
-    OmegaConf.set_readonly(cfg, True)
-    return cfg
+    return finish_derivation(cfg)
 
 
 # ---------------------------------------------------------------------------------- data
