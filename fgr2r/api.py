@@ -7,6 +7,10 @@
 >>> result = api.evaluate(exp, "val_unseen")       # metrics, trajectories, shift records
 >>> result.metrics["sr"], result.shift["f1"]
 >>> results = api.evaluate_checkpoint("runs/.../checkpoints/best_val_unseen_sr.pt", ["val_unseen"])
+>>> speaker = api.load_pragmatic_speaker("runs/speaker/seed1/checkpoints/best_val_unseen_bleu.pt", exp.vocab, exp.features)
+>>> prag = api.evaluate_pragmatic(exp.agent, exp.make_env(), exp.eval_items["val_unseen"], exp.features,
+...                               "val_unseen", speaker, api.PragmaticConfig(beam=40, weight=0.95))
+>>> prag.result.metrics["sr"], prag.candidates["4332_0"][prag.chosen["4332_0"]]    # pragmatic inference
 >>> ev = api.load_evaluation("runs/selfmonitor/subinstr_True-seed1", "val_unseen")   # saved files
 >>> api.shift_confusion(ev.steps)                  # Table 3's row
 >>> fig = api.plot_episode(exp.graph, episode, trajectory, steps)                    # Figure 3
@@ -22,6 +26,7 @@ from omegaconf import DictConfig
 from fgr2r.eval.analysis import cluster_sub_instructions, load_evaluation, shift_confusion, trace
 from fgr2r.eval.evaluate import EvalResult
 from fgr2r.eval.evaluate import evaluate as _evaluate
+from fgr2r.eval.pragmatic import PragmaticConfig, evaluate_pragmatic, load_pragmatic_speaker, search_routes
 from fgr2r.eval.run import evaluate_checkpoint, load_experiment
 from fgr2r.train.config import compose, derive
 from fgr2r.train.experiment import Experiment, build_experiment
@@ -31,7 +36,8 @@ from fgr2r.viz.trajectory import plot_episode
 
 __all__ = ["compose", "derive", "build", "train", "evaluate", "evaluate_checkpoint", "load_experiment", "Experiment",
            "load_evaluation", "shift_confusion", "trace", "cluster_sub_instructions", "plot_episode",
-           "load_speaker", "train_speaker"]
+           "load_speaker", "train_speaker", "PragmaticConfig", "evaluate_pragmatic", "load_pragmatic_speaker",
+           "search_routes"]
 
 
 def build(cfg: DictConfig, log: Callable = print) -> Experiment:

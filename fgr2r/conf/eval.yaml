@@ -12,8 +12,17 @@ batch_size: 64
 feedback: argmax
 oracle_shift: false        # move the sub-instruction pointer on the ground-truth shifts (a diagnostic)
 shift_threshold: null      # replace the trained p_shift threshold (null: the run's subinstr_module.threshold)
-out_dir: null              # null: <run dir>/eval/<checkpoint name>
+out_dir: null              # null: <run dir>/eval/<checkpoint name> (+ _pragmatic_... in pragmatic mode)
 progress: true
+pragmatic:                 # Speaker-Follower's pragmatic inference (fgr2r.eval.pragmatic); off unless enabled or speaker is set
+  enabled: false           # true: search + rescoring instead of the greedy rollout (setting speaker also turns it on)
+  speaker: null            # a speaker checkpoint (python -m fgr2r.speak train); needed unless weight is 0
+  beam: 40                 # routes kept per instruction: the search's width and the most candidates (official 40)
+  weight: 0.95             # lambda in lambda S/sigma_S + (1 - lambda) F/sigma_F, in [0, 1]; 0: the follower's search alone
+  search: state_factored   # state_factored (official) | beam (plain beam search; beam 1 = the greedy rollout)
+  batch_size: 16           # instructions searched at once (official 15)
+  speaker_batch_size: 256  # candidate routes the speaker rescores at once
+  save_candidates: true    # write every candidate and its scores into pragmatic_<split>.json
 
 hydra:
   run:

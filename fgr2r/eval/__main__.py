@@ -1,4 +1,8 @@
-"""``python -m fgr2r.eval ckpt=PATH split=val_unseen``: metrics, trajectories, shift records."""
+"""``python -m fgr2r.eval ckpt=PATH split=val_unseen``: metrics, trajectories, shift records.
+
+``pragmatic.speaker=SPEAKER_CKPT [pragmatic.beam=40 pragmatic.weight=0.95]`` evaluates with
+Speaker-Follower's pragmatic inference instead of the greedy rollout (:mod:`fgr2r.eval.pragmatic`).
+"""
 
 from __future__ import annotations
 
@@ -12,14 +16,16 @@ from fgr2r.errors import DataError
 
 @hydra.main(config_path="pkg://fgr2r.conf", config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    from fgr2r.eval.pragmatic import PragmaticOptions
     from fgr2r.eval.run import evaluate_checkpoint
     from fgr2r.train.trainer import format_metrics
 
     splits = [cfg.split] if cfg.split else list(cfg.splits)
     try:
+        pragmatic = PragmaticOptions.from_group(cfg.pragmatic)
         results = evaluate_checkpoint(cfg.ckpt, splits, cfg.data_root, cfg.device, cfg.out_dir, cfg.batch_size,
                                       cfg.feedback, cfg.progress, oracle_shift=cfg.oracle_shift,
-                                      shift_threshold=cfg.shift_threshold)
+                                      shift_threshold=cfg.shift_threshold, pragmatic=pragmatic)
     except (DataError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)

@@ -8,6 +8,7 @@ from typing import Callable, Sequence
 from omegaconf import OmegaConf, open_dict
 
 from fgr2r.eval.evaluate import EvalResult, evaluate
+from fgr2r.eval.pragmatic import PragmaticOptions
 from fgr2r.eval.score import write_submission
 from fgr2r.text.tokenizer import Vocab
 from fgr2r.train.checkpoint import load_checkpoint
@@ -39,13 +40,18 @@ def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root:
                         device: str = "auto", out_dir: str | Path | None = None, batch_size: int = 64,
                         feedback: str = "argmax", progress: bool = False, log: Callable = print,
                         max_episodes: int | None = None, oracle_shift: bool = False,
-                        shift_threshold: float | None = None) -> dict[str, EvalResult]:
+                        shift_threshold: float | None = None,
+                        pragmatic: PragmaticOptions | None = None) -> dict[str, EvalResult]:
     """Evaluate and write, per split, ``trajectories_<split>.json`` (leaderboard format),
     ``metrics_<split>.json`` and ``steps_<split>.json``; the test split writes
     ``submission_test.json`` instead of metrics. ``oracle_shift`` moves the pointer on the
     ground-truth shifts; ``shift_threshold`` replaces the trained p_shift threshold (both for
-    agents with the module; the default output folder names them)."""
+    agents with the module; the default output folder names them). ``pragmatic``
+    (:class:`~fgr2r.eval.pragmatic.PragmaticOptions`) replaces the rollout with pragmatic
+    inference, writing ``pragmatic_<split>.json`` too."""
     ckpt_path = Path(ckpt_path)
+    if pragmatic is not None and oracle_shift:
+        raise ValueError("oracle_shift does not apply to pragmatic inference (its routes follow predicted shifts)")
     exp = load_experiment(ckpt_path, splits, data_root, device, log, max_episodes)
     if (oracle_shift or shift_threshold is not None) and exp.agent.subinstr is None:
         raise ValueError("oracle_shift and shift_threshold need an agent with the sub-instruction module")
@@ -54,14 +60,19 @@ def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root:
 
         exp.agent.subinstr.cfg = dataclasses.replace(exp.agent.subinstr.cfg, threshold=float(shift_threshold))
     name = ckpt_path.stem + ("_oracle_shift" if oracle_shift else "") + \
-        (f"_threshold{shift_threshold:g}" if shift_threshold is not None else "")
+        (f"_threshold{shift_threshold:g}" if shift_threshold is not None else "") + \
+        (pragmatic.folder_suffix() if pragmatic is not None else "")
     out = Path(out_dir) if out_dir is not None else ckpt_path.parent.parent / "eval" / name
     env = exp.make_env()
+    speaker = pragmatic.load(exp) if pragmatic is not None else None
     results = {}
     for split in splits:
-        result = evaluate(exp.agent, env, exp.eval_items[split], exp.features, split, batch_size, feedback,
-                          progress=progress, oracle_shift=oracle_shift)
-        result.save(out)
+        if pragmatic is not None:
+            result = pragmatic.run(exp, env, split, speaker, out, progress)
+        else:
+            result = evaluate(exp.agent, env, exp.eval_items[split], exp.features, split, batch_size, feedback,
+                              progress=progress, oracle_shift=oracle_shift)
+            result.save(out)
         if split == "test":
             episodes = [it.episode for it in exp.eval_items[split]]
             write_submission(out / "submission_test.json", exp.graph, episodes, result.trajectories)

@@ -1,0 +1,393 @@
+"""Pragmatic inference (Speaker-Follower): the follower's search, the speaker's rescoring, the
+split-wide combination, the errors, the command line.
+
+Followers and speakers are tiny and untrained: their scores are arbitrary but fixed, which is all
+the search and the combination need. Model tests run on a few real val_seen episodes; the
+command-line test trains a tiny follower and speaker for a few updates on the synthetic world.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from agent_fixtures import TINY, tiny_experiment
+from omegaconf import OmegaConf
+
+from fgr2r.agents.base import Agent
+from fgr2r.agents.batch import collate
+from fgr2r.agents.registry import build_backbone
+from fgr2r.errors import DataError
+from fgr2r.eval.evaluate import evaluate
+from fgr2r.eval.pragmatic import (
+    PragmaticConfig,
+    PragmaticOptions,
+    Route,
+    check_supported,
+    choose,
+    combine_scores,
+    evaluate_pragmatic,
+    load_pragmatic_speaker,
+    search_routes,
+)
+from fgr2r.models.speaker import (
+    SPECIALS,
+    Speaker,
+    SpeakerConfig,
+    encode_instructions,
+    path_inputs,
+)
+from fgr2r.models.subinstr import SubInstructionConfig
+from fgr2r.sim.panoramic import PanoramicEnv, nearest_view
+from fgr2r.text.tokenizer import Vocab
+from fgr2r.train.speaker import save_speaker
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _module_cache(tmp_path_factory):
+    # the module-scoped fixtures below run before conftest's per-test cache isolation
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("FGR2R_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+        yield
+
+
+def _experiment(root, tmp_path_factory, agent="speaker_follower", subinstr=False, episodes=8):
+    _, exp = tiny_experiment(root, agent, subinstr, tmp_path_factory.mktemp("run"), episodes=episodes)
+    exp.agent.eval()
+    return exp
+
+
+@pytest.fixture(scope="module")
+def sf(real_root, tmp_path_factory):
+    """A tiny untrained Speaker-Follower on 8 val_seen episodes."""
+    return _experiment(real_root, tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def sf_sub(real_root, tmp_path_factory):
+    """The same with the sub-instruction module, its threshold set to the median p_shift of a
+    greedy rollout so that some steps shift and some do not."""
+    exp = _experiment(real_root, tmp_path_factory, subinstr=True)
+    _split_shifts(exp)
+    return exp
+
+
+def _split_shifts(exp):
+    roll = exp.agent.rollout(exp.make_env(), collate(exp.eval_items["val_seen"], exp.device), exp.features,
+                             feedback="argmax",
+                             record=True)
+    probs = np.concatenate([r["shift_prob"][r["shift_valid"]] for r in roll.steps])
+    mod = exp.agent.subinstr
+    mod.cfg = dataclasses.replace(mod.cfg, threshold=float(np.median(probs)))
+
+
+def _tiny_speaker(vocab: Vocab, feature_dim: int, device="cpu", seed: int = 0) -> Speaker:
+    """An untrained speaker knowing the follower's words (its own specials add <BOS>)."""
+    torch.manual_seed(seed)
+    words = [w for w in vocab.words if w not in vocab.specials]
+    cfg = SpeakerConfig(word_embedding=16, hidden=32, dropout=0.0, feature_dropout=0.0, angle_repeat=4)
+    return Speaker(cfg, Vocab(list(SPECIALS) + words, SPECIALS), feature_dim).eval().to(device)
+
+
+# ---------------------------------------------------------------------------------- the search
+@pytest.mark.realdata
+@pytest.mark.parametrize("agent,subinstr", [("speaker_follower", False), ("speaker_follower", True),
+                                            ("envdrop", False), ("selfmonitor", False)])
+def test_beam_one_without_the_speaker_is_the_greedy_rollout(real_root, tmp_path_factory, agent, subinstr):
+    exp = _experiment(real_root, tmp_path_factory, agent, subinstr)
+    if subinstr:
+        _split_shifts(exp)
+    env, items = exp.make_env(), exp.eval_items["val_seen"]
+    greedy = evaluate(exp.agent, env, items, exp.features, "val_seen", feedback="argmax")
+    if subinstr:  # the pointer really moved, so following it inside the beam is tested
+        assert any(s["shift"] for steps in greedy.steps.values() for s in steps)
+    beam = evaluate_pragmatic(exp.agent, env, items, exp.features, "val_seen", None,
+                              PragmaticConfig(beam=1, weight=0.0, search="beam"))
+    assert beam.result.trajectories == greedy.trajectories  # viewpoints, headings and elevations alike
+    assert beam.result.metrics == greedy.metrics
+    assert all(len(c) == 1 for c in beam.candidates.values())
+    for iid, (route,) in beam.candidates.items():  # each step read the sub-instruction the rollout read
+        assert route.pointers == [s.get("pointer", 0) for s in greedy.steps[iid]]
+
+
+def _replay(graph, route: Route, start: int, heading: float):
+    """The leaderboard trajectory the environment records for the route's actions."""
+    env = PanoramicEnv(graph)
+    env.reset_arrays(np.array([start]), np.array([-1]), np.array([heading]))
+    for a in route.actions:
+        env.step(np.array([a]))
+    return env.trajectories()[0]
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("search", ["state_factored", "beam"])
+@pytest.mark.parametrize("fixture", ["sf", "sf_sub"])
+def test_every_route_is_a_connected_walk_from_the_start(request, fixture, search):
+    exp = request.getfixturevalue(fixture)
+    items, graph, beam = exp.eval_items["val_seen"], exp.graph, 6
+    max_steps = exp.agent.backbone.max_steps
+    routes = search_routes(exp.agent, graph, collate(items, exp.device), exp.features, beam, search)
+    assert len(routes) == len(items)
+    for item, cands in zip(items, routes):
+        assert 1 <= len(cands) <= beam
+        scores = [r.follower for r in cands]
+        assert scores == sorted(scores, reverse=True) and all(s < 0 for s in scores)
+        for r in cands:
+            assert r.viewpoints[0] == item.start
+            assert all(graph.are_adjacent(a, b) for a, b in zip(r.viewpoints, r.viewpoints[1:]))
+            assert r.stopped == (r.actions[-1] == -1)
+            assert len(r.actions) <= max_steps and (r.stopped or len(r.actions) == max_steps)
+            assert len(r.viewpoints) == len(r.actions) + (0 if r.stopped else 1)
+            assert r.trajectory == _replay(graph, r, item.start, item.episode.heading)
+        if search == "state_factored":  # one candidate per end state: viewpoint and view faced
+            ends = [(r.viewpoints[-1], int(nearest_view(r.trajectory[-1][1], r.trajectory[-1][2]))) for r in cands]
+            assert len(set(ends)) == len(ends)
+    assert max(len(c) for c in routes) == beam  # the searches did fill their beams
+
+
+def _teacher_forced(exp, item, actions) -> tuple[float, int]:
+    """log pi(route) by running the follower along the route's actions, one step at a time, the
+    sub-instruction pointer moving as at evaluation. -> (log-prob, pointer moves)."""
+    bb, mod = exp.agent.backbone, exp.agent.subinstr
+    batch = collate([item], exp.device)
+    env = PanoramicEnv(exp.graph)
+    obs = env.reset_arrays(batch.start, batch.goal, batch.heading)
+    text, state = bb.encode(batch)
+    pointer = torch.zeros(1, dtype=torch.long, device=exp.device)
+    total, moves = 0.0, 0
+    for slot in actions:
+        inp = bb.observe(obs, exp.features)
+        out = bb.step(text, text.mask if mod is None else mod.word_mask(batch.spans, pointer), inp, state)
+        columns = [k for k in range(inp.valid.shape[1]) if inp.valid[0, k]
+                   and bb.env_actions(torch.tensor([k]), inp, obs)[0] == slot]
+        assert len(columns) == 1
+        action = torch.tensor(columns, device=exp.device)
+        total += float(torch.log_softmax(out.logits, -1)[0, columns[0]])
+        if mod is not None:
+            p = torch.sigmoid(mod(out.h, out.c, bb.chosen_visual(out, inp, action), out.attended, pointer,
+                                  batch.sub_count))
+            k = int(pointer)
+            if float(p) > mod.cfg.threshold and k < int(batch.sub_count[0]) - 1 and batch.sub_ends[0, k] >= 0:
+                pointer = pointer + 1
+                moves += 1
+        state = bb.commit(out, inp, action)
+        obs = env.step(np.array([slot]))
+    return total, moves
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("fixture", ["sf", "sf_sub"])
+def test_a_routes_follower_score_is_its_teacher_forced_log_prob(request, fixture):
+    exp = request.getfixturevalue(fixture)
+    items = exp.eval_items["val_seen"][:4]
+    routes = search_routes(exp.agent, exp.graph, collate(items, exp.device), exp.features, 5)
+    moves = 0
+    with torch.no_grad():
+        for item, cands in zip(items, routes):
+            for r in cands:
+                expected, m = _teacher_forced(exp, item, r.actions)
+                assert r.follower == pytest.approx(expected, abs=1e-4)
+                moves += m
+    if fixture == "sf_sub":
+        assert moves > 0  # some routes shifted: their scores read the next sub-instruction
+
+
+# ---------------------------------------------------------------------------------- the speaker
+@pytest.mark.realdata
+def test_weight_one_chooses_the_route_the_speaker_likes_best(sf):
+    items, graph = sf.eval_items["val_seen"], sf.graph
+    speaker = _tiny_speaker(sf.vocab, sf.features.dim, sf.device)
+    prag = evaluate_pragmatic(sf.agent, sf.make_env(), items, sf.features, "val_seen", speaker,
+                              PragmaticConfig(beam=5, weight=1.0))
+    differs = 0
+    board = {e["instr_id"]: e["trajectory"] for e in prag.result.trajectories}
+    with torch.no_grad():
+        for item in items:
+            ep = item.episode
+            cands = prag.candidates[ep.instr_id]
+            direct = [float(speaker.log_prob(path_inputs(graph, [r.viewpoints], [ep.heading]), sf.features,
+                                             encode_instructions([ep.instruction], speaker.vocab))[0]) for r in cands]
+            np.testing.assert_allclose([r.speaker for r in cands], direct, atol=1e-4)
+            assert prag.chosen[ep.instr_id] == int(np.argmax(direct))
+            assert board[ep.instr_id] == cands[prag.chosen[ep.instr_id]].trajectory
+            differs += prag.chosen[ep.instr_id] != 0
+    assert differs > 0  # the speaker overruled the follower's best somewhere
+    reached = [any(graph.distance(r.viewpoints[-1], it.goal) < 3.0 for r in prag.candidates[it.episode.instr_id])
+               for it in items]
+    assert prag.extra["oracle_sr"] == pytest.approx(np.mean(reached))
+    assert prag.extra["oracle_sr"] >= prag.result.metrics["sr"]
+
+
+@pytest.mark.realdata
+def test_weight_zero_keeps_the_followers_best_route_with_or_without_a_speaker(sf):
+    items, env = sf.eval_items["val_seen"], sf.make_env()
+    cfg = PragmaticConfig(beam=4, weight=0.0)
+    alone = evaluate_pragmatic(sf.agent, env, items, sf.features, "val_seen", None, cfg)
+    speaker = _tiny_speaker(sf.vocab, sf.features.dim, sf.device)
+    heard = evaluate_pragmatic(sf.agent, env, items, sf.features, "val_seen", speaker, cfg)
+    assert set(alone.chosen.values()) == {0} and heard.chosen == alone.chosen
+    assert heard.result.trajectories == alone.result.trajectories
+    assert all(math.isnan(r.speaker) for c in alone.candidates.values() for r in c)
+    assert not any(math.isnan(r.speaker) for c in heard.candidates.values() for r in c)
+
+
+# ---------------------------------------------------------------------------------- combining
+def _std(xs):
+    mean = sum(xs) / len(xs)
+    return math.sqrt(sum((x - mean) ** 2 for x in xs) / len(xs))
+
+
+def _scored(speaker: float, follower: float) -> Route:
+    """A one-step route that only carries its two scores."""
+    return Route([0], [-1], [["vp", 0.0, 0.0]], follower=follower, stopped=True, speaker=speaker)
+
+
+def test_the_combination_divides_by_standard_deviations_over_the_whole_split():
+    s = [-12.0, -14.0, -19.0, -40.0, -60.0, -90.0]
+    f = [-4.0, -4.0, -3.0, -1.0, -2.0, -4.0]
+    for w in (0.95, 0.5):
+        scores, sigma_s, sigma_f = combine_scores(np.array(s), np.array(f), w)
+        assert sigma_s == pytest.approx(_std(s)) and sigma_f == pytest.approx(_std(f))
+        expected = [w * a / _std(s) + (1 - w) * b / _std(f) for a, b in zip(s, f)]
+        np.testing.assert_allclose(scores, expected, rtol=1e-12)
+    cands = [[_scored(a, b) for a, b in zip(s[:3], f[:3])], [_scored(a, b) for a, b in zip(s[3:], f[3:])]]
+    chosen, _, _ = choose(cands, 0.5)
+    # by hand, split-wide sigmas: the first instruction's third route wins (-1.635 against -1.944
+    # and -1.980); with the first instruction's own sigmas its first route would
+    assert chosen == [2, 0]
+    own = [0.5 * a / _std(s[:3]) + 0.5 * b / _std(f[:3]) for a, b in zip(s[:3], f[:3])]
+    assert int(np.argmax(own)) == 0
+    assert choose(cands, 1.0)[0] == [0, 0]  # the speaker's best: -12 and -40
+    assert choose(cands, 0.0)[0] == [2, 0]  # the follower's best: -3 and -1
+
+
+def test_a_constant_score_drops_out_and_ties_keep_the_followers_order():
+    cands = [[_scored(-5.0, -1.0), _scored(-5.0, -2.0)], [_scored(-5.0, -0.5)]]
+    chosen, sigma_s, _ = choose(cands, 0.95)  # every speaker score equal: sigma_S = 0, the follower decides
+    assert sigma_s == 0.0 and chosen == [0, 0]
+    assert choose(cands, 1.0)[0] == [0, 0]
+
+
+# ---------------------------------------------------------------------------------- errors
+def test_bad_settings_are_one_line_errors_naming_the_key():
+    cases = [({"beam": 0}, "pragmatic.beam must be an integer >= 1, got 0"),
+             ({"beam": 2.5}, "pragmatic.beam must be an integer >= 1"),
+             ({"weight": 1.5}, r"pragmatic.weight must be in \[0, 1\], got 1.5"),
+             ({"weight": -0.1}, r"pragmatic.weight must be in \[0, 1\]"),
+             ({"search": "astar"}, "pragmatic.search='astar'; known: state_factored, beam"),
+             ({"batch_size": 0}, "pragmatic.batch_size must be an integer >= 1")]
+    for kwargs, message in cases:
+        with pytest.raises(ValueError, match=message) as err:
+            PragmaticConfig(**kwargs)
+        assert "\n" not in str(err.value)
+    with pytest.raises(ValueError, match="pragmatic.weight=0.95 needs pragmatic.speaker"):
+        PragmaticOptions(PragmaticConfig())
+    with pytest.raises(ValueError, match="unknown key pragmatic.beams"):
+        PragmaticOptions.from_group({"enabled": True, "beams": 4})
+    assert PragmaticOptions.from_group({"enabled": False, "speaker": None, "beam": 4}) is None  # off by default
+    on = PragmaticOptions.from_group({"speaker": "s.pt", "beam": 4, "weight": 0.5})  # a speaker turns it on
+    assert on.config == PragmaticConfig(beam=4, weight=0.5) and on.speaker == "s.pt"
+
+
+def test_backbones_the_search_cannot_drive_are_refused():
+    seq2seq = Agent(build_backbone("seq2seq", {"hidden": 8, "word_embedding": 4, "action_embedding": 4}, 10, 6, False))
+    with pytest.raises(ValueError, match="pragmatic inference searches panoramic routes; Seq2Seq uses the "
+                                         "'lowlevel' action space"):
+        check_supported(seq2seq)
+    with pytest.raises(ValueError, match="panoramic routes"):
+        evaluate_pragmatic(seq2seq, None, [], None, "val_seen", None, PragmaticConfig(weight=0.0))
+    bb = build_backbone("speaker_follower", {"hidden": 8, "word_embedding": 4, "attention": 4, "scoring": 4}, 10, 6, True)
+    reread = Agent(bb, SubInstructionConfig(hidden=8, count_embedding=4, reread_on_backtrack=True))
+    with pytest.raises(ValueError, match="reread_on_backtrack=true is not supported"):
+        check_supported(reread)
+
+
+@pytest.mark.realdata
+def test_speaker_checkpoints_that_do_not_fit_name_the_file_and_field(sf, tmp_path):
+    good = _tiny_speaker(sf.vocab, sf.features.dim)
+    config = OmegaConf.create({"features": {"kind": "objects"}})
+    path = save_speaker(tmp_path / "good.pt", good, config, [])
+    assert load_pragmatic_speaker(path, sf.vocab, sf.features, "objects").vocab.words == good.vocab.words
+    cases = [
+        (tmp_path / "missing.pt", r"missing.pt: no such speaker checkpoint \(pragmatic.speaker\)"),
+        (save_speaker(tmp_path / "words.pt", _tiny_speaker(Vocab(["<PAD>", "<UNK>", "<EOS>", "walk", "zebra"]),
+                                                           sf.features.dim), config, []),
+         (r"words.pt: field 'vocab': the speaker's vocabulary does not match the follower's: speaker-only words 1 "
+          r"\(e.g. 'zebra'\), follower-only words \d+")),
+        (save_speaker(tmp_path / "dim.pt", _tiny_speaker(sf.vocab, sf.features.dim + 3), config, []),
+         (f"dim.pt: field 'feature_dim': the speaker reads {sf.features.dim + 3}-dim view features, the "
+          f"follower's are {sf.features.dim}-dim")),
+        (save_speaker(tmp_path / "kind.pt", good, OmegaConf.create({"features": {"kind": "random"}}), []),
+         ("kind.pt: field 'config.features.kind': the speaker was trained on 'random' view features, the "
+          "follower on 'objects'")),
+    ]
+    for file, message in cases:
+        with pytest.raises(DataError, match=message) as err:
+            load_pragmatic_speaker(file, sf.vocab, sf.features, "objects")
+        assert "\n" not in str(err.value)
+
+
+# ---------------------------------------------------------------------------------- the command line
+@pytest.fixture(scope="module")
+def synthetic_runs(tmp_path_factory):
+    """A follower and a speaker trained for a few updates on the synthetic world (same words,
+    same 8-dim random features)."""
+    from fgr2r.train.config import compose
+    from fgr2r.train.speaker import train_speaker
+    from fgr2r.train.trainer import train
+
+    def quiet(*_):
+        pass
+
+    follower_dir, speaker_dir = tmp_path_factory.mktemp("follower"), tmp_path_factory.mktemp("speaker")
+    common = ["data.source=synthetic", "features=random", "features.dim=8", "progress=false", "tensorboard=false"]
+    train(compose(["agent=speaker_follower", "iterations=2", "batch_size=8", "data.max_eval_episodes=4",
+                   f"run_dir={follower_dir}", *common, *TINY["speaker_follower"]]), log=quiet)
+    overrides = [f"run_dir={speaker_dir}", "iterations=2", "batch_size=8", "eval_every=2", "max_eval_paths=4",
+                 "speaker.hidden=16", "speaker.word_embedding=8", "speaker.angle_repeat=2", *common]
+    train_speaker(compose(overrides, config_name="speaker"), overrides, log=quiet)
+    return follower_dir / "checkpoints" / "best_val_unseen_sr.pt", speaker_dir / "checkpoints" / "last.pt"
+
+
+def _eval_command(*overrides):
+    return subprocess.run([sys.executable, "-m", "fgr2r.eval", *overrides, "progress=false", "device=cpu"],
+                          capture_output=True, text=True, timeout=300, check=False)
+
+
+def test_the_eval_command_runs_pragmatic_inference_as_a_separate_mode(synthetic_runs, tmp_path):
+    follower, speaker = synthetic_runs
+    out = tmp_path / "out"
+    done = _eval_command(f"ckpt={follower}", "split=val_unseen", f"pragmatic.speaker={speaker}", "pragmatic.beam=3",
+                         "pragmatic.weight=0.95", f"out_dir={out}")
+    assert done.returncode == 0, done.stderr
+    assert "val_unseen" in done.stdout
+    board = {e["instr_id"]: e["trajectory"] for e in json.loads((out / "trajectories_val_unseen.json").read_text())}
+    metrics = json.loads((out / "metrics_val_unseen.json").read_text())
+    prag = json.loads((out / "pragmatic_val_unseen.json").read_text())
+    assert prag["summary"]["beam"] == 3 and prag["summary"]["weight"] == 0.95
+    assert prag["summary"]["search"] == "state_factored" and prag["summary"]["sigma_speaker"] > 0
+    assert metrics["n"] == len(board) == len(prag["candidates"]) > 0
+    for iid, entry in prag["candidates"].items():
+        assert 1 <= len(entry["routes"]) <= 3
+        chosen = entry["routes"][entry["chosen"]]
+        assert [step[0] for step in board[iid]][: len(chosen["path"])] == chosen["path"]
+        assert not math.isnan(chosen["speaker"])
+
+
+def test_the_eval_command_refuses_bad_pragmatic_settings_in_one_line(synthetic_runs, tmp_path):
+    follower, speaker = synthetic_runs
+    for overrides, message in [(["pragmatic.beam=0", f"pragmatic.speaker={speaker}"],
+                                "error: pragmatic.beam must be an integer >= 1, got 0"),
+                               (["pragmatic.enabled=true"], "error: pragmatic.weight=0.95 needs pragmatic.speaker"),
+                               ([f"pragmatic.speaker={tmp_path / 'nope.pt'}"],
+                                f"error: {tmp_path / 'nope.pt'}: no such speaker checkpoint")]:
+        done = _eval_command(f"ckpt={follower}", "split=val_unseen", f"out_dir={tmp_path / 'out'}", *overrides)
+        assert done.returncode == 2
+        assert done.stderr.strip().splitlines()[-1].startswith(message), done.stderr
+    assert not (tmp_path / "out").exists()
