@@ -75,6 +75,29 @@ def test_self_monitoring_drops_its_progress_monitor_with_the_module(real_root, t
     assert "progress" in _train(without, 1)[0] and "progress" not in _train(with_module, 1)[0]
 
 
+
+@pytest.mark.realdata
+def test_predicted_shifting_needs_no_sub_paths(real_root, tmp_path):
+    """On the test split (sub-instructions, no sub-paths) the pointer still follows the
+    shifting module: the same pointers as with the sub-paths known, and no ground truth used."""
+    import dataclasses
+
+    _, exp = tiny_experiment(real_root, "selfmonitor", True, tmp_path / "run", episodes=8)
+    exp.agent.eval()
+    # a threshold at the median p_shift of this untrained module: it shifts on about half the steps
+    probe = exp.agent.rollout(exp.make_env(), collate(exp.train_items), exp.features, feedback="argmax", record=True)
+    probs = np.concatenate([rec["shift_prob"][rec["active"]] for rec in probe.steps])
+    exp.agent.subinstr.cfg = dataclasses.replace(exp.agent.subinstr.cfg, threshold=float(np.median(probs)))
+    known = collate(exp.train_items)
+    unknown = collate(exp.train_items)
+    unknown.sub_ends = np.full_like(unknown.sub_ends, -1)
+    runs = [exp.agent.rollout(exp.make_env(), batch, exp.features, feedback="argmax", record=True)
+            for batch in (known, unknown)]
+    pointers = [np.stack([rec["pointer"] for rec in roll.steps]) for roll in runs]
+    assert pointers[1].max() > 0  # it shifted without any sub-path
+    np.testing.assert_array_equal(pointers[0], pointers[1])
+    assert not any(rec["shift_valid"].any() for rec in runs[1].steps)  # nothing to score it against
+
 def _expected_pointers(sub_paths, steps):
     """The sub-instruction read at each path index, from the sub-paths alone: at index t every
     sub-path that ended before t is done, and so is one that ends at t and has length (a

@@ -277,7 +277,11 @@ class Agent(nn.Module):
                 ptr_np, cnt_np = pointer.cpu().numpy(), count.cpu().numpy()
                 gt = shift_targets(positions, before, obs.viewpoint, batch.sub_ends, ptr_np, cnt_np,
                                    mod.cfg.radius, mod.cfg.max_shift_per_step)
-                can_shift = active_np & (ptr_np < cnt_np - 1) & (batch.sub_ends[np.arange(b), ptr_np] >= 0)
+                # the pointer can move while a later sub-instruction remains; the ground truth
+                # (loss, teacher forcing, statistics) exists only where the sub-path end is known —
+                # predicted shifting must not depend on it (the test split has no sub-paths)
+                can_move = active_np & (ptr_np < cnt_np - 1)
+                can_shift = can_move & (batch.sub_ends[np.arange(b), ptr_np] >= 0)
                 gt_t = torch.from_numpy((gt > 0).astype(np.float32)).to(device)
                 valid = torch.from_numpy(can_shift).to(device)
                 if self.training and a2c is None:
@@ -286,7 +290,7 @@ class Agent(nn.Module):
                     if bce is not None:
                         losses["shift"] = losses.get("shift", 0.0) + mod.cfg.loss_weight * bce
                 prob = torch.sigmoid(shift_logit).detach()
-                predicted = (prob > mod.cfg.threshold) & valid
+                predicted = (prob > mod.cfg.threshold) & torch.from_numpy(can_move).to(device)
                 if teacher_forced_shift:
                     step_shift = torch.from_numpy(gt * can_shift).to(device)
                 else:

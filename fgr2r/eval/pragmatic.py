@@ -290,8 +290,8 @@ class _Searcher:
         if mod is not None:
             count = batch.sub_count[ep_t.to(batch.sub_count.device)].to(self.device)
             ptr = pointer.cpu().numpy()
-            # as the rollout: no shift past the last sub-instruction, nor where its sub-path end is unknown
-            can = (ptr < count.cpu().numpy() - 1) & (batch.sub_ends[ep, ptr] >= 0)
+            # as the rollout: no shift past the last sub-instruction (predicted shifts need no sub-paths)
+            can = ptr < count.cpu().numpy() - 1
             for k, col in enumerate(columns):  # the shifting module sees the direction of the action taken
                 logit = mod(out.h, out.c, bb.chosen_visual(out, inp, col), out.attended, pointer, count)
                 shift = (torch.sigmoid(logit) > mod.cfg.threshold).cpu().numpy() & can
