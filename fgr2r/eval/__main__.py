@@ -11,7 +11,7 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
-from fgr2r.errors import DataError
+from fgr2r.errors import run_command
 
 
 @hydra.main(config_path="pkg://fgr2r.conf", config_name="eval", version_base="1.3")
@@ -21,21 +21,22 @@ def main(cfg: DictConfig) -> None:
     from fgr2r.train.trainer import format_metrics
 
     splits = [cfg.split] if cfg.split else list(cfg.splits)
-    try:
+
+    def run() -> None:
         pragmatic = PragmaticOptions.from_group(cfg.pragmatic)
         results = evaluate_checkpoint(cfg.ckpt, splits, cfg.data_root, cfg.device, cfg.out_dir, cfg.batch_size,
                                       cfg.feedback, cfg.progress, oracle_shift=cfg.oracle_shift,
                                       shift_threshold=cfg.shift_threshold, pragmatic=pragmatic)
-    except (DataError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        sys.exit(2)
-    scored = {s: {**r.metrics, **({"shift": r.shift} if r.shift else {})} for s, r in results.items() if r.metrics}
-    if scored:
-        print(format_metrics(f"{cfg.ckpt}", scored))
-    for s, r in results.items():
-        if not r.metrics:
-            print(f"{s}: wrote a submission of {len(r.trajectories)} trajectories")
+        scored = {s: {**r.metrics, **({"shift": r.shift} if r.shift else {})} for s, r in results.items() if r.metrics}
+        if scored:
+            print(format_metrics(f"{cfg.ckpt}", scored))
+        for s, r in results.items():
+            if not r.metrics:
+                print(f"{s}: wrote a submission of {len(r.trajectories)} trajectories")
 
+    code = run_command(run, ValueError)  # bad input or an invalid combination: one line, exit 2
+    if code:
+        sys.exit(code)
 
 if __name__ == "__main__":
     main()
