@@ -26,7 +26,8 @@ def main(cfg: DictConfig) -> None:
         pragmatic = PragmaticOptions.from_group(cfg.pragmatic)
         results = evaluate_checkpoint(cfg.ckpt, splits, cfg.data_root, cfg.device, cfg.out_dir, cfg.batch_size,
                                       cfg.feedback, cfg.progress, oracle_shift=cfg.oracle_shift,
-                                      shift_threshold=cfg.shift_threshold, pragmatic=pragmatic)
+                                      shift_threshold=cfg.shift_threshold, pragmatic=pragmatic,
+                                      max_episodes=cfg.max_episodes)
         scored = {s: {**r.metrics, **({"shift": r.shift} if r.shift else {})} for s, r in results.items() if r.metrics}
         if scored:
             print(format_metrics(f"{cfg.ckpt}", scored))
