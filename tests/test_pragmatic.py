@@ -237,6 +237,20 @@ def test_weight_zero_keeps_the_followers_best_route_with_or_without_a_speaker(sf
     assert not any(math.isnan(r.speaker) for c in heard.candidates.values() for r in c)
 
 
+@pytest.mark.realdata
+def test_the_saved_candidates_are_strict_json_without_a_speaker(sf, tmp_path):
+    import json
+
+    cfg = PragmaticConfig(beam=2, weight=0.0)
+    alone = evaluate_pragmatic(sf.agent, sf.make_env(), sf.eval_items["val_seen"], sf.features, "val_seen", None, cfg)
+    alone.save(tmp_path)
+    text = (tmp_path / "pragmatic_val_seen.json").read_text()
+    saved = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    assert saved["summary"]["sigma_speaker"] is None and saved["summary"]["sigma_follower"] > 0
+    routes = [r for c in saved["candidates"].values() for r in c["routes"]]
+    assert routes and all(r["speaker"] is None for r in routes)
+
+
 # ---------------------------------------------------------------------------------- combining
 def _std(xs):
     mean = sum(xs) / len(xs)

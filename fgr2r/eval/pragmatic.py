@@ -603,8 +603,11 @@ class PragmaticResult:
     def summary(self) -> dict[str, Any]:
         counts = [len(c) for c in self.candidates.values()]
         picked = np.array(list(self.chosen.values()))
-        return {**dataclasses.asdict(self.config), "sigma_speaker": self.sigma_speaker,
-                "sigma_follower": self.sigma_follower, "instructions": len(counts),
+        def finite(x: float) -> float | None:  # an unused term's sigma is NaN: null in JSON
+            return None if math.isnan(x) else x
+
+        return {**dataclasses.asdict(self.config), "sigma_speaker": finite(self.sigma_speaker),
+                "sigma_follower": finite(self.sigma_follower), "instructions": len(counts),
                 "mean_candidates": float(np.mean(counts)) if counts else 0.0,
                 "chose_follower_best": float(np.mean(picked == 0)) if len(picked) else 0.0, **self.extra}
 
@@ -617,12 +620,13 @@ class PragmaticResult:
             out["candidates"] = {iid: {"chosen": self.chosen[iid],
                                        # the trajectory's first len(viewpoints) entries are the moves' viewpoints
                                        "routes": [{"path": [t[0] for t in r.trajectory[: len(r.viewpoints)]],
-                                                   "follower": r.follower, "speaker": r.speaker, "stopped": r.stopped}
+                                                   "follower": r.follower, "stopped": r.stopped,
+                                                   "speaker": None if math.isnan(r.speaker) else r.speaker}
                                                   for r in routes]}
                                  for iid, routes in self.candidates.items()}
         path = Path(out_dir) / f"pragmatic_{self.result.split}.json"
         tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(out))
+        tmp.write_text(json.dumps(out, allow_nan=False))
         os.replace(tmp, path)
 
 
