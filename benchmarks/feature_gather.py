@@ -52,11 +52,10 @@ def model_inputs(table, vp, heading, cands):
     Speaker-Follower backbone builds them (``views_with_angles``: features and the angle
     features of each view written into one buffer)."""
     cand = table.views_with_angles(torch.from_numpy(cands.viewpoint), torch.from_numpy(cands.view),
-                                   torch.from_numpy(cands.heading), torch.from_numpy(cands.elevation))
+                                   cands.heading, cands.elevation)
     rel_h, rel_e = panorama_angles(heading.numpy())
     views = torch.arange(36).expand(len(vp), 36)
-    pano = table.views_with_angles(vp[:, None].expand(-1, 36), views, torch.from_numpy(rel_h),
-                                   torch.from_numpy(np.ascontiguousarray(rel_e)))
+    pano = table.views_with_angles(vp[:, None].expand(-1, 36), views, rel_h, rel_e)
     return cand, pano
 
 

@@ -389,6 +389,17 @@ def test_views_with_angles_writes_features_then_angle_features_zero_on_padding(s
                 np.testing.assert_allclose(got[b, k, DIM:].numpy(), angles, rtol=0, atol=1e-6)
 
 
+def test_views_with_angles_takes_numpy_angles_even_read_only_broadcast_views(store):
+    table = FeatureTable(store, store.keys, "cpu")
+    vp, view = torch.tensor([[0, 1, 2]]), torch.tensor([[3, 4, 5]])
+    heading = np.array([[0.1, 0.2, 0.3]])
+    elevation = np.broadcast_to(np.array([0.5]), (1, 3))  # read-only, as panorama_angles returns it
+    got = table.views_with_angles(vp, view, heading, elevation, repeat=1)
+    ref = table.views_with_angles(vp, view, torch.from_numpy(heading), torch.from_numpy(elevation.copy()), repeat=1)
+    torch.testing.assert_close(got, ref, rtol=0, atol=0)
+    assert np.array_equal(elevation, np.full((1, 3), 0.5))  # the caller's array is not written
+
+
 def test_views_with_angles_rejects_an_unknown_layout(store):
     table = FeatureTable(store, store.keys, "cpu")
     with pytest.raises(ValueError, match="unknown angle layout 'spiral'"):

@@ -4,7 +4,6 @@ features are laid out (``shared/docs/agents.md`` §5)."""
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from fgr2r.sim.actions import NUM_VIEWS, Candidates, StopLayout, panorama_angles
@@ -23,12 +22,11 @@ def candidate_and_panorama_inputs(obs, features, layout: StopLayout, angle_layou
     cands = layout.arrange(obs)
     device = features.device
     u = features.views_with_angles(torch.from_numpy(cands.viewpoint).to(device), torch.from_numpy(cands.view).to(device),
-                                   torch.from_numpy(cands.heading), torch.from_numpy(cands.elevation),
-                                   angle_layout, repeat)
+                                   cands.heading, cands.elevation, angle_layout, repeat)
     pano_h, pano_e = panorama_angles(obs.heading)  # (B, 36)
     vp = torch.from_numpy(obs.viewpoint).to(device)
     b = len(obs.viewpoint)
     pano = features.views_with_angles(vp[:, None].expand(b, NUM_VIEWS),
                                       torch.arange(NUM_VIEWS, device=device)[None, :].expand(b, NUM_VIEWS),
-                                      torch.from_numpy(pano_h), torch.from_numpy(np.ascontiguousarray(pano_e)), angle_layout, repeat)
+                                      pano_h, pano_e, angle_layout, repeat)
     return cands, u, pano

@@ -100,7 +100,7 @@ class SelfMonitor(Backbone):
         rel_h = np.mod(VIEW_HEADINGS[np.maximum(cands.view, 0)] - obs.heading[:, None], 2 * np.pi)
         rel_e = VIEW_ELEVATIONS[np.maximum(cands.view, 0)] - obs.elevation[:, None]
         u = features.views_with_angles(torch.from_numpy(cands.viewpoint).to(device), torch.from_numpy(cands.view).to(device),
-                                       torch.from_numpy(rel_h), torch.from_numpy(rel_e), "blocks",
+                                       rel_h, rel_e, "blocks",
                                        self.cfg.angle_repeat)  # (B, A, D+128)
         return StepInput(valid=torch.from_numpy(cands.mask).to(device),
                          teacher=torch.from_numpy(cands.teacher).to(device), extra={"u": u, "cands": cands})

@@ -732,7 +732,8 @@ class FeatureTable:
         """Model inputs in one buffer: the features of ``views(vp, view_ix)`` (..., D) followed by
         ``angle_features(heading, elevation, layout, repeat)`` (..., 4 repeat) -> (..., D + 4 repeat).
 
-        ``heading`` and ``elevation`` (radians) broadcast with ``vp`` and ``view_ix``. Padded
+        ``heading`` and ``elevation`` (radians; tensors or numpy arrays) broadcast with ``vp`` and
+        ``view_ix``. Padded
         entries (``vp`` or ``view_ix`` < 0: padding and STOP) are zero in features and angles.
         Equal to ``views_with`` over ``angle_features(...) * valid``; the sines and cosines are
         written straight into the buffer, so the repeated angle block is never materialised.
@@ -742,8 +743,10 @@ class FeatureTable:
         if layout not in ("blocks", "interleaved"):
             raise ValueError(f"unknown angle layout '{layout}'; known: blocks, interleaved")
         out, shape, padded = self._views_into(vp, view_ix, 4 * repeat)
-        heading = torch.as_tensor(heading, dtype=torch.float32, device=self.device)
-        elevation = torch.as_tensor(elevation, dtype=torch.float32, device=self.device)
+        heading, elevation = (torch.from_numpy(np.require(a, np.float32, ("C", "W"))) if isinstance(a, np.ndarray)
+                              else a for a in (heading, elevation))  # a read-only broadcast view is copied
+        heading = heading.to(device=self.device, dtype=torch.float32)
+        elevation = elevation.to(device=self.device, dtype=torch.float32)
         heading, elevation = (a.expand(shape).reshape(-1) for a in (heading, elevation))
         parts = torch.stack([heading.sin(), heading.cos(), elevation.sin(), elevation.cos()], 1)  # (N, 4)
         n, cols = len(parts), out[:, self.dim:]

@@ -236,8 +236,7 @@ class Speaker(nn.Module):
         rel_h, abs_e = panorama_angles(inputs.heading.reshape(-1).cpu().numpy())  # (B*T, 36)
         pano = features.views_with_angles(inputs.viewpoint[:, :, None].expand(b, t, NUM_VIEWS),
                                           torch.arange(NUM_VIEWS, device=device)[None, None, :].expand(b, t, NUM_VIEWS),
-                                          torch.from_numpy(rel_h).view(b, t, NUM_VIEWS),
-                                          torch.from_numpy(np.ascontiguousarray(abs_e)).view(b, t, NUM_VIEWS),
+                                          rel_h.reshape(b, t, NUM_VIEWS), abs_e.reshape(b, t, NUM_VIEWS),
                                           layout, repeat)  # (B, T, 36, D+4r)
         return actions, pano
 
