@@ -112,9 +112,11 @@ def _expected_pointers(sub_paths, steps):
 
 
 @pytest.mark.realdata
-@pytest.mark.parametrize("merge", [True, False])
-def test_teacher_forced_pointer_follows_the_human_sub_paths(real_root, real_graph, tmp_path, merge):
-    _, exp = tiny_experiment(real_root, "selfmonitor", True, tmp_path / "run", episodes=200)
+@pytest.mark.parametrize("agent,merge", [("selfmonitor", True), ("selfmonitor", False),
+                                         ("speaker_follower", True), ("envdrop", False)])
+def test_teacher_forced_pointer_follows_the_human_sub_paths(real_root, real_graph, tmp_path, agent, merge):
+    # every panoramic backbone: the pointer is the skeleton's, whatever reads it
+    _, exp = tiny_experiment(real_root, agent, True, tmp_path / "run", episodes=200)
     items = exp.train_items if merge else exp.eval_items["val_seen"]
     # the teacher walks shortest paths: keep the episodes whose human path is one, with at most
     # one single-viewpoint sub-path per viewpoint and no two viewpoints within the 0.5 m radius
