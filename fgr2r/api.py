@@ -15,6 +15,7 @@
 >>> api.shift_confusion(ev.steps)                  # Table 3's row
 >>> fig = api.plot_episode(exp.graph, episode, trajectory, steps)                    # Figure 3
 >>> speaker = api.load_speaker("runs/speaker/seed1/checkpoints/best_val_unseen_bleu.pt").speaker
+>>> api.export_checkpoint("runs/.../checkpoints/best_val_unseen_sr.pt", "model.pt")   # weights + config, to share
 """
 
 from __future__ import annotations
@@ -23,11 +24,22 @@ from typing import Callable, Sequence
 
 from omegaconf import DictConfig
 
-from fgr2r.eval.analysis import cluster_sub_instructions, load_evaluation, shift_confusion, trace
+from fgr2r.eval.analysis import (
+    cluster_sub_instructions,
+    load_evaluation,
+    shift_confusion,
+    trace,
+)
 from fgr2r.eval.evaluate import EvalResult
 from fgr2r.eval.evaluate import evaluate as _evaluate
-from fgr2r.eval.pragmatic import PragmaticConfig, evaluate_pragmatic, load_pragmatic_speaker, search_routes
+from fgr2r.eval.pragmatic import (
+    PragmaticConfig,
+    evaluate_pragmatic,
+    load_pragmatic_speaker,
+    search_routes,
+)
 from fgr2r.eval.run import evaluate_checkpoint, load_experiment
+from fgr2r.train.checkpoint import export_checkpoint
 from fgr2r.train.config import compose, derive
 from fgr2r.train.experiment import Experiment, build_experiment
 from fgr2r.train.speaker import load_speaker, train_speaker
@@ -37,7 +49,7 @@ from fgr2r.viz.trajectory import plot_episode
 __all__ = ["compose", "derive", "build", "train", "evaluate", "evaluate_checkpoint", "load_experiment", "Experiment",
            "load_evaluation", "shift_confusion", "trace", "cluster_sub_instructions", "plot_episode",
            "load_speaker", "train_speaker", "PragmaticConfig", "evaluate_pragmatic", "load_pragmatic_speaker",
-           "search_routes"]
+           "search_routes", "export_checkpoint"]
 
 
 def build(cfg: DictConfig, log: Callable = print) -> Experiment:

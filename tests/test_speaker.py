@@ -236,6 +236,21 @@ def test_training_keeps_last_and_best_checkpoints(tiny_run):
     assert load_speaker(run_dir / "checkpoints" / "last.pt").iteration == 4
 
 
+
+def test_an_exported_speaker_loads_with_the_same_weights_and_its_bleu(tiny_run, tmp_path):
+    from fgr2r.train.checkpoint import export_checkpoint, load_checkpoint
+
+    run_dir, summary = tiny_run
+    src = run_dir / "checkpoints" / "best_val_unseen_bleu.pt"
+    out = export_checkpoint(src, tmp_path / "speaker.pt")
+    a, b = load_speaker(src), load_speaker(out)
+    assert a.vocab.words == b.vocab.words and a.speaker.cfg == b.speaker.cfg
+    for (name, x), (_, y) in zip(a.speaker.state_dict().items(), b.speaker.state_dict().items()):
+        assert torch.equal(x, y), name
+    exported = load_checkpoint(out)["exported"]
+    assert exported["evaluation"]["val_unseen/bleu4"] == summary["best"]["val_unseen/bleu4"]
+    assert "optimizer" not in load_checkpoint(out)
+
 def test_generated_file_round_trips_through_load_r2r(tiny_run, tmp_path, capsys):
     from fgr2r.speak import main
 

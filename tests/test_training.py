@@ -9,7 +9,7 @@ import torch
 from agent_fixtures import tiny_overrides
 from fgr2r.errors import DataError
 from fgr2r.eval.run import evaluate_checkpoint
-from fgr2r.train.checkpoint import load_checkpoint
+from fgr2r.train.checkpoint import TRAINING_STATE, export_checkpoint, load_checkpoint, save_checkpoint
 from fgr2r.train.config import compose, derive
 from fgr2r.train.trainer import Trainer, train
 
@@ -63,6 +63,36 @@ def test_a_checkpoint_evaluates_to_the_numbers_training_logged(real_root, tmp_pa
     out = tmp_path / "run" / "eval" / "last"
     assert {p.name for p in out.iterdir()} == {"trajectories_val_seen.json", "metrics_val_seen.json", "steps_val_seen.json"}
 
+
+
+@pytest.mark.realdata
+def test_an_exported_model_evaluates_as_its_checkpoint_and_cannot_resume(real_root, tmp_path):
+    from fgr2r.export import main as export_main
+
+    train(_cfg(real_root, tmp_path / "run", 2, ["eval_every=2"]), log=QUIET)
+    src = tmp_path / "run" / "checkpoints" / "best_val_seen_sr.pt"
+    assert export_main([str(src), "-o", str(tmp_path / "model.pt")]) == 0
+    model = load_checkpoint(tmp_path / "model.pt")
+    assert not set(TRAINING_STATE) & set(model)
+    logged = next(json.loads(line) for line in open(tmp_path / "run" / "metrics.jsonl") if "val_seen/sr" in line)
+    assert model["exported"]["iteration"] == 2 and model["exported"]["evaluation"]["val_seen/sr"] == logged["val_seen/sr"]
+    assert model["exported"]["selection"] == load_checkpoint(src)["best"]
+    assert (tmp_path / "model.pt").stat().st_size < 0.5 * src.stat().st_size  # Adam's two moments are gone
+    a = evaluate_checkpoint(src, ["val_seen"], log=QUIET, max_episodes=6, out_dir=tmp_path / "a")["val_seen"]
+    b = evaluate_checkpoint(tmp_path / "model.pt", ["val_seen"], log=QUIET, max_episodes=6, out_dir=tmp_path / "b")["val_seen"]
+    assert a.trajectories == b.trajectories and a.metrics == b.metrics
+    trainer_dir = tmp_path / "resume"
+    (trainer_dir / "checkpoints").mkdir(parents=True)
+    (trainer_dir / "checkpoints" / "last.pt").write_bytes((tmp_path / "model.pt").read_bytes())
+    with pytest.raises(DataError, match="field 'optimizer': an exported model"):
+        train(_cfg(real_root, trainer_dir, 4, ["resume=true"]), log=QUIET)
+
+
+def test_an_export_never_overwrites_its_source(tmp_path):
+    ckpt = tmp_path / "checkpoints" / "last.pt"
+    save_checkpoint(ckpt, model={}, config={}, vocab=[])
+    with pytest.raises(DataError, match="overwrite its source"):
+        export_checkpoint(ckpt, ckpt)
 
 def test_a_corrupt_checkpoint_is_one_clear_error(tmp_path):
     bad = tmp_path / "last.pt"

@@ -1,5 +1,6 @@
 """Checkpoints: one file with model, optimiser, iteration, RNG states and the config as plain
-types; written atomically; read with ``torch.load(weights_only=True)``."""
+types; written atomically; read with ``torch.load(weights_only=True)``. :func:`export_checkpoint`
+writes the weights-plus-config bundle of one, for release."""
 
 from __future__ import annotations
 
@@ -64,3 +65,43 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
         if not isinstance(ckpt, dict) or key not in ckpt:
             raise DataError("not an fgr2r checkpoint", file=str(path), field=key)
     return ckpt
+
+
+# What a checkpoint holds only to resume training; an exported model leaves it out.
+TRAINING_STATE = ("optimizer", "sampler", "pretrain_sampler", "rng")
+
+
+def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Write the weights-plus-config bundle of a follower or speaker checkpoint, for release.
+
+    ``dst`` keeps everything evaluation and ``load_speaker`` read (weights, config, vocabulary,
+    sizes) and drops the training state (:data:`TRAINING_STATE`: optimiser moments, sampler and
+    RNG states, about two thirds of an Adam checkpoint). It adds ``exported``: the source file,
+    its iteration, the selection it won (``best``), the run's evaluation at that iteration (from
+    ``metrics.jsonl`` beside the checkpoints, when there) and the run's git SHA (``run.json``).
+    An exported model evaluates as its source does; it cannot resume training.
+    """
+    import json
+
+    src, dst = Path(src), Path(dst)
+    ckpt = load_checkpoint(src)
+    if src.resolve() == dst.resolve():
+        raise DataError("the export would overwrite its source", file=str(dst))
+    run_dir = src.resolve().parent.parent  # <run>/checkpoints/<name>.pt
+    iteration = ckpt.get("iteration")
+    evaluation: dict[str, Any] = {}
+    metrics_file = run_dir / "metrics.jsonl"
+    if metrics_file.is_file() and iteration is not None:
+        for number, line in enumerate(metrics_file.read_text().splitlines(), 1):
+            try:
+                row = json.loads(line) if line.strip() else {}
+            except json.JSONDecodeError:
+                raise DataError(f"line {number} is not JSON", file=str(metrics_file)) from None
+            if row.get("iteration") == iteration and any("/" in k and not k.startswith(("train/", "perf/")) for k in row):
+                evaluation = {k: v for k, v in row.items() if k != "iteration"}
+    run_info = run_dir / "run.json"
+    git_sha = json.loads(run_info.read_text()).get("git_sha") if run_info.is_file() else None
+    payload = {k: v for k, v in ckpt.items() if k not in TRAINING_STATE and k != "format"}
+    payload["exported"] = {"source": str(src), "iteration": iteration, "selection": ckpt.get("best"),
+                           "evaluation": evaluation, "git_sha": git_sha}
+    return save_checkpoint(dst, **payload)

@@ -18,6 +18,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from fgr2r.agents.batch import collate
+from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import EvalResult, evaluate
 from fgr2r.eval.metrics import METRIC_KEYS
 from fgr2r.perf import keep_freed_memory
@@ -147,6 +148,9 @@ class Trainer:
 
     def restore(self, path: Path) -> None:
         ckpt = load_checkpoint(path, self.cfg.device)
+        if "exported" in ckpt or "optimizer" not in ckpt:
+            raise DataError("an exported model (weights only) cannot resume training; resume from the run's "
+                            "own checkpoints/last.pt", file=str(path), field="optimizer")
         self.exp.agent.load_state_dict(ckpt["model"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.sampler.load_state_dict(ckpt["sampler"])
