@@ -22,6 +22,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from fgr2r.errors import run_command
 
@@ -93,8 +94,38 @@ def _run_generate(args: argparse.Namespace) -> int:
         item = {k: v for k, v in p.item.items() if k not in ("instructions", "new_instructions", "chunk_view")}
         out.append({**item, "instructions": [" ".join(w)]})
     write_paths(out, args.out)
-    print(f"wrote {args.out}: {len(out)} instructions")
+    side = write_provenance(args.out, {
+        "command": "python -m fgr2r.speak generate",
+        "speaker": {"checkpoint": str(Path(args.speaker).resolve()), "sha256": _sha256(args.speaker),
+                    "iteration": loaded.iteration},
+        "decoding": f"greedy (argmax), UNK never emitted, at most {loaded.speaker.cfg.max_decode} words",
+        "paths": {"file": str(Path(args.paths).resolve()), "sha256": _sha256(args.paths)},
+        "instructions": len(out)})
+    print(f"wrote {args.out}: {len(out)} instructions (provenance in {side})")
     return 0
+
+
+def _sha256(path) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_provenance(data_file, record: dict) -> Path:
+    """``<data_file>.provenance.json`` beside a generated file (which keeps the plain R2R schema):
+    what wrote it, from which inputs (with sha256), when, and the library's git commit."""
+    import datetime
+
+    from fgr2r.train.trainer import git_sha
+
+    side = Path(f"{data_file}.provenance.json")
+    side.write_text(json.dumps({**record, "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),
+                                "fgr2r_git_sha": git_sha()}, indent=2) + "\n")
+    return side
 
 
 def _add_common(p) -> None:

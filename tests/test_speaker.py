@@ -265,6 +265,13 @@ def test_generated_file_round_trips_through_load_r2r(tiny_run, tmp_path, capsys)
     assert [e.instr_id for e in episodes] == [f"{i['path_id']}_0" for i in sampled]  # one instruction per path
     assert [list(e.path) for e in episodes] == [i["path"] for i in sampled]
     assert all(0 < len(tokenize(e.instruction)) < 12 and "<" not in e.instruction for e in episodes)
+    import hashlib
+
+    provenance = json.loads((tmp_path / "aug.json.provenance.json").read_text())
+    ckpt = run_dir / "checkpoints" / "last.pt"
+    assert provenance["speaker"]["sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    assert provenance["speaker"]["iteration"] == 4 and provenance["instructions"] == len(episodes)
+    assert provenance["paths"]["sha256"] == hashlib.sha256(paths_file.read_bytes()).hexdigest()
     assert main(["bleu", "--speaker", str(run_dir / "checkpoints" / "last.pt"), "--split", "val_seen",
                  "--max-paths", "4"]) == 0
     assert "val_seen: BLEU-4" in capsys.readouterr().out

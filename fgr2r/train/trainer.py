@@ -23,10 +23,15 @@ from fgr2r.eval.evaluate import EvalResult, evaluate
 from fgr2r.eval.metrics import METRIC_KEYS
 from fgr2r.perf import keep_freed_memory
 from fgr2r.train import distributed
-from fgr2r.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from fgr2r.train.callbacks_viz import tensorboard_pictures
+from fgr2r.train.checkpoint import (
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
 from fgr2r.train.config import derive
 from fgr2r.train.experiment import Experiment, build_experiment
-from fgr2r.train.callbacks_viz import tensorboard_pictures
 from fgr2r.train.logger import NullLogger, RunLogger
 from fgr2r.train.recipes import get_recipe
 
@@ -74,13 +79,18 @@ def make_optimizer(cfg: DictConfig, params) -> torch.optim.Optimizer:
     raise ValueError(f"agent.optimizer.name={oc.name}; known: adam, rmsprop")
 
 
+def git_sha() -> str | None:
+    """The library's git commit (None outside a git checkout)."""
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).parent, timeout=5).stdout.strip() or None
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+
+
 def describe_run(cfg: DictConfig, overrides: list[str]) -> dict:
     """What a reader needs to trust a run: config, overrides, git SHA, library versions, seed."""
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                             cwd=Path(__file__).parent, timeout=5).stdout.strip() or None
-    except (OSError, subprocess.TimeoutExpired):
-        sha = None
+    sha = git_sha()
     import hydra
     import networkx
 
