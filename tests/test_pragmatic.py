@@ -9,6 +9,7 @@ command-line test trains a tiny follower and speaker for a few updates on the sy
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 import subprocess
@@ -23,18 +24,22 @@ from omegaconf import OmegaConf
 from fgr2r.agents.base import Agent
 from fgr2r.agents.batch import collate
 from fgr2r.agents.registry import build_backbone
+from fgr2r.data.graph import NavGraph, ScanData
 from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import evaluate
 from fgr2r.eval.pragmatic import (
     PragmaticConfig,
     PragmaticOptions,
     Route,
+    SearchState,
     check_supported,
     choose,
     combine_scores,
     evaluate_pragmatic,
     load_pragmatic_speaker,
+    physical_traversal,
     search_routes,
+    search_with_expansions,
 )
 from fgr2r.models.speaker import (
     SPECIALS,
@@ -114,6 +119,11 @@ def test_beam_one_without_the_speaker_is_the_greedy_rollout(real_root, tmp_path_
     assert all(len(c) == 1 for c in beam.candidates.values())
     for iid, (route,) in beam.candidates.items():  # each step read the sub-instruction the rollout read
         assert route.pointers == [s.get("pointer", 0) for s in greedy.steps[iid]]
+    # nothing but the greedy route is expanded, so walking the search is walking the greedy route
+    walked = evaluate_pragmatic(exp.agent, env, items, exp.features, "val_seen", None,
+                                PragmaticConfig(beam=1, weight=0.0, search="beam", physical_traversal=True))
+    assert walked.result.trajectories == greedy.trajectories
+    assert walked.result.metrics == greedy.metrics
 
 
 def _replay(graph, route: Route, start: int, heading: float):
@@ -196,6 +206,140 @@ def test_a_routes_follower_score_is_its_teacher_forced_log_prob(request, fixture
                 moves += m
     if fixture == "sf_sub":
         assert moves > 0  # some routes shifted: their scores read the next sub-instruction
+
+
+# ---------------------------------------------------------------------------------- physical traversal
+def _state(graph, scan, entry) -> tuple[int, float, float]:
+    return graph.index(scan, entry[0]), float(entry[1]), float(entry[2])
+
+
+def _is_subsequence(needles, haystack) -> bool:
+    it = iter(haystack)
+    return all(any(n == h for h in it) for n in needles)
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("search", ["state_factored", "beam"])
+@pytest.mark.parametrize("fixture", ["sf", "sf_sub"])
+def test_the_search_records_what_it_expanded_in_order(request, fixture, search):
+    exp = request.getfixturevalue(fixture)
+    items, graph, beam = exp.eval_items["val_seen"], exp.graph, 5
+    batch = collate(items, exp.device)
+    routes, expanded = search_with_expansions(exp.agent, graph, batch, exp.features, beam, search)
+    assert routes == search_routes(exp.agent, graph, batch, exp.features, beam, search)  # recording changes nothing
+    assert len(expanded) == len(items)
+    for item, cands, states in zip(items, routes, expanded):
+        scan = item.episode.scan
+        order = [(s.viewpoint, s.heading, s.elevation) for s in states]
+        assert order[0] == _state(graph, scan, cands[0].trajectory[0])  # the root first: the start state
+        assert states[0].round == 0 and states[0].score == 0.0 and all(s.round > 0 for s in states[1:])
+        # round by round, and within a round best first (both searches take a round's routes best first)
+        assert [(-s.round, s.score) for s in states] == sorted([(-s.round, s.score) for s in states], reverse=True)
+        assert len({s.round for s in states}) == states[-1].round + 1  # the instruction took part in every round
+        assert all(s.score < 0 for s in states[1:])
+        for r in cands:
+            # a route grows only from expanded routes: all its states but the last were expanded, in its order
+            assert _is_subsequence([_state(graph, scan, t) for t in r.trajectory[:-1]], order)
+        if search == "state_factored" and fixture == "sf":  # without a pointer, each (viewpoint, view) once
+            views = [(s.viewpoint, int(nearest_view(s.heading, s.elevation))) for s in states]
+            assert len(set(views)) == len(views)
+    # the search did look beyond its candidates' own states somewhere
+    assert any(len(states) > len({(t[0], t[1]) for r in cands for t in r.trajectory[:-1]})
+               for cands, states in zip(routes, expanded))
+
+
+def _line_graph() -> NavGraph:
+    """A -- B -- C on the x axis, D one metre north of B (+y), edges A-B, B-C, B-D."""
+    adj = np.zeros((4, 4), dtype=bool)
+    for i, j in ((0, 1), (1, 2), (1, 3)):
+        adj[i, j] = adj[j, i] = True
+    scan = ScanData("toy", ["A", "B", "C", "D"], np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [1, 1, 0]]),
+                    np.zeros(4), adj, adj.copy(), "<toy>")
+    return NavGraph([scan])
+
+
+def test_the_physical_traversal_of_a_small_graph_by_hand():
+    graph = _line_graph()
+    a, b, c, d = range(4)
+    east, west, north, south = math.pi / 2, 3 * math.pi / 2, 0.0, math.pi  # MatterSim: from +y, clockwise
+    expanded = [SearchState(a, 0.3, 0.1, 0, 0.0), SearchState(c, east, 0.0, 1, -0.5),
+                SearchState(d, north, 0.0, 1, -0.7)]
+    route = Route([a, b], [0, -1], [["A", 0.3, 0.1], ["B", east, 0.0], ["B", east, 0.0]], follower=-1.0, stopped=True)
+    walked = physical_traversal(graph, expanded, route)
+    expected = [["A", 0.3, 0.1],
+                ["B", east, 0.0], ["C", east, 0.0],  # walk to C, already facing as the state does
+                ["B", west, 0.0], ["D", north, 0.0],  # back through B, then north to D
+                ["B", south, 0.0], ["B", east, 0.0],  # to the route's end, turning to its last heading
+                ["B", east, 0.0]]  # its STOP, as the environment records it
+    assert [t[0] for t in walked] == [t[0] for t in expected]
+    np.testing.assert_allclose([t[1:] for t in walked], [t[1:] for t in expected], atol=1e-12)
+    # a route that ran out of steps ends without a STOP repeat, and an unexpanded end is walked to
+    ran_out = Route([a, b, d], [0, 1], [["A", 0.3, 0.1], ["B", east, 0.0], ["D", north, 0.0]], -1.0, stopped=False)
+    assert [t[0] for t in physical_traversal(graph, expanded[:1], ran_out)] == ["A", "B", "D"]
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("search", ["state_factored", "beam"])
+@pytest.mark.parametrize("fixture", ["sf", "sf_sub"])
+def test_the_physical_traversal_walks_every_expanded_state_to_the_chosen_end(request, fixture, search, tmp_path):
+    exp = request.getfixturevalue(fixture)
+    items, graph, env = exp.eval_items["val_seen"], exp.graph, exp.make_env()
+    speaker = _tiny_speaker(exp.vocab, exp.features.dim, exp.device)
+    cfg = PragmaticConfig(beam=4, weight=0.95, search=search)
+    route_mode = evaluate_pragmatic(exp.agent, env, items, exp.features, "val_seen", speaker, cfg)
+    walk_mode = evaluate_pragmatic(exp.agent, env, items, exp.features, "val_seen", speaker,
+                                   dataclasses.replace(cfg, physical_traversal=True))
+    # the same search and the same choice: only the reported trajectory differs
+    assert walk_mode.candidates == route_mode.candidates and walk_mode.chosen == route_mode.chosen
+    routes, expanded = search_with_expansions(exp.agent, graph, collate(items, exp.device), exp.features, 4, search)
+    board = {e["instr_id"]: e["trajectory"] for e in walk_mode.result.trajectories}
+    grew = 0
+    for item, cands, states in zip(items, routes, expanded):
+        ep = item.episode
+        unscored = [dataclasses.replace(r, speaker=0.0) for r in walk_mode.candidates[ep.instr_id]]
+        assert [dataclasses.replace(r, speaker=0.0) for r in cands] == unscored  # the same search
+        chosen = cands[walk_mode.chosen[ep.instr_id]]
+        walk = board[ep.instr_id]
+        vps = [graph.index(ep.scan, t[0]) for t in walk]
+        assert vps[0] == item.start and vps[-1] == chosen.viewpoints[-1]
+        for k in range(1, len(vps)):  # a connected walk: stay, or move to a neighbour facing it, level
+            if vps[k] != vps[k - 1]:
+                assert graph.are_adjacent(vps[k - 1], vps[k])
+                assert walk[k][1] == pytest.approx(float(graph.heading(vps[k - 1], vps[k])), abs=1e-9)
+                assert walk[k][2] == 0.0
+        body = walk[:-1] if chosen.stopped else walk
+        assert all(x != y for x, y in itertools.pairwise(body))  # duplicates collapsed, but the STOP
+        assert walk[-1] == chosen.trajectory[-1] and (not chosen.stopped or walk[-2] == walk[-1])
+        entries = [_state(graph, ep.scan, t) for t in walk]
+        assert _is_subsequence([(s.viewpoint, s.heading, s.elevation) for s in states], entries)
+        # PL: the shortest paths between consecutive expanded viewpoints, then to the chosen end
+        stops = [s.viewpoint for s in states] + [chosen.viewpoints[-1]]
+        expected_pl = sum(graph.distance(x, y) for x, y in itertools.pairwise(stops))
+        assert walk_mode.result.per_episode[ep.instr_id]["pl"] == pytest.approx(expected_pl, rel=1e-9)
+        assert walk_mode.traversal_length[ep.instr_id] == pytest.approx(expected_pl, rel=1e-9)
+        assert route_mode.traversal_length[ep.instr_id] == pytest.approx(expected_pl, rel=1e-9)
+        assert walk_mode.expanded[ep.instr_id] == len(states)
+        # NE and SR: the chosen route's end, whichever mode
+        by_route, by_walk = route_mode.result.per_episode[ep.instr_id], walk_mode.result.per_episode[ep.instr_id]
+        assert by_walk["ne"] == by_route["ne"] == graph.distance(chosen.viewpoints[-1], item.goal)
+        assert by_walk["sr"] == by_route["sr"]
+        assert by_route["pl"] == pytest.approx(route_mode.route_length[ep.instr_id])
+        assert by_walk["pl"] >= by_route["pl"] - 1e-9
+        grew += by_walk["pl"] > by_route["pl"] + 1e-6
+    assert grew > 0  # the search walked farther than the chosen route somewhere
+    assert walk_mode.result.metrics["ne"] == route_mode.result.metrics["ne"]
+    assert walk_mode.result.metrics["sr"] == route_mode.result.metrics["sr"]
+    walk_mode.save(tmp_path)
+    saved = json.loads((tmp_path / "pragmatic_val_seen.json").read_text())
+    summary = saved["summary"]
+    assert summary["physical_traversal"] is True
+    assert summary["mean_traversal_length"] == pytest.approx(walk_mode.result.metrics["pl"])
+    assert summary["mean_route_length"] == pytest.approx(route_mode.result.metrics["pl"])
+    assert route_mode.summary()["mean_traversal_length"] == pytest.approx(summary["mean_traversal_length"])
+    for iid, entry in saved["candidates"].items():  # the chosen route itself stays recorded
+        chosen = walk_mode.candidates[iid][walk_mode.chosen[iid]]
+        assert entry["routes"][entry["chosen"]]["path"] == [graph.viewpoints[v] for v in chosen.viewpoints]
+        assert entry["traversal_length"] == pytest.approx(walk_mode.result.per_episode[iid]["pl"])
 
 
 # ---------------------------------------------------------------------------------- the speaker
@@ -295,7 +439,8 @@ def test_bad_settings_are_one_line_errors_naming_the_key():
              ({"weight": 1.5}, r"pragmatic.weight must be in \[0, 1\], got 1.5"),
              ({"weight": -0.1}, r"pragmatic.weight must be in \[0, 1\]"),
              ({"search": "astar"}, "pragmatic.search='astar'; known: state_factored, beam"),
-             ({"batch_size": 0}, "pragmatic.batch_size must be an integer >= 1")]
+             ({"batch_size": 0}, "pragmatic.batch_size must be an integer >= 1"),
+             ({"physical_traversal": "yes"}, "pragmatic.physical_traversal must be true or false, got 'yes'")]
     for kwargs, message in cases:
         with pytest.raises(ValueError, match=message) as err:
             PragmaticConfig(**kwargs)
@@ -307,6 +452,18 @@ def test_bad_settings_are_one_line_errors_naming_the_key():
     assert PragmaticOptions.from_group({"enabled": False, "speaker": None, "beam": 4}) is None  # off by default
     on = PragmaticOptions.from_group({"speaker": "s.pt", "beam": 4, "weight": 0.5})  # a speaker turns it on
     assert on.config == PragmaticConfig(beam=4, weight=0.5) and on.speaker == "s.pt"
+
+
+def test_physical_traversal_is_off_by_default_and_writes_to_its_own_folder():
+    from fgr2r.train.config import compose
+
+    group = OmegaConf.to_container(compose(["ckpt=x.pt"], config_name="eval").pragmatic)
+    assert group["physical_traversal"] is False
+    routes = PragmaticOptions.from_group({**group, "weight": 0.0, "enabled": True})
+    walks = PragmaticOptions.from_group({**group, "weight": 0.0, "enabled": True, "physical_traversal": True})
+    assert routes.config.physical_traversal is False and walks.config.physical_traversal is True
+    assert routes.folder_suffix() == "_pragmatic_state_factored_beam40_weight0"
+    assert walks.folder_suffix() == "_pragmatic_state_factored_beam40_weight0_physical"
 
 
 def test_backbones_the_search_cannot_drive_are_refused():
@@ -392,6 +549,23 @@ def test_the_eval_command_runs_pragmatic_inference_as_a_separate_mode(synthetic_
         chosen = entry["routes"][entry["chosen"]]
         assert [step[0] for step in board[iid]][: len(chosen["path"])] == chosen["path"]
         assert not math.isnan(chosen["speaker"])
+
+
+def test_the_eval_command_writes_the_physical_traversal_into_its_own_folder(synthetic_runs):
+    follower, speaker = synthetic_runs
+    done = _eval_command(f"ckpt={follower}", "split=val_unseen", f"pragmatic.speaker={speaker}", "pragmatic.beam=3",
+                         "pragmatic.physical_traversal=true")
+    assert done.returncode == 0, done.stderr
+    out = follower.parent.parent / "eval" / f"{follower.stem}_pragmatic_state_factored_beam3_weight0.95_physical"
+    board = {e["instr_id"]: e["trajectory"] for e in json.loads((out / "trajectories_val_unseen.json").read_text())}
+    metrics = json.loads((out / "metrics_val_unseen.json").read_text())
+    prag = json.loads((out / "pragmatic_val_unseen.json").read_text())
+    assert prag["summary"]["physical_traversal"] is True
+    assert metrics["pl"] == pytest.approx(prag["summary"]["mean_traversal_length"])
+    assert prag["summary"]["mean_traversal_length"] >= prag["summary"]["mean_route_length"]
+    for iid, entry in prag["candidates"].items():  # the walk ends where the chosen route ends
+        assert board[iid][-1][0] == entry["routes"][entry["chosen"]]["path"][-1]
+        assert entry["expanded"] >= 1
 
 
 def test_the_eval_command_refuses_bad_pragmatic_settings_in_one_line(synthetic_runs, tmp_path):

@@ -23,6 +23,7 @@ pragmatic:                 # Speaker-Follower's pragmatic inference (fgr2r.eval.
   search: state_factored   # state_factored (official) | beam (plain beam search; beam 1 = the greedy rollout)
   batch_size: 16           # instructions searched at once (official 15)
   speaker_batch_size: 256  # candidate routes the speaker rescores at once
+  physical_traversal: false # true: the trajectory is the walk through every expanded state to the chosen end (official --physical_traversal; PL grows, NE/SR do not change)
   save_candidates: true    # write every candidate and its scores into pragmatic_<split>.json
 
 hydra:

@@ -33,12 +33,28 @@ of the route's state (its sub-instruction attention and its shifting module's in
 in :meth:`fgr2r.agents.base.Agent.rollout` at evaluation (p_shift above the threshold), and it is
 part of the state key of the state-factored search. ``reread_on_backtrack`` is refused.
 
+**Physical traversal** (``physical_traversal``, the official ``--physical_traversal``; off by
+default). A search-based agent that reports only its chosen route hides the walking its search
+needed, so the leaderboard asks for the trajectory it would physically walk: every state the
+search expanded, in expansion order (round by round; within a round in the order the round took
+them, best score first), joined by the graph's shortest paths, and at the end the walk to the
+chosen route's end (:func:`physical_traversal`). On a connecting walk each move faces the next
+viewpoint, elevation 0, as the environment moves; at an expanded state the agent turns in place
+to that state's heading and elevation; consecutive identical entries collapse into one; a chosen
+route that stopped ends with its STOP, which the environment records as a repeat of the last
+state. The metrics are the usual ones on that trajectory: NE and SR read only its last viewpoint
+(the chosen route's end), so they do not change, while PL (and with it SPL, OSR, nDTW, CLS)
+becomes that of the whole walk (the official test entry's TL of 1257 m). Either way the search,
+the candidates and the choice are the same, ``pragmatic_<split>.json`` keeps the chosen route,
+and its summary gives the mean traversal length (metres) beside the mean chosen-route length.
+A route that ran out of steps ends at a state that was never expanded; it is reached by the
+final walk only. With ``beam`` 1 and the plain ``beam`` search nothing but the greedy route is
+expanded, so the traversal is the greedy trajectory.
+
 Deviations from the official code, stated: a state is (viewpoint, view index faced), the
 official (viewpoint, discretised heading, elevation); the official loop ends as soon as every
 instruction of a batch chose only complete routes in a round, here an instruction keeps
-choosing until it has ``beam`` candidates or nothing left to expand. The official
-``--physical_traversal`` (every state the search visits written into the leaderboard
-trajectory) is not built: the chosen route alone is the trajectory.
+choosing until it has ``beam`` candidates or nothing left to expand.
 """
 
 from __future__ import annotations
@@ -62,7 +78,7 @@ from fgr2r.agents.batch import Batch, EncodedEpisode, collate
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import EvalResult
-from fgr2r.eval.metrics import navigation_error, success
+from fgr2r.eval.metrics import navigation_error, path_length, success
 from fgr2r.eval.score import score
 from fgr2r.models.speaker import Speaker, encode_instructions, path_inputs
 from fgr2r.sim.panoramic import STOP, PanoramicEnv
@@ -80,6 +96,7 @@ class PragmaticConfig:
     search: str = "state_factored"  # state_factored (official) | beam (plain; beam 1 = greedy)
     batch_size: int = 16  # instructions searched at once (the official 15)
     speaker_batch_size: int = 256  # routes the speaker scores at once
+    physical_traversal: bool = False  # the trajectory is every expanded state, walked, then the chosen end
 
     def __post_init__(self):
         if isinstance(self.beam, bool) or not isinstance(self.beam, int) or self.beam < 1:
@@ -92,6 +109,9 @@ class PragmaticConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"pragmatic.{name} must be an integer >= 1, got {value!r}")
+        if not isinstance(self.physical_traversal, bool):  # a ValueError, as every bad setting: one line, exit 2
+            raise ValueError(  # noqa: TRY004
+                f"pragmatic.physical_traversal must be true or false, got {self.physical_traversal!r}")
 
     @property
     def needs_speaker(self) -> bool:
@@ -118,6 +138,20 @@ class Route:
     stopped: bool
     speaker: float = math.nan
     pointers: list[int] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class SearchState:
+    """A state the search expanded (ran the follower from): ``viewpoint`` a global graph index,
+    ``heading`` and ``elevation`` the direction faced there (radians, absolute, as the
+    environment records them), ``round`` the search's round (0: the root's), ``score`` the
+    follower log-probability of the partial route expanded there (nats)."""
+
+    viewpoint: int
+    heading: float
+    elevation: float
+    round: int
+    score: float
 
 
 # ---------------------------------------------------------------------------------- batching helpers
@@ -254,12 +288,21 @@ class _Searcher:
         self.bank = _StateBank()
         chunk = self.bank.add(state0)
         start_obs = self.look.reset_arrays(batch.start, batch.goal, batch.heading)
+        # per instruction, every state expanded, in order: the physical traversal walks through them
+        self.expanded: list[list[SearchState]] = [[] for _ in range(len(batch))]
+        self.rounds = 0
         self.roots = [_Node(b, None, STOP, int(batch.start[b]), float(start_obs.heading[b]),
                             float(start_obs.elevation[b]), int(start_obs.view_index[b]), 0, 0.0, 0,
                             state=(chunk, b)) for b in range(len(batch))]
 
     def expand(self, nodes: Sequence[_Node]) -> _Expansion:
+        """One decoder step from each of ``nodes``; both searches expand through here only, each
+        round's nodes grouped by instruction in the order the round chose them, so this is where
+        the expansion order is recorded."""
         bb, mod, batch = self.bb, self.mod, self.batch
+        for x in nodes:
+            self.expanded[x.episode].append(SearchState(x.viewpoint, x.heading, x.elevation, self.rounds, x.score))
+        self.rounds += 1
         n = len(nodes)
         ep = np.array([x.episode for x in nodes], dtype=np.int64)
         ep_t = torch.from_numpy(ep)
@@ -394,12 +437,19 @@ class _FactoredSearch:
         return sorted(self.done.values(), key=lambda x: x.score, reverse=True)[: self.beam]
 
 
-@torch.no_grad()
 def search_routes(agent: Agent, graph: NavGraph, batch: Batch, features, beam: int,
                   search: str = "state_factored") -> list[list[Route]]:
     """Complete routes for each of the B instructions of ``batch``: per instruction at most
     ``beam`` :class:`Route` s, best follower log-probability first (see the module docstring for
     the two ``search`` kinds). Dropout is off during the search; the agent's mode is restored."""
+    return search_with_expansions(agent, graph, batch, features, beam, search)[0]
+
+
+@torch.no_grad()
+def search_with_expansions(agent: Agent, graph: NavGraph, batch: Batch, features, beam: int,
+                           search: str = "state_factored") -> tuple[list[list[Route]], list[list[SearchState]]]:
+    """:func:`search_routes`, and for each of the B instructions the states the search expanded,
+    in expansion order (the root first): ``(routes (B lists), expanded (B lists))``."""
     check_supported(agent)
     PragmaticConfig(beam=beam, weight=0.0, search=search)  # the same checks and messages
     was_training = agent.training
@@ -412,7 +462,7 @@ def search_routes(agent: Agent, graph: NavGraph, batch: Batch, features, beam: i
             finals = _state_factored(s, beam)
     finally:
         agent.train(was_training)
-    return [[_route(x, graph) for x in nodes] for nodes in finals]
+    return [[_route(x, graph) for x in nodes] for nodes in finals], s.expanded
 
 
 def _state_factored(s: _Searcher, beam: int) -> list[list[_Node]]:
@@ -584,13 +634,86 @@ def choose(candidates: Sequence[Sequence[Route]], weight: float) -> tuple[list[i
     return chosen, sigma_s, sigma_f
 
 
+# ---------------------------------------------------------------------------------- physical traversal
+def _walks(graph: NavGraph, src: np.ndarray, dst: np.ndarray) -> list[list[tuple[int, int]]]:
+    """For each leg k, the hops ``(from, to)`` of the graph's shortest path src[k] -> dst[k]
+    (global indices; none where they are equal), all legs advanced at once, one hop per pass."""
+    legs: list[list[tuple[int, int]]] = [[] for _ in range(len(src))]
+    cur = np.asarray(src, dtype=np.int64).copy()
+    dst = np.asarray(dst, dtype=np.int64)
+    while True:
+        moving = np.flatnonzero(cur != dst)
+        if not len(moving):
+            return legs
+        nxt = graph.next_hop(cur[moving], dst[moving])
+        stuck = moving[nxt == cur[moving]]  # next_hop stays put only when dst is unreachable
+        if len(stuck):
+            k = int(stuck[0])
+            raise ValueError(f"{graph.keys[cur[k]]} cannot reach {graph.keys[dst[k]]}")
+        for k, v in zip(moving.tolist(), nxt.tolist()):
+            legs[k].append((int(cur[k]), v))
+        cur[moving] = nxt
+
+
+def physical_traversal(graph: NavGraph, expanded: Sequence[SearchState], route: Route,
+                       env: PanoramicEnv | None = None) -> list[list]:
+    """The trajectory an agent physically walks to carry out its search and then ``route``.
+
+    ``expanded``: the instruction's expanded states in expansion order (the root first, as
+    :func:`search_with_expansions` gives them); ``route``: the chosen candidate. -> the
+    leaderboard list ``[[viewpoint_id, heading, elevation], ...]`` (radians): each expanded state
+    in turn, joined by shortest-path walks, then the walk to the route's end and its last state,
+    then, if the route stopped, its STOP (a repeat of the last entry, as the environment records
+    it). A walk's move faces the next viewpoint at elevation 0 (the environment's own move, from
+    ``env``, a :class:`PanoramicEnv` of ``graph``, built when not given); consecutive identical
+    entries collapse.
+    """
+    env = PanoramicEnv(graph) if env is None else env
+    end = route.trajectory[-1]
+    stops = [(s.viewpoint, float(s.heading), float(s.elevation)) for s in expanded]
+    stops.append((int(route.viewpoints[-1]), float(end[1]), float(end[2])))
+    legs = _walks(graph, np.array([v for v, _, _ in stops[:-1]], dtype=np.int64),
+                  np.array([v for v, _, _ in stops[1:]], dtype=np.int64))
+    hops = [h for leg in legs for h in leg]
+    heading = elevation = np.zeros(0)
+    if hops:
+        # one environment step for every hop at once: the heading a move leaves the agent facing
+        # comes from the simulator's table, bit for bit what the search's own moves recorded
+        src = np.array([a for a, _ in hops], dtype=np.int64)
+        dst = np.array([b for _, b in hops], dtype=np.int64)
+        slot = np.argmax(graph.neighbours[src] == dst[:, None], axis=1)
+        env.reset_arrays(src, np.full(len(src), -1), np.zeros(len(src)))
+        moved = env.step(slot)
+        heading, elevation = moved.heading, moved.elevation
+    out: list[list] = []
+
+    def visit(vp: int, h: float, e: float) -> None:
+        entry = [graph.viewpoints[vp], float(h), float(e)]
+        if not out or out[-1] != entry:
+            out.append(entry)
+
+    k = 0
+    for i, (vp, h, e) in enumerate(stops):
+        if i:
+            for _, b in legs[i - 1]:
+                visit(b, heading[k], elevation[k])
+                k += 1
+        visit(vp, h, e)  # at the state itself: turn to face as the search did there
+    if route.stopped:
+        out.append(list(out[-1]))
+    return out
+
+
 # ---------------------------------------------------------------------------------- evaluating
 @dataclass
 class PragmaticResult:
-    """The chosen routes scored as any evaluation (``result``), and how they were chosen: every
-    instruction's candidates (best follower first), the index of the chosen one, the split's
-    sigmas (nats) and ``extra`` (``oracle_sr``: the fraction of instructions with a successful
-    candidate, where goals are known)."""
+    """The chosen routes (or, with ``physical_traversal``, the physical traversals ending at
+    them) scored as any evaluation (``result``), and how they were chosen: every instruction's
+    candidates (best follower first), the index of the chosen one, the split's sigmas (nats) and
+    ``extra`` (``oracle_sr``: the fraction of instructions with a successful candidate, where
+    goals are known). Per instruction, in either mode: ``expanded`` the number of states its
+    search expanded, ``traversal_length`` the length of its physical traversal and
+    ``route_length`` that of its chosen route (metres)."""
 
     result: EvalResult
     config: PragmaticConfig
@@ -599,6 +722,9 @@ class PragmaticResult:
     sigma_speaker: float
     sigma_follower: float
     extra: dict[str, Any] = field(default_factory=dict)
+    expanded: dict[str, int] = field(default_factory=dict)
+    traversal_length: dict[str, float] = field(default_factory=dict)
+    route_length: dict[str, float] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
         counts = [len(c) for c in self.candidates.values()]
@@ -606,10 +732,16 @@ class PragmaticResult:
         def finite(x: float) -> float | None:  # an unused term's sigma is NaN: null in JSON
             return None if math.isnan(x) else x
 
+        def mean(values: dict) -> float | None:
+            return float(np.mean(list(values.values()))) if values else None
+
         return {**dataclasses.asdict(self.config), "sigma_speaker": finite(self.sigma_speaker),
                 "sigma_follower": finite(self.sigma_follower), "instructions": len(counts),
                 "mean_candidates": float(np.mean(counts)) if counts else 0.0,
-                "chose_follower_best": float(np.mean(picked == 0)) if len(picked) else 0.0, **self.extra}
+                "chose_follower_best": float(np.mean(picked == 0)) if len(picked) else 0.0,
+                # metres; the traversal's is the leaderboard's TL with physical_traversal, the route's without
+                "mean_expanded": mean(self.expanded), "mean_traversal_length": mean(self.traversal_length),
+                "mean_route_length": mean(self.route_length), **self.extra}
 
     def save(self, out_dir: str | os.PathLike, with_candidates: bool = True) -> None:
         """The evaluation's files, plus ``pragmatic_<split>.json``: the settings, sigmas and, with
@@ -617,7 +749,8 @@ class PragmaticResult:
         self.result.save(out_dir)
         out = {"summary": self.summary()}
         if with_candidates:
-            out["candidates"] = {iid: {"chosen": self.chosen[iid],
+            out["candidates"] = {iid: {"chosen": self.chosen[iid], "expanded": self.expanded.get(iid),
+                                       "traversal_length": self.traversal_length.get(iid),
                                        # the trajectory's first len(viewpoints) entries are the moves' viewpoints
                                        "routes": [{"path": [t[0] for t in r.trajectory[: len(r.viewpoints)]],
                                                    "follower": r.follower, "stopped": r.stopped,
@@ -635,8 +768,9 @@ def evaluate_pragmatic(agent: Agent, env, items: Sequence[EncodedEpisode], featu
                        progress: bool = False) -> PragmaticResult:
     """Pragmatic inference on a split: search every instruction, rescore every candidate with
     ``speaker`` (may be None when ``cfg.weight`` is 0), choose with split-wide sigmas, score the
-    chosen trajectories (the test split: trajectories only). ``env`` is the evaluation
-    environment (only its graph is used)."""
+    chosen trajectories (the test split: trajectories only); with ``cfg.physical_traversal`` the
+    scored trajectory is the instruction's :func:`physical_traversal` instead of the chosen
+    route. ``env`` is the evaluation environment (only its graph is used)."""
     check_supported(agent)
     if cfg.needs_speaker and speaker is None:
         raise ValueError(f"pragmatic.weight={cfg.weight} needs a speaker (pragmatic.speaker); weight 0 is the "
@@ -649,9 +783,12 @@ def evaluate_pragmatic(agent: Agent, env, items: Sequence[EncodedEpisode], featu
 
         chunks = tqdm(chunks, desc=f"search {split}", leave=False)
     candidates: list[list[Route]] = []
+    expanded: list[list[SearchState]] = []
     for start in chunks:
         batch = collate(items[start:start + cfg.batch_size], device)
-        candidates.extend(search_routes(agent, graph, batch, features, cfg.beam, cfg.search))
+        routes, states = search_with_expansions(agent, graph, batch, features, cfg.beam, cfg.search)
+        candidates.extend(routes)
+        expanded.extend(states)
     episodes = [it.episode for it in items]
     if speaker is not None:
         flat = [(r, ep) for routes, ep in zip(candidates, episodes) for r in routes]
@@ -660,8 +797,15 @@ def evaluate_pragmatic(agent: Agent, env, items: Sequence[EncodedEpisode], featu
         for (r, _), v in zip(flat, values):
             r.speaker = float(v)
     chosen, sigma_s, sigma_f = choose(candidates, cfg.weight)
-    board = [{"instr_id": ep.instr_id, "trajectory": routes[k].trajectory}
-             for ep, routes, k in zip(episodes, candidates, chosen)]
+    # the traversal is built in either mode: its length is reported beside the chosen route's
+    walker = PanoramicEnv(graph)
+    board, traversal_length, route_length = [], {}, {}
+    for ep, routes, k, states in zip(episodes, candidates, chosen, expanded):
+        route = routes[k]
+        walked = physical_traversal(graph, states, route, walker)
+        traversal_length[ep.instr_id] = path_length(graph, graph.indices(ep.scan, [t[0] for t in walked]))
+        route_length[ep.instr_id] = path_length(graph, route.viewpoints)
+        board.append({"instr_id": ep.instr_id, "trajectory": walked if cfg.physical_traversal else route.trajectory})
     extra = {}
     if any(ep.goal is None for ep in episodes):  # the test split: trajectories only, no scores
         result = EvalResult(split, {}, {}, board)
@@ -673,7 +817,8 @@ def evaluate_pragmatic(agent: Agent, env, items: Sequence[EncodedEpisode], featu
         extra["oracle_sr"] = float(np.mean([any(success(navigation_error(graph, r.viewpoints, it.goal)) for r in c)
                                             for it, c in zip(items, candidates)])) if items else 0.0
     return PragmaticResult(result, cfg, {ep.instr_id: c for ep, c in zip(episodes, candidates)},
-                           {ep.instr_id: k for ep, k in zip(episodes, chosen)}, sigma_s, sigma_f, extra)
+                           {ep.instr_id: k for ep, k in zip(episodes, chosen)}, sigma_s, sigma_f, extra,
+                           {ep.instr_id: len(x) for ep, x in zip(episodes, expanded)}, traversal_length, route_length)
 
 
 # ---------------------------------------------------------------------------------- the command line
@@ -710,7 +855,8 @@ class PragmaticOptions:
 
     def folder_suffix(self) -> str:
         c = self.config
-        return f"_pragmatic_{c.search}_beam{c.beam}_weight{c.weight:g}"
+        # the two modes write different trajectories and metrics: never into the same folder
+        return f"_pragmatic_{c.search}_beam{c.beam}_weight{c.weight:g}" + ("_physical" if c.physical_traversal else "")
 
     def load(self, exp) -> Speaker | None:
         """Check the experiment's agent and load the speaker against it (None without one)."""
