@@ -1,7 +1,8 @@
 """``python -m fgr2r.eval ckpt=PATH split=val_unseen``: metrics, trajectories, shift records.
 
 ``pragmatic.speaker=SPEAKER_CKPT [pragmatic.beam=40 pragmatic.weight=0.95]`` evaluates with
-Speaker-Follower's pragmatic inference instead of the greedy rollout (:mod:`fgr2r.eval.pragmatic`).
+Speaker-Follower's pragmatic inference instead of the greedy rollout (:mod:`fgr2r.eval.pragmatic`);
+``pragmatic.physical_traversal=true`` scores the walk the search needs (the leaderboard's rule).
 """
 
 from __future__ import annotations
