@@ -19,6 +19,14 @@ def real_data_root() -> Path:
     return Path(env) if env else REPO.parent / "shared" / "data"
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _module_cache(tmp_path_factory):
+    """The same isolated cache for module-scoped fixtures, which run before the per-test one."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("FGR2R_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+        yield
+
+
 @pytest.fixture(autouse=True)
 def _isolated_cache(tmp_path_factory, monkeypatch):
     # Caches of one test never leak into another, nor into the user's ~/.cache.

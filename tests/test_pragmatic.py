@@ -54,14 +54,6 @@ from fgr2r.text.tokenizer import Vocab
 from fgr2r.train.speaker import save_speaker
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _module_cache(tmp_path_factory):
-    # the module-scoped fixtures below run before conftest's per-test cache isolation
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("FGR2R_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
-        yield
-
-
 def _experiment(root, tmp_path_factory, agent="speaker_follower", subinstr=False, episodes=8):
     _, exp = tiny_experiment(root, agent, subinstr, tmp_path_factory.mktemp("run"), episodes=episodes)
     exp.agent.eval()

@@ -33,14 +33,6 @@ from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, Vocab, tokenize
 from fgr2r.train.speaker import corpus_bleu4, load_speaker
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _module_cache(tmp_path_factory):
-    # the module-scoped fixtures below run before conftest's per-test cache isolation
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("FGR2R_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
-        yield
-
-
 TINY = SpeakerConfig(word_embedding=32, hidden=64, dropout=0.0, feature_dropout=0.0, angle_repeat=4)
 
 
