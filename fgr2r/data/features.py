@@ -748,8 +748,13 @@ class FeatureTable:
         heading = heading.to(device=self.device, dtype=torch.float32)
         elevation = elevation.to(device=self.device, dtype=torch.float32)
         heading, elevation = (a.expand(shape).reshape(-1) for a in (heading, elevation))
-        parts = torch.stack([heading.sin(), heading.cos(), elevation.sin(), elevation.cos()], 1)  # (N, 4)
-        n, cols = len(parts), out[:, self.dim:]
+        n, cols = heading.numel(), out[:, self.dim:]
+        rows = torch.empty((4, n), dtype=torch.float32, device=self.device)  # written in place: no stack
+        torch.sin(heading, out=rows[0])
+        torch.cos(heading, out=rows[1])
+        torch.sin(elevation, out=rows[2])
+        torch.cos(elevation, out=rows[3])
+        parts = rows.t()  # (N, 4): sin h, cos h, sin e, cos e
         if layout == "blocks":  # [sin h]*r [cos h]*r [sin e]*r [cos e]*r
             cols.view(n, 4, repeat).copy_(parts[:, :, None].expand(n, 4, repeat))
         else:  # [sin h, cos h, sin e, cos e]*r
