@@ -348,24 +348,6 @@ def test_feature_table_follows_simulator_order(store, rows):
             np.testing.assert_array_equal(got[b, k].numpy(), want)
 
 
-def test_views_with_appends_extra_columns_in_one_buffer(store, rows):
-    by_key = {viewpoint_key(s, v): f for s, v, f in rows}
-    sim_keys = [store.keys[i] for i in (3, 1, 0)]
-    table = FeatureTable(store, sim_keys, "cpu")
-    vp = torch.tensor([[0, -1, 2], [1, 1, 0]])
-    view = torch.tensor([[4, 0, -1], [35, 2, 9]])
-    extra = torch.arange(12, dtype=torch.float32).reshape(2, 3, 2)
-    got = table.views_with(vp, view, extra)
-    assert got.shape == (2, 3, DIM + 2)
-    for b in range(2):
-        for k in range(3):
-            v, ix = int(vp[b, k]), int(view[b, k])
-            want = by_key[sim_keys[v]][ix] if v >= 0 and ix >= 0 else np.zeros(DIM, np.float32)
-            np.testing.assert_array_equal(got[b, k, :DIM].numpy(), want)
-            np.testing.assert_array_equal(got[b, k, DIM:].numpy(), extra[b, k].numpy())
-
-
-
 @pytest.mark.parametrize("layout", ["blocks", "interleaved"])
 def test_views_with_angles_writes_features_then_angle_features_zero_on_padding(store, rows, layout):
     by_key = {viewpoint_key(s, v): f for s, v, f in rows}

@@ -8,7 +8,7 @@ listener's ordinary feature dropout on that batch.
 
 :class:`ChannelMaskedFeatures` wraps a :class:`~fgr2r.data.features.FeatureTable`: models read
 it through the same methods and see masked visual channels (the angle features a model
-appends with ``views_with`` or ``views_with_angles`` are left alone).
+appends with ``views_with_angles`` are left alone).
 """
 
 from __future__ import annotations
@@ -48,12 +48,6 @@ class ChannelMaskedFeatures:
     def views(self, vp: torch.Tensor, view_ix: torch.Tensor) -> torch.Tensor:
         """(..., D), masked."""
         return self.table.views(vp, view_ix) * self.mask
-
-    def views_with(self, vp: torch.Tensor, view_ix: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
-        """(..., D + E): the masked features, then ``extra`` unchanged."""
-        out = self.table.views_with(vp, view_ix, extra)
-        out[..., : self.dim].mul_(self.mask)  # a fresh buffer: in place
-        return out
 
     def views_with_angles(self, vp: torch.Tensor, view_ix: torch.Tensor, heading: torch.Tensor,
                           elevation: torch.Tensor, layout: str = "blocks", repeat: int = 32) -> torch.Tensor:

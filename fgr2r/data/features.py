@@ -717,26 +717,15 @@ class FeatureTable:
         torch.index_select(self._data.view(-1, self.dim), 0, flat, out=out[:, : self.dim])
         return out, vp.shape, torch.nonzero(pad).squeeze(1)
 
-    def views_with(self, vp: torch.Tensor, view_ix: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
-        """Model inputs in one buffer: the features of ``views(vp, view_ix)`` (..., D) followed by
-        ``extra`` (..., E) (angle features, say) -> (..., D + E). Padded entries (``vp`` or
-        ``view_ix`` < 0) have zero features and ``extra`` as given."""
-        out, shape, padded = self._views_into(vp, view_ix, extra.shape[-1])
-        out[:, self.dim:] = extra.to(self.device).reshape(out.shape[0], -1)
-        if padded.numel():  # padded viewpoints and STOP's view -1: few rows, zero those only
-            out[:, : self.dim].index_fill_(0, padded, 0.0)  # (advanced-index assignment is 10x slower)
-        return out.view(*shape, -1)
-
     def views_with_angles(self, vp: torch.Tensor, view_ix: torch.Tensor, heading: torch.Tensor,
                           elevation: torch.Tensor, layout: str = "blocks", repeat: int = 32) -> torch.Tensor:
         """Model inputs in one buffer: the features of ``views(vp, view_ix)`` (..., D) followed by
         ``angle_features(heading, elevation, layout, repeat)`` (..., 4 repeat) -> (..., D + 4 repeat).
 
         ``heading`` and ``elevation`` (radians; tensors or numpy arrays) broadcast with ``vp`` and
-        ``view_ix``. Padded
-        entries (``vp`` or ``view_ix`` < 0: padding and STOP) are zero in features and angles.
-        Equal to ``views_with`` over ``angle_features(...) * valid``; the sines and cosines are
-        written straight into the buffer, so the repeated angle block is never materialised.
+        ``view_ix``. Padded entries (``vp`` or ``view_ix`` < 0: padding and STOP) are zero in
+        features and angles. The sines and cosines are written straight into the buffer, so the
+        repeated angle block of ``angle_features`` is never materialised.
         """
         import torch
 

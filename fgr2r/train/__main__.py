@@ -20,6 +20,7 @@ def main(cfg: DictConfig) -> None:
     with open_dict(cfg):
         if cfg.run_dir is None:
             cfg.run_dir = hc.runtime.output_dir
+
     def run() -> None:
         train(cfg, overrides=list(hc.overrides.task))
 
