@@ -3,7 +3,7 @@
 For a batch of 64 agents (val_unseen starts, random walks), the model inputs of one step are
 the candidates (B, K+1, D + 128) with STOP first and the panorama (B, 36, D + 128), each view
 or candidate feature followed by its 128 angle features (4 blocks of 32). They are built with
-``FeatureTable.views_with_angles``, as the backbones build them, from (a) the object-feature
+``FeatureTable.views_with_angles`` and ``panorama_with_angles``, as the backbones build them, from (a) the object-feature
 store (D = 196) and (b) a ResNet-size store (D = 2048, random values, 10,567 viewpoints,
 3.1 GB in memory). The physical limit is a
 plain ``copy_`` of the same number of bytes as one step on the same machine, measured twice:
@@ -32,7 +32,7 @@ from fgr2r.data.features import FeatureTable, InMemoryFeatureStore, RandomFeatur
 from fgr2r.data.graph import NavGraph  # noqa: E402
 from fgr2r.data.object_features import build_object_features  # noqa: E402
 from fgr2r.perf import keep_freed_memory  # noqa: E402
-from fgr2r.sim.actions import StopLayout, panorama_angles  # noqa: E402
+from fgr2r.sim.actions import StopLayout  # noqa: E402
 from fgr2r.sim.panoramic import PanoramicEnv  # noqa: E402
 
 
@@ -42,20 +42,17 @@ def observations(graph, batch, steps, seed=0):
     out = []
     for _ in range(steps):
         cands = layout.arrange(obs)
-        out.append((torch.from_numpy(obs.viewpoint), torch.from_numpy(obs.heading), cands))
+        out.append((obs.viewpoint, obs.heading, cands))
         obs = env.step((rng.random(len(obs.viewpoint)) * obs.candidate_mask.sum(1)).astype(np.int64))
     return out
 
 
 def model_inputs(table, vp, heading, cands):
-    """Candidate inputs (B, K+1, D+128) and panorama inputs (B, 36, D+128), built as the
-    Speaker-Follower backbone builds them (``views_with_angles``: features and the angle
-    features of each view written into one buffer)."""
-    cand = table.views_with_angles(torch.from_numpy(cands.viewpoint), torch.from_numpy(cands.view),
-                                   cands.heading, cands.elevation)
-    rel_h, rel_e = panorama_angles(heading.numpy())
-    views = torch.arange(36).expand(len(vp), 36)
-    pano = table.views_with_angles(vp[:, None].expand(-1, 36), views, rel_h, rel_e)
+    """Candidate inputs (B, K+1, D+128) and panorama inputs (B, 36, D+128), built with the
+    calls the Speaker-Follower backbone makes (``fgr2r.agents.inputs``): ``views_with_angles``
+    and ``panorama_with_angles``, features and angle features written into one buffer each."""
+    cand = table.views_with_angles(cands.viewpoint, cands.view, cands.heading, cands.elevation)
+    pano = table.panorama_with_angles(vp, heading)
     return cand, pano
 
 

@@ -42,7 +42,7 @@ def test_overfits_a_handful_of_episodes_to_success_under_argmax(real_root, tmp_p
     exp = _experiment(real_root, subinstr, tmp_path / "run", episodes=6,
                       extra=["agent.params.dropout=0.0", "agent.params.feature_dropout=0.0",
                              "subinstr_module.dropout=0.0"])
-    _train(exp, 150)
+    _train(exp, 200)  # at 150 full-batch Adam steps a loss spike can still be in flight
     exp.agent.eval()
     roll = exp.agent.rollout(exp.make_env(), collate(exp.train_items), exp.features, feedback="argmax",
                              teacher_forced_shift=True)

@@ -17,6 +17,8 @@ import torch
 
 from fgr2r.data.features import (
     NUM_VIEWS,
+    VIEW_ELEVATIONS,
+    VIEW_HEADINGS,
     FeatureTable,
     InMemoryFeatureStore,
     MemmapFeatureStore,
@@ -380,6 +382,42 @@ def test_views_with_angles_takes_numpy_angles_even_read_only_broadcast_views(sto
     ref = table.views_with_angles(vp, view, torch.from_numpy(heading), torch.from_numpy(elevation.copy()), repeat=1)
     torch.testing.assert_close(got, ref, rtol=0, atol=0)
     assert np.array_equal(elevation, np.full((1, 3), 0.5))  # the caller's array is not written
+
+
+@pytest.mark.parametrize("layout", ["blocks", "interleaved"])
+@pytest.mark.parametrize("agent_elevation", [None, np.array([[0.2, -0.4, 0.0]])])
+def test_panorama_with_angles_equals_views_with_angles_over_the_36_views(store, layout, agent_elevation):
+    # the reference takes sin and cos of each view's relative angle directly; the method takes
+    # them from the agent's angles by the difference identities
+    table = FeatureTable(store, store.keys, "cpu")
+    vp = np.array([[0, -1, 2]])  # (1, 3), one padded entry
+    heading = np.array([[0.3, 5.0, -2.2]])  # radians
+    got = table.panorama_with_angles(vp, heading, agent_elevation, layout, repeat=2)
+    assert got.shape == (1, 3, NUM_VIEWS, DIM + 8)
+    views = np.arange(NUM_VIEWS)
+    rel_h = VIEW_HEADINGS - heading[..., None]  # (1, 3, 36)
+    rel_e = VIEW_ELEVATIONS - (0.0 if agent_elevation is None else agent_elevation[..., None])
+    ref = table.views_with_angles(vp[..., None], views, rel_h, rel_e, layout, repeat=2)
+    torch.testing.assert_close(got, ref, rtol=0, atol=1e-6)
+    assert not got[0, 1].any()  # the padded viewpoint: features and angles zero
+
+
+def test_panorama_with_angles_of_the_agent_facing_view_3_puts_view_3_straight_ahead(store):
+    table = FeatureTable(store, store.keys, "cpu")
+    got = table.panorama_with_angles(torch.tensor([1]), torch.tensor([VIEW_HEADINGS[3]]), repeat=1)
+    sin_h, cos_h, sin_e, cos_e = got[0, 3 + 12, DIM:].tolist()  # view 15: heading index 3, horizon
+    assert (sin_h, cos_h, sin_e, cos_e) == pytest.approx((0.0, 1.0, 0.0, 1.0), abs=1e-6)
+    assert got[0, 3, DIM + 2].item() == pytest.approx(-0.5, abs=1e-6)  # view 3 looks 30 deg down
+
+
+def test_views_with_angles_takes_indices_as_numpy_or_tensors_alike(store):
+    table = FeatureTable(store, store.keys, "cpu")
+    vp, view = np.array([[0, -1, 2]]), np.array([[3, 4, -1]])
+    heading, elevation = np.array([0.1]), np.array([[0.2, 0.3, 0.4]])
+    from_numpy = table.views_with_angles(vp, view, heading, elevation)
+    from_tensors = table.views_with_angles(torch.from_numpy(vp), torch.from_numpy(view),
+                                           torch.from_numpy(heading), torch.from_numpy(elevation))
+    torch.testing.assert_close(from_numpy, from_tensors, rtol=0, atol=0)
 
 
 def test_views_with_angles_rejects_an_unknown_layout(store):

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import torch
 
-from fgr2r.sim.actions import NUM_VIEWS, Candidates, StopLayout, panorama_angles
+from fgr2r.sim.actions import Candidates, StopLayout
 
 
 def candidate_and_panorama_inputs(obs, features, layout: StopLayout, angle_layout: str,
@@ -20,13 +20,7 @@ def candidate_and_panorama_inputs(obs, features, layout: StopLayout, angle_layou
     absolute). Angles in radians.
     """
     cands = layout.arrange(obs)
-    device = features.device
-    u = features.views_with_angles(torch.from_numpy(cands.viewpoint).to(device), torch.from_numpy(cands.view).to(device),
-                                   cands.heading, cands.elevation, angle_layout, repeat)
-    pano_h, pano_e = panorama_angles(obs.heading)  # (B, 36)
-    vp = torch.from_numpy(obs.viewpoint).to(device)
-    b = len(obs.viewpoint)
-    pano = features.views_with_angles(vp[:, None].expand(b, NUM_VIEWS),
-                                      torch.arange(NUM_VIEWS, device=device)[None, :].expand(b, NUM_VIEWS),
-                                      pano_h, pano_e, angle_layout, repeat)
+    u = features.views_with_angles(cands.viewpoint, cands.view, cands.heading, cands.elevation,
+                                   angle_layout, repeat)
+    pano = features.panorama_with_angles(obs.viewpoint, obs.heading, None, angle_layout, repeat)
     return cands, u, pano

@@ -97,10 +97,10 @@ class SelfMonitor(Backbone):
         cands = self.layout.arrange(obs)
         device = features.device
         # the angles of the view centre, relative to the agent (STOP: zeros, as its feature)
-        rel_h = np.mod(VIEW_HEADINGS[np.maximum(cands.view, 0)] - obs.heading[:, None], 2 * np.pi)
-        rel_e = VIEW_ELEVATIONS[np.maximum(cands.view, 0)] - obs.elevation[:, None]
-        u = features.views_with_angles(torch.from_numpy(cands.viewpoint).to(device), torch.from_numpy(cands.view).to(device),
-                                       rel_h, rel_e, "blocks",
+        view = np.maximum(cands.view, 0)
+        rel_h = VIEW_HEADINGS[view] - obs.heading[:, None]  # no wrap needed: only sin, cos are used
+        rel_e = VIEW_ELEVATIONS[view] - obs.elevation[:, None]
+        u = features.views_with_angles(cands.viewpoint, cands.view, rel_h, rel_e, "blocks",
                                        self.cfg.angle_repeat)  # (B, A, D+128)
         return StepInput(valid=torch.from_numpy(cands.mask).to(device),
                          teacher=torch.from_numpy(cands.teacher).to(device), extra={"u": u, "cands": cands})

@@ -8,7 +8,7 @@ listener's ordinary feature dropout on that batch.
 
 :class:`ChannelMaskedFeatures` wraps a :class:`~fgr2r.data.features.FeatureTable`: models read
 it through the same methods and see masked visual channels (the angle features a model
-appends with ``views_with_angles`` are left alone).
+appends with ``views_with_angles`` and ``panorama_with_angles`` are left alone).
 """
 
 from __future__ import annotations
@@ -53,6 +53,13 @@ class ChannelMaskedFeatures:
                           elevation: torch.Tensor, layout: str = "blocks", repeat: int = 32) -> torch.Tensor:
         """(..., D + 4 repeat): the masked features, then the angle features unchanged."""
         out = self.table.views_with_angles(vp, view_ix, heading, elevation, layout, repeat)
+        out[..., : self.dim].mul_(self.mask)
+        return out
+
+    def panorama_with_angles(self, vp, heading, elevation=None, layout: str = "blocks",
+                             repeat: int = 32) -> torch.Tensor:
+        """(..., 36, D + 4 repeat): the masked features, then the angle features unchanged."""
+        out = self.table.panorama_with_angles(vp, heading, elevation, layout, repeat)
         out[..., : self.dim].mul_(self.mask)
         return out
 

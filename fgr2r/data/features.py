@@ -42,6 +42,9 @@ if TYPE_CHECKING:  # torch is only needed by FeatureTable; the converter CLI sta
     import torch
 
 NUM_VIEWS = 36
+# The centre of view ix (the features file's row order, MatterSim's viewIndex), radians.
+VIEW_HEADINGS = (np.arange(NUM_VIEWS) % 12) * (np.pi / 6)  # (36,) absolute, clockwise from +y
+VIEW_ELEVATIONS = (np.arange(NUM_VIEWS) // 12 - 1) * (np.pi / 6)  # (36,) from the horizon
 TSV_COLUMNS = ("scanId", "viewpointId", "image_w", "image_h", "vfov", "features")
 FEATURES_FILE = "features.npy"
 KEYS_FILE = "keys.json"
@@ -613,6 +616,32 @@ def open_store(spec_or_path: str | os.PathLike, *, keys: Sequence[str] | None = 
 # Torch view in simulator order
 
 
+_VIEW_SIN_H, _VIEW_COS_H = np.sin(VIEW_HEADINGS).astype(np.float32), np.cos(VIEW_HEADINGS).astype(np.float32)
+_VIEW_SIN_E, _VIEW_COS_E = np.sin(VIEW_ELEVATIONS).astype(np.float32), np.cos(VIEW_ELEVATIONS).astype(np.float32)
+
+
+def _host(x, dtype=None) -> np.ndarray:
+    """A numpy array of ``x`` (array, tensor on any device, or number), no copy when it already
+    is one of ``dtype`` on the host."""
+    if not isinstance(x, np.ndarray) and hasattr(x, "detach"):
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=dtype)
+
+
+def _check_layout(layout: str) -> None:
+    if layout not in ("blocks", "interleaved"):
+        raise ValueError(f"unknown angle layout '{layout}'; known: blocks, interleaved")
+
+
+def _difference_sin_cos(sin_view, cos_view, angle, sin_out, cos_out) -> None:
+    """sin and cos of ``view - angle`` for the 36 view angles (36,) and ``angle`` (...), into
+    ``sin_out``, ``cos_out`` (..., 36): sin(a - b) = sin a cos b - cos a sin b, cos(a - b) =
+    cos a cos b + sin a sin b."""
+    s, c = np.sin(angle, dtype=np.float32)[..., None], np.cos(angle, dtype=np.float32)[..., None]
+    np.subtract(sin_view * c, cos_view * s, out=sin_out)
+    np.add(cos_view * c, sin_view * s, out=cos_out)
+
+
 class FeatureTable:
     """Features of the simulator's viewpoints as a torch tensor on ``device``.
 
@@ -662,8 +691,9 @@ class FeatureTable:
             self._rows = None
         # Row of view 0 of each table index in the flat (rows * 36, D) view of ``_data``; the
         # last entry is padding's row, so index -1 lands there without a ``where``.
-        rows_or_self = self._rows if self._rows is not None else torch.arange(num + 1)
-        self._first_view = (rows_or_self * self.num_views).to(self.device)  # (V + 1,)
+        # Kept on the host: the index arithmetic of a step runs in numpy (see views_with_angles).
+        rows_or_self = self._rows.numpy() if self._rows is not None else np.arange(num + 1)
+        self._first_view = rows_or_self * self.num_views  # (V + 1,) int64
 
     def __len__(self) -> int:
         return len(self.keys)
@@ -701,54 +731,87 @@ class FeatureTable:
         pad = (vp < 0) | (view_ix < 0)
         return self._gather(vp, pad, torch.where(pad, 0, view_ix))
 
-    def _views_into(self, vp: torch.Tensor, view_ix: torch.Tensor, extra_width: int):
-        """The features of ``views(vp, view_ix)`` gathered into the first D columns of a fresh
-        (N, D + extra_width) buffer (``index_select`` with a strided ``out``: each byte written
-        once, no temporary) -> (buffer, broadcast shape, padded row indices)."""
-        import torch
+    # Model inputs (features followed by angle features) are built with the index arithmetic and
+    # the sines and cosines in numpy on the host: a small numpy call costs 1-3 us against 5-15 us
+    # for a torch op, and a small store's step is mostly such calls, not bytes. Only the gather,
+    # the angle write and the padding fill run on ``device`` (on a GPU the host sends the flat
+    # row index and the (N, 4) angles, two small arrays, instead of four index and angle arrays).
 
-        vp = vp.to(device=self.device, dtype=torch.long)
-        view_ix = view_ix.to(device=self.device, dtype=torch.long)
-        vp, view_ix = torch.broadcast_tensors(vp, view_ix)
-        # few small ops: on CPU their dispatch, not the bytes, is most of a small store's step
-        flat = (self._first_view[vp] + view_ix.clamp(min=0)).reshape(-1)  # (N,); vp -1: padding's row
-        pad = ((vp | view_ix) < 0).reshape(-1)  # either index negative (two's complement)
-        out = torch.empty((flat.numel(), self.dim + extra_width), dtype=torch.float32, device=self.device)
-        torch.index_select(self._data.view(-1, self.dim), 0, flat, out=out[:, : self.dim])
-        return out, vp.shape, torch.nonzero(pad).squeeze(1)
-
-    def views_with_angles(self, vp: torch.Tensor, view_ix: torch.Tensor, heading: torch.Tensor,
-                          elevation: torch.Tensor, layout: str = "blocks", repeat: int = 32) -> torch.Tensor:
+    def views_with_angles(self, vp, view_ix, heading, elevation, layout: str = "blocks",
+                          repeat: int = 32) -> torch.Tensor:
         """Model inputs in one buffer: the features of ``views(vp, view_ix)`` (..., D) followed by
         ``angle_features(heading, elevation, layout, repeat)`` (..., 4 repeat) -> (..., D + 4 repeat).
 
-        ``heading`` and ``elevation`` (radians; tensors or numpy arrays) broadcast with ``vp`` and
-        ``view_ix``. Padded entries (``vp`` or ``view_ix`` < 0: padding and STOP) are zero in
-        features and angles. The sines and cosines are written straight into the buffer, so the
-        repeated angle block of ``angle_features`` is never materialised.
+        ``vp``, ``view_ix`` (integer) and ``heading``, ``elevation`` (radians) are numpy arrays or
+        tensors that broadcast together. Padded entries (``vp`` or ``view_ix`` < 0: padding and
+        STOP) are zero in features and angles. The sines and cosines are written straight into
+        the buffer, so the repeated angle block of ``angle_features`` is never materialised.
         """
+        _check_layout(layout)
+        vp, view_ix, heading, elevation = np.broadcast_arrays(
+            _host(vp, np.int64), _host(view_ix, np.int64), _host(heading), _host(elevation))
+        shape = vp.shape
+        flat = (self._first_view[vp] + np.maximum(view_ix, 0)).reshape(-1)  # vp -1: padding's row
+        pad = np.flatnonzero((vp | view_ix) < 0)  # either index negative (two's complement)
+        angles = np.empty((4, flat.size), dtype=np.float32)  # sin h, cos h, sin e, cos e
+        np.sin(heading.reshape(-1), out=angles[0])
+        np.cos(heading.reshape(-1), out=angles[1])
+        np.sin(elevation.reshape(-1), out=angles[2])
+        np.cos(elevation.reshape(-1), out=angles[3])
+        return self._inputs(flat, angles.T, pad, layout, repeat).view(*shape, -1)
+
+    def panorama_with_angles(self, vp, heading, elevation=None, layout: str = "blocks",
+                             repeat: int = 32) -> torch.Tensor:
+        """The 36 views of each viewpoint as model inputs: ``vp`` (...) viewpoint indices and the
+        agent's ``heading`` (...) (radians, broadcast with ``vp``) -> (..., 36, D + 4 repeat).
+
+        View j's angles are its centre relative to the agent: heading ``VIEW_HEADINGS[j] -
+        heading``; elevation ``VIEW_ELEVATIONS[j] - elevation``, or from the horizon when
+        ``elevation`` is None. The same values as ``views_with_angles`` over ``arange(36)``, with
+        the sines and cosines of the differences taken from those of the agent's angles (one per
+        viewpoint, not 36). Entries with ``vp < 0`` are zeros.
+        """
+        _check_layout(layout)
+        vp, heading = np.broadcast_arrays(_host(vp, np.int64), _host(heading))
+        shape = vp.shape
+        flat = (self._first_view[vp][..., None] + np.arange(NUM_VIEWS)).reshape(-1)
+        missing = (vp < 0).reshape(-1)
+        pad = (np.flatnonzero(np.repeat(missing, NUM_VIEWS)) if missing.any()
+               else np.empty(0, dtype=np.int64))
+        angles = np.empty(shape + (NUM_VIEWS, 4), dtype=np.float32)
+        _difference_sin_cos(_VIEW_SIN_H, _VIEW_COS_H, heading, angles[..., 0], angles[..., 1])
+        if elevation is None:
+            angles[..., 2], angles[..., 3] = _VIEW_SIN_E, _VIEW_COS_E
+        else:
+            _difference_sin_cos(_VIEW_SIN_E, _VIEW_COS_E, np.broadcast_to(_host(elevation), shape),
+                                angles[..., 2], angles[..., 3])
+        out = self._inputs(flat, angles.reshape(-1, 4), pad, layout, repeat)
+        return out.view(*shape, NUM_VIEWS, -1)
+
+    def _inputs(self, flat: np.ndarray, angles: np.ndarray, pad: np.ndarray, layout: str,
+                repeat: int) -> torch.Tensor:
+        """Rows ``flat`` (N,) of the flat (rows * 36, D) table followed by the angle features of
+        ``angles`` (N, 4), padded rows ``pad`` zero throughout -> (N, D + 4 repeat) on ``device``.
+        ``index_select`` with a strided ``out`` writes each feature byte once, no temporary."""
         import torch
 
-        if layout not in ("blocks", "interleaved"):
-            raise ValueError(f"unknown angle layout '{layout}'; known: blocks, interleaved")
-        out, shape, padded = self._views_into(vp, view_ix, 4 * repeat)
-        heading, elevation = (torch.from_numpy(np.require(a, np.float32, ("C", "W"))) if isinstance(a, np.ndarray)
-                              else a for a in (heading, elevation))  # a read-only broadcast view is copied
-        heading = heading.to(device=self.device, dtype=torch.float32)
-        elevation = elevation.to(device=self.device, dtype=torch.float32)
-        heading, elevation = (a.expand(shape).reshape(-1) for a in (heading, elevation))
-        n, cols = heading.numel(), out[:, self.dim:]
-        rows = torch.empty((4, n), dtype=torch.float32, device=self.device)  # written in place: no stack
-        torch.sin(heading, out=rows[0])
-        torch.cos(heading, out=rows[1])
-        torch.sin(elevation, out=rows[2])
-        torch.cos(elevation, out=rows[3])
-        parts = rows.t()  # (N, 4): sin h, cos h, sin e, cos e
+        n, dim = flat.size, self.dim
+        out = torch.empty((n, dim + 4 * repeat), dtype=torch.float32, device=self.device)
+        torch.index_select(self._data.view(-1, dim), 0, self._on_device(flat), out=out[:, :dim])
+        if pad.size:
+            angles[pad] = 0.0
+        parts = self._on_device(angles)  # (N, 4)
         if layout == "blocks":  # [sin h]*r [cos h]*r [sin e]*r [cos e]*r
-            cols.view(n, 4, repeat).copy_(parts[:, :, None].expand(n, 4, repeat))
+            out[:, dim:].view(n, 4, repeat).copy_(parts[:, :, None].expand(n, 4, repeat))
         else:  # [sin h, cos h, sin e, cos e]*r
-            cols.view(n, repeat, 4).copy_(parts[:, None, :].expand(n, repeat, 4))
-        if padded.numel():
-            out.index_fill_(0, padded, 0.0)  # whole rows: features and angles
-        return out.view(*shape, -1)
+            out[:, dim:].view(n, repeat, 4).copy_(parts[:, None, :].expand(n, repeat, 4))
+        if pad.size:
+            out[:, :dim].index_fill_(0, self._on_device(pad), 0.0)
+        return out
+
+    def _on_device(self, array: np.ndarray) -> torch.Tensor:
+        import torch
+
+        tensor = torch.from_numpy(array)
+        return tensor if self.device.type == "cpu" else tensor.to(self.device)
 

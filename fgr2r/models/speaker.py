@@ -18,8 +18,8 @@ Facts from the official code (``shared/docs/agents.md`` §4.6, §4.7):
 - inference: greedy argmax with ``<UNK>`` banned, at most 120 tokens, ``<EOS>`` forced at the
   end of an unterminated instruction.
 
-Features are read only through the ``features`` argument's ``views_with_angles`` (and its ``dim`` and
-``device``), so a wrapper that masks channels (environmental dropout, §4.7: one channel mask
+Features are read only through the ``features`` argument's ``views_with_angles`` and
+``panorama_with_angles`` (and its ``dim`` and ``device``), so a wrapper that masks channels (environmental dropout, §4.7: one channel mask
 per batch, shared by every view and step;
 :class:`~fgr2r.data.feature_dropout.ChannelMaskedFeatures`) can stand in for a
 :class:`~fgr2r.data.features.FeatureTable`; on a wrapper with ``replaces_feature_dropout`` the
@@ -47,7 +47,7 @@ from fgr2r.data.feature_dropout import drop_visual_channels
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
 from fgr2r.models.attention import masked_softmax
-from fgr2r.sim.actions import NUM_VIEWS, panorama_angles
+from fgr2r.sim.actions import NUM_VIEWS
 from fgr2r.sim.panoramic import STOP, PanoramicEnv
 from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, EncodingScheme, Vocab, tokenize
 
@@ -226,18 +226,13 @@ class Speaker(nn.Module):
     def path_features(self, inputs: PathInputs, features) -> tuple[torch.Tensor, torch.Tensor]:
         """-> action features (B, T, D + 4r) (zeros on STOP's and padding's visual channels and
         angles) and the panorama (B, T, 36, D + 4r) (zeros at padded steps), read through
-        ``features.views_with_angles``."""
-        device = features.device
-        inputs = inputs.to(device)
-        b, t = inputs.viewpoint.shape
+        ``features.views_with_angles`` and ``features.panorama_with_angles`` (the indices and
+        angles stay on the host: the feature table does their arithmetic there)."""
         layout, repeat = self.cfg.angle_layout, self.cfg.angle_repeat
         actions = features.views_with_angles(inputs.viewpoint, inputs.action_view, inputs.action_heading,
                                              inputs.action_elevation, layout, repeat)  # (B, T, D+4r)
-        rel_h, abs_e = panorama_angles(inputs.heading.reshape(-1).cpu().numpy())  # (B*T, 36)
-        pano = features.views_with_angles(inputs.viewpoint[:, :, None].expand(b, t, NUM_VIEWS),
-                                          torch.arange(NUM_VIEWS, device=device)[None, None, :].expand(b, t, NUM_VIEWS),
-                                          rel_h.reshape(b, t, NUM_VIEWS), abs_e.reshape(b, t, NUM_VIEWS),
-                                          layout, repeat)  # (B, T, 36, D+4r)
+        pano = features.panorama_with_angles(inputs.viewpoint, inputs.heading, None, layout,
+                                             repeat)  # (B, T, 36, D+4r)
         return actions, pano
 
     def _bilstm(self, lstm: nn.LSTM, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:

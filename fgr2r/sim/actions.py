@@ -11,11 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fgr2r.data.features import NUM_VIEWS, VIEW_ELEVATIONS, VIEW_HEADINGS  # noqa: F401 (re-exported)
 from fgr2r.sim.panoramic import STOP, PanoramicObservation
-
-NUM_VIEWS = 36
-VIEW_HEADINGS = (np.arange(NUM_VIEWS) % 12) * (np.pi / 6)  # (36,) absolute, radians
-VIEW_ELEVATIONS = (np.arange(NUM_VIEWS) // 12 - 1) * (np.pi / 6)  # (36,) radians
 
 
 def panorama_angles(heading: np.ndarray, elevation: np.ndarray | None = None):
