@@ -6,6 +6,11 @@ sizes, the official recipe (student forcing; EnvDrop: a teacher-forced imitation
 A2C pass on two batches of 64 per update), 3 warm-up and N timed updates. Target: >= 5 it/s
 for Self-Monitoring with the module.
 
+Beside each rate: the floating-point work of one more update, counted by torch's
+``FlopCounterMode`` (matrix products, forward and backward), and the rate that work would allow
+at the machine's matrix-product peak, measured in the same run on a large square product with
+the same threads (an upper bound no implementation of these model sizes can pass).
+
     python benchmarks/train_step.py [--iterations 20] [--threads 2] [--data-dir DIR] [--agents A ...]
 """
 
@@ -18,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import emit, real_data_root  # noqa: E402
@@ -39,7 +45,22 @@ def measure(root, agent, subinstr, iterations, threads, work):
         t = time.perf_counter()
         trainer.train_step()
         times.append(time.perf_counter() - t)
-    return 1.0 / float(np.median(times))
+    counter = FlopCounterMode(display=False)
+    with counter:
+        trainer.train_step()
+    return 1.0 / float(np.median(times)), counter.get_total_flops()
+
+
+def matmul_peak_flops(n: int = 2048, repeats: int = 10) -> float:
+    """Best FLOP/s of an (n, n) @ (n, n) float32 product on this machine."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t)
+    return 2 * n**3 / best
 
 
 def main() -> None:
@@ -51,12 +72,19 @@ def main() -> None:
     parser.add_argument("--agents", nargs="+", default=["selfmonitor", "seq2seq", "speaker_follower", "envdrop"])
     args = parser.parse_args()
     root = real_data_root(args.data_dir)
-    figures = {}
+    torch.set_num_threads(args.threads)
+    peak = matmul_peak_flops()
+    print(f"matrix-product peak: {peak / 1e9:.0f} GFLOP/s ({args.threads} threads)")
+    figures = {"matmul_peak_gflop_per_s": round(peak / 1e9, 1)}
     for agent in args.agents:
         for subinstr in (False, True):
-            rate = measure(root, agent, subinstr, args.iterations, args.threads, args.work_dir)
-            figures[f"{agent}_subinstr_{str(subinstr).lower()}_it_per_s"] = round(rate, 3)
-            print(f"{agent:12s} subinstr={str(subinstr).lower():5s} {rate:6.2f} it/s (median of {args.iterations})")
+            rate, flops = measure(root, agent, subinstr, args.iterations, args.threads, args.work_dir)
+            name = f"{agent}_subinstr_{str(subinstr).lower()}"
+            figures[f"{name}_it_per_s"] = round(rate, 3)
+            figures[f"{name}_gflop_per_update"] = round(flops / 1e9, 2)
+            figures[f"{name}_it_per_s_at_matmul_peak"] = round(peak / flops, 2)
+            print(f"{agent:12s} subinstr={str(subinstr).lower():5s} {rate:6.2f} it/s (median of {args.iterations}); "
+                  f"{flops / 1e9:6.1f} GFLOP per update, at most {peak / flops:5.2f} it/s at the peak")
     emit({**figures, "batch": 64, "threads": args.threads, "torch": torch.__version__,
           "target_selfmonitor_subinstr_it_per_s": 5})
 
