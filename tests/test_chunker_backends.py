@@ -165,6 +165,22 @@ def test_adapter_directional_particle_is_an_advmod_so_turn_around_is_a_lone_acti
     assert ud("Set/set/VB/VERB/ROOT>0 off/off/RP/ADP/prt>0")[1] == ("off", "compound:prt", 1)
 
 
+def test_adapter_short_then_clause_is_parataxis_so_then_stays_with_the_clause_before():
+    # spaCy's parse of "Pass the bed then turn right." ("turn" a dep of the root)
+    spec = ("Pass/pass/VB/VERB/ROOT>0 the/the/DT/DET/det>2 bed/bed/NN/NOUN/dobj>0 then/then/RB/ADV/advmod>0 "
+            "turn/turn/VB/VERB/dep>0 right/right/RB/ADV/advmod>4 ./././PUNCT/punct>0")
+    assert ud(spec)[4] == ("turn", "parataxis", 1)
+    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["pass", "the", "bed", "then"], ["turn", "right"]]
+    # a longer "then" clause after a longer first clause stays a conjunct: the chunk starts at "then"
+    long = ("Walk/walk/VB/VERB/ROOT>0 down/down/IN/ADP/prep>0 the/the/DT/DET/det>3 hall/hall/NN/NOUN/pobj>1 "
+            "to/to/IN/ADP/prep>0 the/the/DT/DET/det>6 end/end/NN/NOUN/pobj>4 then/then/RB/ADV/advmod>0 "
+            "turn/turn/VB/VERB/dep>0 left/leave/VBN/VERB/xcomp>8 into/into/IN/ADP/prep>9 the/the/DT/DET/det>13 "
+            "big/big/JJ/ADJ/amod>13 bedroom/bedroom/NN/NOUN/pobj>10 ./././PUNCT/punct>0")
+    assert ud(long)[8] == ("turn", "conj", 1)
+    assert chunk([sentence_to_ud(spacy_sentence(long))]) == [
+        ["walk", "down", "the", "hall", "to", "the", "end"], ["then", "turn", "left", "into", "the", "big", "bedroom"]]
+
+
 def test_adapter_normalises_lemmas_toward_the_released_ones():
     words = sentence_to_ud(spacy_sentence(
         "Pass/pass/VB/VERB/ROOT>0 an/an/DT/DET/det>3 larger/large/JJR/ADJ/amod>3 "

@@ -42,6 +42,13 @@ is left out: exact chunking match / boundary F1; all tuning on val_seen only):
    which opens no chunk.
 9. **Flat coordination** (no effect measured; UD). ClearNLP chains conjuncts (C conj of B, B conj
    of A); UD attaches every conjunct to the first.
+9b. **Short "then" clauses** (runs after step 9; +0.7 pts exact / +0.0026 F1 when added). "Pass the
+   bed then turn right.", "Exit the room then go straight": a clause joined by "then" alone (no
+   "and") is UD ``parataxis``, not ``conj``, as the reference parser has it when one side is
+   short (the "then" clause ends the sentence within 5 words, or the first clause before it has at
+   most 3). The chunk then starts at the verb and "then" stays with the clause before ("pass the bed
+   then | turn right"); longer "then" clauses stay conj, where the release mostly starts the chunk
+   at "then".
 10. **Prepositions** (no effect measured; UD). ``prep`` -> ``pobj`` becomes ``case`` <- ``obl``
    (under a predicate) or ``nmod`` (under a noun); ``prep`` -> ``pcomp`` (a verb) becomes ``mark``
    <- ``advcl``/``acl``; a bare ``prep`` ("walk out") becomes advmod.
@@ -226,6 +233,32 @@ def _flatten_conj(nodes: list[_Node]) -> None:
         while n.dep == "conj" and n.head >= 0 and nodes[n.head].dep == "conj" and seen < len(nodes):
             n.head = nodes[n.head].head
             seen += 1
+
+
+def _then_clauses(nodes: list[_Node]) -> None:
+    """"Pass the bed then turn right.", "Exit the room then go straight": a clause joined to the
+    main clause by "then" alone, with no "and", is ``parataxis`` in UD. The reference parser has it
+    so when one side is short: the "then" clause is the last conjunct and ends the sentence within
+    five words, or the clause before it is the sentence's first three words. Longer ones stay
+    ``conj`` (the release mostly opens their chunk at "then")."""
+    root = next((k for k, n in enumerate(nodes) if n.head < 0), None)
+    if root is None:
+        return
+    conjs = [k for k, n in enumerate(nodes) if n.dep == "conj" and n.head == root]
+    for k in conjs:
+        n = nodes[k]
+        if not (n.pos in ("VERB", "AUX") or _is_verb_like(n)) or k < 1 or nodes[k - 1].text.lower() != "then":
+            continue
+        if k >= 2 and (nodes[k - 2].dep == "cc" or nodes[k - 2].text.lower() in ("and", "or", "but")):
+            continue
+        after = sum(1 for m in nodes[k - 1:] if m.dep != "punct")  # "then" to the end
+        before = sum(1 for m in nodes[:k - 1] if m.dep != "punct")
+        if k == conjs[-1] and after <= THEN_AFTER_MAX or k == conjs[0] and before <= THEN_BEFORE_MAX:
+            n.dep = "parataxis"
+
+
+THEN_AFTER_MAX = 5  # words from "then" to the end of the sentence
+THEN_BEFORE_MAX = 3  # words of the clause before "then", from the sentence start
 
 
 def _prepositions(nodes: list[_Node]) -> None:
@@ -448,6 +481,7 @@ def sentence_to_ud(tokens: Sequence[SpacyToken], lemma_table: Mapping[str, str] 
     _reattach_cc_and_punct(nodes)
     _connectives_to_conjunct(nodes)
     _flatten_conj(nodes)
+    _then_clauses(nodes)
     _prepositions(nodes)
     _relabel(nodes)
     return [Word(n.text, _lemma(n, lemma_table), n.dep, n.head + 1) for n in nodes]
