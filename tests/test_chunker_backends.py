@@ -165,6 +165,25 @@ def test_adapter_directional_particle_is_an_advmod_so_turn_around_is_a_lone_acti
     assert ud("Set/set/VB/VERB/ROOT>0 off/off/RP/ADP/prt>0")[1] == ("off", "compound:prt", 1)
 
 
+def test_adapter_bare_imperative_xcomp_is_a_clause_of_its_own():
+    # spaCy's parse of "Walk straight into the bathroom wait on the rug.": the imperative repair
+    # makes "Walk" the root and "wait" its xcomp; a bare second imperative is a parataxis in UD
+    spec = ("Walk/walk/VB/VERB/nsubj>5 straight/straight/RB/ADV/advmod>2 into/into/IN/ADP/prep>0 "
+            "the/the/DT/DET/det>4 bathroom/bathroom/NN/NOUN/pobj>2 wait/wait/VB/VERB/ROOT>5 "
+            "on/on/IN/ADP/prep>5 the/the/DT/DET/det>8 rug/rug/NN/NOUN/pobj>6 ./././PUNCT/punct>5")
+    assert ud(spec)[5] == ("wait", "parataxis", 1)
+    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["walk", "straight", "into", "the", "bathroom"],
+                                                             ["wait", "on", "the", "rug"]]
+    # "Exit the room then go straight." ("Exit" a subject of "go" in spaCy): after "then" it is a
+    # short "then" clause
+    then = ("Exit/exit/NN/NOUN/nsubj>4 the/the/DT/DET/det>2 room/room/NN/NOUN/npadvmod>0 "
+            "then/then/RB/ADV/advmod>4 go/go/VB/VERB/ROOT>4 straight/straight/RB/ADV/advmod>4 ./././PUNCT/punct>4")
+    assert ud(then)[4] == ("go", "parataxis", 1)
+    # a real open complement stays one
+    keep = "Keep/keep/VB/VERB/ROOT>0 going/go/VBG/VERB/xcomp>0 straight/straight/RB/ADV/advmod>1"
+    assert ud(keep)[1] == ("going", "xcomp", 1)
+
+
 def test_adapter_short_then_clause_is_parataxis_so_then_stays_with_the_clause_before():
     # spaCy's parse of "Pass the bed then turn right." ("turn" a dep of the root)
     spec = ("Pass/pass/VB/VERB/ROOT>0 the/the/DT/DET/det>2 bed/bed/NN/NOUN/dobj>0 then/then/RB/ADV/advmod>0 "

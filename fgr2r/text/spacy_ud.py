@@ -24,6 +24,13 @@ is left out: exact chunking match / boundary F1; all tuning on val_seen only):
    opening and walk through ...": spaCy coordinates "walk" with "see"; the reference parser mostly
    with the main clause. A base-form navigation verb conjoined to a finite advcl/relcl/acl/ccomp/
    xcomp verb moves up to the nearest main-clause verb (root, conj or dep).
+4b. **Bare imperative xcomp** (runs before step 5; +0.4 pts exact / +0.0010 F1 when added). "Exit
+   bedroom, turn left and stop", "Exit the room then go straight": spaCy makes the second
+   imperative an ``xcomp`` of the first. UD's xcomp is an open complement ("keep going", "start to
+   walk"); a base-form navigation verb with no "to", after the head's own words, under a head that
+   takes no such complement (keep, start, continue, try, ...), is a clause of its own: it is
+   treated as a ``dep`` clause (step 5), so a comma or "then" before it makes it a conj, nothing a
+   parataxis.
 5. **``dep`` clauses** (-5.2 / -0.022). ClearNLP's catch-all ``dep`` for a second imperative
    under the root (or a main-clause conj): ``conj`` when a comma, "and", "then" (...) stands just
    before it, so the chunk starts at that connective; ``parataxis`` otherwise, so it starts at the
@@ -432,6 +439,26 @@ def _lift_imperative_conj(nodes: list[_Node]) -> None:
             _attach(nodes, k, main)
 
 
+CATENATIVE = frozenset("keep start begin continue try need help let want have".split())
+
+
+def _xcomp_clauses(nodes: list[_Node]) -> None:
+    """"Exit bedroom, turn left and stop", "Exit the room then go straight": spaCy makes the second
+    imperative an ``xcomp`` of the first. UD's xcomp is an open clausal complement ("keep going",
+    "start to walk"); a bare base-form navigation verb (no "to") that follows its head's own words,
+    under a head that takes no such complement, is a clause of its own. It becomes a ``dep`` clause
+    of the main clause, which :func:`_dep_clauses` then makes a conj or a parataxis."""
+    for k, n in enumerate(nodes):
+        if n.dep != "xcomp" or n.head < 0 or k < n.head or n.tag != "VB" or not _is_verb_like(n):
+            continue
+        h = nodes[n.head]
+        if h.head >= 0 and h.dep != "conj" or h.lemma.lower() in CATENATIVE:
+            continue
+        if any(nodes[c].dep in ("aux", "mark") for c in _children(nodes, k)):
+            continue
+        n.dep = "dep"
+
+
 def _dep_clauses(nodes: list[_Node]) -> None:
     """ClearNLP's ``dep`` for a second imperative ("..., turn left", "then walk ..."): UD says
     ``conj`` when a connective ("then", a comma, "and") opens the clause, so the chunk starts
@@ -476,6 +503,7 @@ def sentence_to_ud(tokens: Sequence[SpacyToken], lemma_table: Mapping[str, str] 
     _imperative_root(nodes)
     _left_right(nodes)
     _lift_imperative_conj(nodes)
+    _xcomp_clauses(nodes)
     _dep_clauses(nodes)
     _coordinated_pp(nodes)
     _reattach_cc_and_punct(nodes)
