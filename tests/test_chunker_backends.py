@@ -165,6 +165,17 @@ def test_adapter_directional_particle_is_an_advmod_so_turn_around_is_a_lone_acti
     assert ud("Set/set/VB/VERB/ROOT>0 off/off/RP/ADP/prt>0")[1] == ("off", "compound:prt", 1)
 
 
+def test_adapter_imperative_conjoined_to_a_noun_moves_up_to_the_verb():
+    # spaCy's parse of "Turn to your left and exit the door.": "exit" a conj of the noun "left"
+    spec = ("Turn/turn/VB/VERB/ROOT>0 to/to/IN/ADP/prep>0 your/your/PRP$/PRON/poss>3 left/left/NN/NOUN/pobj>1 "
+            "and/and/CC/CCONJ/cc>3 exit/exit/VB/VERB/conj>3 the/the/DT/DET/det>7 door/door/NN/NOUN/dobj>5 "
+            "./././PUNCT/punct>0")
+    words = ud(spec)
+    assert words[5] == ("exit", "conj", 1) and words[4] == ("and", "cc", 6)
+    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["turn", "to", "your", "left"],
+                                                             ["and", "exit", "the", "door"]]
+
+
 def test_adapter_bare_imperative_xcomp_is_a_clause_of_its_own():
     # spaCy's parse of "Walk straight into the bathroom wait on the rug.": the imperative repair
     # makes "Walk" the root and "wait" its xcomp; a bare second imperative is a parataxis in UD

@@ -20,6 +20,10 @@ is left out: exact chunking match / boundary F1; all tuning on val_seen only):
 3. **Bare left/right** (-2.5 / -0.006). "turn left" with "left" tagged VBN/VBD and attached as
    acl, advcl, xcomp: a left/right with no determiner right after a verb becomes that verb's
    advmod (the chunker's "lone action phrase" test looks for advmod/xcomp).
+3b. **Imperative conjunct of a noun** (runs before step 4; +0.3 pts exact / +0.0008 F1 when added).
+   "Turn to your left and exit the door", "Walk to the left of the wall and stop": spaCy
+   coordinates the base-form verb with the noun before "and". UD coordinates like with like: the
+   verb moves up to the nearest verb above that noun (a clause conjunct).
 4. **Imperative conjunct of a subordinate clause** (-0.6 / -0.001). "Turn left when you see an
    opening and walk through ...": spaCy coordinates "walk" with "see"; the reference parser mostly
    with the main clause. A base-form navigation verb conjoined to a finite advcl/relcl/acl/ccomp/
@@ -418,6 +422,23 @@ def _coordinated_pp(nodes: list[_Node]) -> None:
             _attach(nodes, k, top)
 
 
+def _lift_conj_from_nominal(nodes: list[_Node]) -> None:
+    """"Turn to your left and exit the door", "Walk to the left of the wall and stop": spaCy makes
+    the base-form navigation verb a conj of the noun before "and". UD coordinates like with like,
+    so the verb is a conjunct of the nearest verb above that noun."""
+    for k, n in enumerate(nodes):
+        if n.dep != "conj" or n.head < 0 or n.tag != "VB" or not _is_verb_like(n):
+            continue
+        h = nodes[n.head]
+        if h.pos not in NOMINAL and h.tag not in ("NN", "NNS") or _is_verb_like(h) and h.dep == "ROOT":
+            continue
+        a = h.head
+        while a >= 0 and not (nodes[a].pos in ("VERB", "AUX") or _is_verb_like(nodes[a])):
+            a = nodes[a].head
+        if a >= 0:
+            _attach(nodes, k, a)
+
+
 SUBORDINATE = frozenset({"advcl", "relcl", "acl", "ccomp", "pcomp", "xcomp"})
 
 
@@ -502,6 +523,7 @@ def sentence_to_ud(tokens: Sequence[SpacyToken], lemma_table: Mapping[str, str] 
         return []
     _imperative_root(nodes)
     _left_right(nodes)
+    _lift_conj_from_nominal(nodes)
     _lift_imperative_conj(nodes)
     _xcomp_clauses(nodes)
     _dep_clauses(nodes)
