@@ -165,6 +165,22 @@ def test_adapter_directional_particle_is_an_advmod_so_turn_around_is_a_lone_acti
     assert ud("Set/set/VB/VERB/ROOT>0 off/off/RP/ADP/prt>0")[1] == ("off", "compound:prt", 1)
 
 
+def test_adapter_roots_an_imperative_after_an_opening_prepositional_phrase_at_the_verb():
+    # spaCy's parse of "At the top turn left and walk through the door.": "At" the root, "turn" its object
+    spec = ("At/at/IN/ADP/ROOT>0 the/the/DT/DET/det>3 top/top/JJ/ADJ/amod>3 turn/turn/NN/NOUN/pobj>0 "
+            "left/leave/VBN/VERB/acl>3 and/and/CC/CCONJ/cc>4 walk/walk/VB/VERB/conj>4 through/through/IN/ADP/prep>6 "
+            "the/the/DT/DET/det>9 door/door/NN/NOUN/pobj>7 ./././PUNCT/punct>0")
+    assert ud(spec)[:7] == [("At", "case", 3), ("the", "det", 3), ("top", "obl", 4), ("turn", "root", 0),
+                            ("left", "advmod", 4), ("and", "cc", 7), ("walk", "conj", 4)]
+    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["at", "the", "top", "turn", "left"],
+                                                             ["and", "walk", "through", "the", "door"]]
+    # "At the end turn left(ROOT) and enter the room.": the left after the verb was the root
+    end = ("At/at/IN/ADP/prep>4 the/the/DT/DET/det>3 end/end/NN/NOUN/compound>3 turn/turn/NN/NOUN/pobj>0 "
+           "left/leave/VBD/VERB/ROOT>4 and/and/CC/CCONJ/cc>4 enter/enter/VB/VERB/conj>4 the/the/DT/DET/det>8 "
+           "room/room/NN/NOUN/dobj>6 ./././PUNCT/punct>4")
+    assert [w[1:] for w in ud(end)[2:7]] == [("obl", 4), ("root", 0), ("advmod", 4), ("cc", 7), ("conj", 4)]
+
+
 def test_adapter_imperative_conjoined_to_a_noun_moves_up_to_the_verb():
     # spaCy's parse of "Turn to your left and exit the door.": "exit" a conj of the noun "left"
     spec = ("Turn/turn/VB/VERB/ROOT>0 to/to/IN/ADP/prep>0 your/your/PRP$/PRON/poss>3 left/left/NN/NOUN/pobj>1 "

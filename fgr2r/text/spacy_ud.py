@@ -17,6 +17,11 @@ is left out: exact chunking match / boundary F1; all tuning on val_seen only):
    (left, right, around, an adverb or adjective), its conj (a verb after a comma or "and"), its
    xcomp (a verb right after it), or its object (a noun); the old root's clause-level dependents
    (conj, cc, punct, parataxis, dep) move to the new root.
+2b. **Imperative after an opening prepositional phrase** (runs before step 2; +0.0004 F1 when added,
+   exact unchanged). "At the top turn left and walk ...", "At the end turn left and enter ...":
+   spaCy reads the verb as the preposition's object ("the top turn"), the root being the
+   preposition or the "left" after the verb. UD roots the sentence at the verb, the noun phrase
+   being its ``obl``.
 3. **Bare left/right** (-2.5 / -0.006). "turn left" with "left" tagged VBN/VBD and attached as
    acl, advcl, xcomp: a left/right with no determiner right after a verb becomes that verb's
    advmod (the chunker's "lone action phrase" test looks for advmod/xcomp).
@@ -374,6 +379,50 @@ def _imperative_root(nodes: list[_Node]) -> None:
         r.dep = "dobj"
 
 
+def _pp_imperative(nodes: list[_Node]) -> None:
+    """"At the top turn left and walk ...", "At the end turn left and enter ...", "Once in turn
+    right": spaCy reads the imperative as the object of the opening preposition ("the top turn"),
+    the root being the preposition or the left/right after the verb. UD roots the sentence at the
+    verb; the noun before it is the preposition's object, an ``obl`` of the verb."""
+    p = 0
+    while p < len(nodes) and nodes[p].text.lower() in ("once", "then", "and", "now"):
+        p += 1
+    if p >= len(nodes) or nodes[p].pos != "ADP":
+        return
+    objs = [c for c in _children(nodes, p) if nodes[c].dep == "pobj"]
+    if not objs or not _is_verb_like(nodes[objs[0]]) or nodes[objs[0]].tag not in ("NN", "NNP", "VB"):
+        return
+    v = objs[0]
+    before = [c for c in _children(nodes, v) if p < c < v]  # "the top" of "the top turn"
+    nouns = [c for c in before if nodes[c].dep in ("compound", "amod", "nmod", "nsubj", "poss")
+             and nodes[c].pos in ("NOUN", "PROPN", "ADJ")]
+    noun = max(nouns) if nouns else None
+    root = next(k for k, n in enumerate(nodes) if n.head < 0)
+    if root != p:  # "At the end turn left(ROOT)": the left/right (or adverb) after the verb
+        if noun is None or not v < root <= v + 2 or nodes[p].head != root:
+            return
+        if any(nodes[j].pos != "ADV" for j in range(v + 1, root)):
+            return
+        if nodes[root].text.lower() not in DIRECTIONAL and nodes[root].pos not in ("ADV", "ADJ"):
+            return
+        _move_clause_children(nodes, root, v)
+        nodes[root].head, nodes[root].dep = v, "advmod"
+    _move_clause_children(nodes, p, v)
+    for c in _children(nodes, p):
+        if c != v and nodes[c].dep != "pobj":
+            nodes[c].head = v
+    for k in range(p):  # "Once" goes with the verb
+        if nodes[k].head == p:
+            nodes[k].head = v
+    nodes[v].head, nodes[v].dep, nodes[v].pos = -1, "ROOT", "VERB"  # a verb, whatever spaCy tagged it
+    nodes[p].head, nodes[p].dep = v, "prep" if noun is not None else "advmod"
+    if noun is not None:
+        nodes[noun].head, nodes[noun].dep = p, "pobj"
+        for c in before:
+            if c != noun and nodes[c].dep in ("det", "amod", "compound", "poss", "nummod"):
+                nodes[c].head = noun
+
+
 def _left_right(nodes: list[_Node]) -> None:
     """"turn left" with "left" as a VBN/VBD verb (acl, advcl, xcomp, conj, ROOT): UD makes a bare
     left/right right after a verb its advmod."""
@@ -521,6 +570,7 @@ def sentence_to_ud(tokens: Sequence[SpacyToken], lemma_table: Mapping[str, str] 
     nodes = _nodes(tokens)
     if not nodes:
         return []
+    _pp_imperative(nodes)
     _imperative_root(nodes)
     _left_right(nodes)
     _lift_conj_from_nominal(nodes)
