@@ -42,7 +42,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import nn
-from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
@@ -51,6 +50,7 @@ from fgr2r.data.feature_dropout import drop_visual_channels
 from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import SoftDotAttention
 from fgr2r.models.encoder import EncodedInstruction
+from fgr2r.models.recurrent import run_lstm
 from fgr2r.sim.actions import StopLayout, angle_features
 from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, EncodingScheme
 
@@ -103,9 +103,7 @@ class EnvDrop(Backbone):
     def encode(self, batch: Batch):
         ids, lengths = batch.ids, batch.lengths
         emb = self.dropout(self.embedding(ids))  # (B, L, E)
-        packed = pack_padded_sequence(emb, lengths.cpu(), batch_first=True, enforce_sorted=False)
-        out, (_, c) = self.encoder(packed)
-        context, _ = pad_packed_sequence(out, batch_first=True, total_length=ids.shape[1])  # (B, L, H)
+        context, (_, c) = run_lstm(self.encoder, emb, lengths)  # (B, L, H)
         mask = torch.arange(ids.shape[1], device=ids.device)[None, :] < lengths.to(ids.device)[:, None]
         context = self.dropout(context)
         # subout max: the element-wise max over the real positions

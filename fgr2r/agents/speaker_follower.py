@@ -43,7 +43,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
@@ -52,6 +51,7 @@ from fgr2r.data.features import FeatureTable
 from fgr2r.errors import DataError
 from fgr2r.models.attention import SoftDotAttention
 from fgr2r.models.encoder import EncodedInstruction, InstructionEncoder
+from fgr2r.models.recurrent import run_lstm
 from fgr2r.sim.actions import StopLayout
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
 
@@ -160,9 +160,7 @@ class SpeakerFollower(Backbone):
         emb = self.encoder.embedding(ids)  # (B, L, E)
         if not self.glove_loaded:
             emb = self.dropout(emb)
-        packed = pack_padded_sequence(emb, lengths.cpu(), batch_first=True, enforce_sorted=False)
-        out, (h, c) = self.encoder.lstm(packed)
-        context, _ = pad_packed_sequence(out, batch_first=True, total_length=ids.shape[1])  # (B, L, H)
+        context, (h, c) = run_lstm(self.encoder.lstm, emb, lengths)  # (B, L, H)
         mask = torch.arange(ids.shape[1], device=ids.device)[None, :] < lengths.to(ids.device)[:, None]
         enc = EncodedInstruction(self.dropout(context), mask, h[-1], c[-1])
         prev = torch.zeros(len(batch), self.input_dim, device=ids.device)  # u_begin

@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
-from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
+
+from fgr2r.models.recurrent import run_lstm
 
 
 @dataclass
@@ -41,9 +42,7 @@ class InstructionEncoder(nn.Module):
     def forward(self, ids: torch.Tensor, lengths: torch.Tensor) -> EncodedInstruction:
         """ids (B, L) long, lengths (B,) long (>= 1)."""
         emb = self.dropout(self.embedding(ids))  # (B, L, E)
-        packed = pack_padded_sequence(emb, lengths.cpu(), batch_first=True, enforce_sorted=False)
-        out, (h, c) = self.lstm(packed)
-        context, _ = pad_packed_sequence(out, batch_first=True, total_length=ids.shape[1])  # (B, L, H)
+        context, (h, c) = run_lstm(self.lstm, emb, lengths)  # (B, L, H), as packed nn.LSTM
         if self.output_dropout:
             context = self.dropout(context)
         h = torch.cat(list(h), dim=-1)  # (B, H): last layer, directions side by side

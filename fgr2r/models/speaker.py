@@ -41,12 +41,12 @@ import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
-from torch.nn.utils.rnn import pack_padded_sequence, pad_packed_sequence
 
 from fgr2r.data.feature_dropout import drop_visual_channels
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
 from fgr2r.models.attention import masked_softmax
+from fgr2r.models.recurrent import run_lstm
 from fgr2r.sim.actions import NUM_VIEWS
 from fgr2r.sim.panoramic import STOP, PanoramicEnv
 from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, EncodingScheme, Vocab, tokenize
@@ -236,9 +236,7 @@ class Speaker(nn.Module):
         return actions, pano
 
     def _bilstm(self, lstm: nn.LSTM, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
-        packed = pack_padded_sequence(x, lengths.cpu(), batch_first=True, enforce_sorted=False)
-        out, _ = lstm(packed)
-        return pad_packed_sequence(out, batch_first=True, total_length=x.shape[1])[0]  # (B, T, H)
+        return run_lstm(lstm, x, lengths)[0]  # (B, T, H)
 
     def encode(self, inputs: PathInputs, features) -> tuple[torch.Tensor, torch.Tensor]:
         """-> the path context (B, T, H) and its mask (B, T) bool."""
