@@ -181,6 +181,20 @@ def test_adapter_roots_an_imperative_after_an_opening_prepositional_phrase_at_th
     assert [w[1:] for w in ud(end)[2:7]] == [("obl", 4), ("root", 0), ("advmod", 4), ("cc", 7), ("conj", 4)]
 
 
+def test_adapter_nominal_npadvmod_is_an_argument_of_the_verb():
+    # spaCy's parse of "Exit the room then go straight.": "room" an npadvmod; as the object of
+    # "Exit" it makes "exit the room then" a chunk of its own (no lone action)
+    spec = ("Exit/exit/NN/NOUN/nsubj>4 the/the/DT/DET/det>2 room/room/NN/NOUN/npadvmod>0 "
+            "then/then/RB/ADV/advmod>4 go/go/VB/VERB/ROOT>4 straight/straight/RB/ADV/advmod>4 ./././PUNCT/punct>4")
+    assert ud(spec)[2] == ("room", "obj", 1)
+    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["exit", "the", "room", "then"], ["go", "straight"]]
+    # "Go up two steps then stop there.": a noun without a determiner is an obl
+    steps = ("Go/go/VB/VERB/ROOT>0 up/up/RP/ADP/prt>0 two/two/CD/NUM/nummod>3 steps/step/NNS/NOUN/npadvmod>0 "
+             "then/then/RB/ADV/advmod>0 stop/stop/VB/VERB/dep>0 there/there/RB/ADV/advmod>5 ./././PUNCT/punct>0")
+    assert ud(steps)[3] == ("steps", "obl", 1)
+    assert chunk([sentence_to_ud(spacy_sentence(steps))]) == [["go", "up", "two", "step", "then"], ["stop", "there"]]
+
+
 def test_adapter_imperative_conjoined_to_a_noun_moves_up_to_the_verb():
     # spaCy's parse of "Turn to your left and exit the door.": "exit" a conj of the noun "left"
     spec = ("Turn/turn/VB/VERB/ROOT>0 to/to/IN/ADP/prep>0 your/your/PRP$/PRON/poss>3 left/left/NN/NOUN/pobj>1 "

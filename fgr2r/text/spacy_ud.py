@@ -22,6 +22,11 @@ is left out: exact chunking match / boundary F1; all tuning on val_seen only):
    spaCy reads the verb as the preposition's object ("the top turn"), the root being the
    preposition or the "left" after the verb. UD roots the sentence at the verb, the noun phrase
    being its ``obl``.
+2c. **Nominal npadvmod** (runs before step 2; +0.4 pts exact / +0.0005 F1 when added). "Exit the
+   room then ...", "Go down three steps then ...": spaCy labels the verb's noun ``npadvmod``
+   (UD ``obl:npmod``, which the chunker does not count as an argument, so "exit the room" became a
+   lone action). The reference parser made these arguments: a noun with a determiner is the
+   ``obj`` ("exit the room"), any other noun an ``obl`` ("three steps").
 3. **Bare left/right** (-2.5 / -0.006). "turn left" with "left" tagged VBN/VBD and attached as
    acl, advcl, xcomp: a left/right with no determiner right after a verb becomes that verb's
    advmod (the chunker's "lone action phrase" test looks for advmod/xcomp).
@@ -423,6 +428,15 @@ def _pp_imperative(nodes: list[_Node]) -> None:
                 nodes[c].head = noun
 
 
+def _nominal_npadvmod(nodes: list[_Node]) -> None:
+    """"Exit the room then ...", "Go down three steps then ...": spaCy's ``npadvmod`` (UD
+    ``obl:npmod``) on the verb's noun. The reference parser made such nouns arguments: ``obj``
+    with a determiner ("exit the room"), ``obl`` otherwise ("three steps")."""
+    for k, n in enumerate(nodes):
+        if n.dep == "npadvmod" and n.pos in ("NOUN", "PROPN"):
+            n.dep = "dobj" if any(nodes[c].dep == "det" for c in _children(nodes, k)) else "obl"
+
+
 def _left_right(nodes: list[_Node]) -> None:
     """"turn left" with "left" as a VBN/VBD verb (acl, advcl, xcomp, conj, ROOT): UD makes a bare
     left/right right after a verb its advmod."""
@@ -571,6 +585,7 @@ def sentence_to_ud(tokens: Sequence[SpacyToken], lemma_table: Mapping[str, str] 
     if not nodes:
         return []
     _pp_imperative(nodes)
+    _nominal_npadvmod(nodes)
     _imperative_root(nodes)
     _left_right(nodes)
     _lift_conj_from_nominal(nodes)
