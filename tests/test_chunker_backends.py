@@ -181,6 +181,17 @@ def test_adapter_roots_an_imperative_after_an_opening_prepositional_phrase_at_th
     assert [w[1:] for w in ud(end)[2:7]] == [("obl", 4), ("root", 0), ("advmod", 4), ("cc", 7), ("conj", 4)]
 
 
+def test_adapter_left_conjunct_right_after_a_verb_is_its_advmod():
+    # spaCy's parse of "Walk a few steps and walk left again down the hall.": "left" (VBD) a second
+    # conj of the root, which opened a chunk at "again"
+    spec = ("Walk/walk/VB/VERB/ROOT>0 a/a/DT/DET/quantmod>2 few/few/JJ/ADJ/amod>3 steps/step/NNS/NOUN/dobj>0 "
+            "and/and/CC/CCONJ/cc>0 walk/walk/VB/VERB/conj>0 left/leave/VBD/VERB/conj>0 again/again/RB/ADV/advmod>6 "
+            "down/down/IN/ADP/prep>6 the/the/DT/DET/det>10 hall/hall/NN/NOUN/pobj>8 ./././PUNCT/punct>0")
+    assert ud(spec)[6] == ("left", "advmod", 6)
+    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [
+        ["walk", "a", "few", "step"], ["and", "walk", "left", "again", "down", "the", "hall"]]
+
+
 def test_adapter_nominal_npadvmod_is_an_argument_of_the_verb():
     # spaCy's parse of "Exit the room then go straight.": "room" an npadvmod; as the object of
     # "Exit" it makes "exit the room then" a chunk of its own (no lone action)

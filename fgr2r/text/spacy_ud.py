@@ -29,7 +29,9 @@ is left out: exact chunking match / boundary F1; all tuning on val_seen only):
    ``obj`` ("exit the room"), any other noun an ``obl`` ("three steps").
 3. **Bare left/right** (-2.5 / -0.006). "turn left" with "left" tagged VBN/VBD and attached as
    acl, advcl, xcomp: a left/right with no determiner right after a verb becomes that verb's
-   advmod (the chunker's "lone action phrase" test looks for advmod/xcomp).
+   advmod (the chunker's "lone action phrase" test looks for advmod/xcomp). Also when spaCy made it
+   a conj with no "and" of its own ("walk left again down the hall", +0.2 pts / +0.0004 when
+   added).
 3b. **Imperative conjunct of a noun** (runs before step 4; +0.3 pts exact / +0.0008 F1 when added).
    "Turn to your left and exit the door", "Walk to the left of the wall and stop": spaCy
    coordinates the base-form verb with the noun before "and". UD coordinates like with like: the
@@ -439,7 +441,8 @@ def _nominal_npadvmod(nodes: list[_Node]) -> None:
 
 def _left_right(nodes: list[_Node]) -> None:
     """"turn left" with "left" as a VBN/VBD verb (acl, advcl, xcomp, conj, ROOT): UD makes a bare
-    left/right right after a verb its advmod."""
+    left/right right after a verb its advmod. A conj "left" with its own "and" is a real
+    coordination and stays."""
     for k in range(1, len(nodes)):
         n, prev = nodes[k], nodes[k - 1]
         if n.text.lower() not in LEFT_RIGHT or n.head < 0 or n.head == k - 1 and n.dep == "advmod":
@@ -448,7 +451,9 @@ def _left_right(nodes: list[_Node]) -> None:
             continue
         if any(nodes[c].dep in ("det", "poss", "amod") for c in _children(nodes, k)):
             continue
-        if n.dep == "conj" or not _attach(nodes, k, k - 1):
+        if n.dep == "conj" and any(nodes[c].dep == "cc" for c in _children(nodes, k)):
+            continue  # a coordinated "... and left" stays a conjunct
+        if not _attach(nodes, k, k - 1):
             continue
         n.dep = "advmod"
         for c in _children(nodes, k):
