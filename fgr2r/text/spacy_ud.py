@@ -45,8 +45,8 @@ is left out: exact chunking match / boundary F1; all tuning on val_seen only):
    imperative an ``xcomp`` of the first. UD's xcomp is an open complement ("keep going", "start to
    walk"); a base-form navigation verb with no "to", after the head's own words, under a head that
    takes no such complement (keep, start, continue, try, ...), is a clause of its own: it is
-   treated as a ``dep`` clause (step 5), so a comma or "then" before it makes it a conj, nothing a
-   parataxis.
+   treated as a ``dep`` clause (step 5): a conj after a comma or "then", a parataxis after no
+   connective.
 5. **``dep`` clauses** (-5.2 / -0.022). ClearNLP's catch-all ``dep`` for a second imperative
    under the root (or a main-clause conj): ``conj`` when a comma, "and", "then" (...) stands just
    before it, so the chunk starts at that connective; ``parataxis`` otherwise, so it starts at the
