@@ -9,7 +9,8 @@ for Self-Monitoring with the module.
 Beside each rate: the floating-point work of one more update, counted by torch's
 ``FlopCounterMode`` (matrix products, forward and backward), and the rate that work would allow
 at the machine's matrix-product peak, measured in the same run on a large square product with
-the same threads (an upper bound no implementation of these model sizes can pass).
+the same threads, before and after the updates, the better of the two (an upper bound no
+implementation of these model sizes can pass).
 
     python benchmarks/train_step.py [--iterations 20] [--threads 2] [--data-dir DIR] [--agents A ...]
 """
@@ -85,6 +86,11 @@ def main() -> None:
             figures[f"{name}_it_per_s_at_matmul_peak"] = round(peak / flops, 2)
             print(f"{agent:12s} subinstr={str(subinstr).lower():5s} {rate:6.2f} it/s (median of {args.iterations}); "
                   f"{flops / 1e9:6.1f} GFLOP per update, at most {peak / flops:5.2f} it/s at the peak")
+    # the peak again at the end, and the better of the two: a busy host can slow one measurement
+    peak = max(peak, matmul_peak_flops())
+    figures["matmul_peak_gflop_per_s"] = round(peak / 1e9, 1)
+    for key in [k for k in figures if k.endswith("_gflop_per_update")]:
+        figures[key.replace("_gflop_per_update", "_it_per_s_at_matmul_peak")] = round(peak / (figures[key] * 1e9), 2)
     emit({**figures, "batch": 64, "threads": args.threads, "torch": torch.__version__,
           "target_selfmonitor_subinstr_it_per_s": 5})
 
