@@ -1,5 +1,6 @@
 """The training loop: run files, checkpoints, exact resume, evaluation from a checkpoint, DDP."""
 
+import ast
 import json
 import os
 
@@ -182,3 +183,71 @@ def test_oracle_shifting_follows_the_truth_and_a_threshold_above_one_never_shift
             moved += expected - now["pointer"]
     assert moved > 0
     assert all(s["pointer"] == 0 and not s["shift"] for steps in never.steps.values() for s in steps)
+
+
+# --- which sub-instructions a run trains on -----------------------------------------------------
+
+
+def _fgr2r_subset(real_root, path, n_paths):
+    items = json.loads((real_root / "FGR2R" / "FGR2R_val_seen.json").read_text())[:n_paths]
+    path.write_text(json.dumps(items))
+    return items
+
+
+@pytest.mark.realdata
+def test_training_sub_instructions_can_come_from_a_file_path(real_root, tmp_path):
+    from fgr2r.train.experiment import build_experiment
+
+    items = _fgr2r_subset(real_root, tmp_path / "mine.json", 4)
+    # every instruction that has its chunks and sub-paths is one training episode
+    annotated = sum(min(len(it["instructions"]), len(ast.literal_eval(it["new_instructions"])), len(it["chunk_view"]))
+                    for it in items)
+    cfg = derive(_cfg(real_root, tmp_path / "run", 1, [f"data.train_subinstr={tmp_path / 'mine.json'}"]), log=QUIET)
+    exp = build_experiment(cfg, log=QUIET)
+    assert exp.train_subinstr_file == str((tmp_path / "mine.json").resolve())
+    assert len(exp.train_items) == annotated
+    assert {e.episode.path_id for e in exp.train_items} == {it["path_id"] for it in items}
+
+
+@pytest.mark.realdata
+def test_a_training_sub_instruction_path_that_is_missing_names_the_field(real_root, tmp_path):
+    from fgr2r.train.experiment import build_experiment
+
+    cfg = derive(_cfg(real_root, tmp_path / "run", 1, [f"data.train_subinstr={tmp_path / 'nothing.json'}"]), log=QUIET)
+    with pytest.raises(DataError, match="data.train_subinstr"):
+        build_experiment(cfg, log=QUIET)
+
+
+@pytest.mark.realdata
+def test_a_run_records_its_training_sub_instructions_and_a_resume_keeps_them(real_root, tmp_path):
+    from fgr2r.train.config import file_sha256
+
+    mine = tmp_path / "mine.json"
+    _fgr2r_subset(real_root, mine, 4)
+    run = tmp_path / "run"
+    train(_cfg(real_root, run, 1, [f"data.train_subinstr={mine}"]), log=QUIET)
+    meta = json.loads((run / "run.json").read_text())
+    assert meta["train_subinstr_file"] == str(mine.resolve())
+    assert meta["train_subinstr_sha256"] == file_sha256(mine)
+    # resuming with the default (auto) would pick the released file; the run's own file wins
+    resumed = derive(_cfg(real_root, run, 2, ["data.train_subinstr=auto", "resume=true"]), log=QUIET)
+    assert resumed.data.train_subinstr == str(mine.resolve())
+    fresh = derive(_cfg(real_root, run, 2, ["data.train_subinstr=auto"]), log=QUIET)
+    assert fresh.data.train_subinstr == "auto"  # a new run (no resume) is not pinned
+    explicit = derive(_cfg(real_root, run, 2, ["data.train_subinstr=released", "resume=true"]), log=QUIET)
+    assert explicit.data.train_subinstr == "released"  # an explicit choice is not overridden
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("damage, field", [("change", "train_subinstr_sha256"), ("delete", "train_subinstr_file")])
+def test_resuming_when_the_run_s_sub_instructions_changed_or_went_is_a_clear_error(real_root, tmp_path, damage, field):
+    mine = tmp_path / "mine.json"
+    _fgr2r_subset(real_root, mine, 4)
+    run = tmp_path / "run"
+    train(_cfg(real_root, run, 1, [f"data.train_subinstr={mine}"]), log=QUIET)
+    if damage == "change":
+        _fgr2r_subset(real_root, mine, 3)
+    else:
+        mine.unlink()
+    with pytest.raises(DataError, match=field):
+        derive(_cfg(real_root, run, 2, ["data.train_subinstr=auto", "resume=true"]), log=QUIET)

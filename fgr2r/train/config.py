@@ -8,6 +8,8 @@ reads a config before this step, and nothing writes one after it.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from pathlib import Path
 from typing import Sequence
@@ -119,11 +121,51 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
         if cfg.run_dir is None:
             cfg.run_dir = str(Path("runs") / cfg.agent.name / f"subinstr_{cfg.subinstr}-seed{cfg.seed}")
         cfg.run_dir = str(Path(cfg.run_dir).resolve())
+        if cfg.resume and cfg.subinstr and cfg.data.train_subinstr == "auto":
+            pinned = pinned_train_subinstr(Path(cfg.run_dir))
+            if pinned is not None:
+                log(f"resume: training sub-instructions from the run's own file {pinned} (run.json; "
+                    "data.train_subinstr=generated or a path overrides)")
+                cfg.data.train_subinstr = pinned
         if cfg.select.split not in cfg.eval_splits:
             raise ValueError(f"select.split={cfg.select.split} is not among eval_splits={list(cfg.eval_splits)}")
         if cfg.select.metric not in ("pl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "cls"):
             raise ValueError(f"select.metric={cfg.select.metric}; known: sr, spl, ndtw, sdtw, cls, osr, ne, pl")
     return finish_derivation(cfg)
+
+
+def pinned_train_subinstr(run_dir: Path) -> str | None:
+    """The training sub-instruction file a run in ``run_dir`` trained on (its run.json), so that a
+    resumed run keeps its data when the chunker, the aligner or the released files have changed
+    since; None for a new run. The file must still be there, with the same content."""
+    meta_path = run_dir / "run.json"
+    if not meta_path.exists():
+        return None
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"is not valid JSON ({exc})", file=str(meta_path)) from None
+    file = meta.get("train_subinstr_file")
+    if file is None:
+        return None
+    if not Path(file).is_file():
+        raise DataError(f"the run trained on {file}, which is gone; resume with data.train_subinstr=generated "
+                        "(or a path) to continue on other sub-instructions", file=str(meta_path),
+                        field="train_subinstr_file")
+    expected = meta.get("train_subinstr_sha256")
+    if expected is not None and file_sha256(file) != expected:
+        raise DataError(f"{file} has changed since the run trained on it; resume with data.train_subinstr="
+                        "generated (or a path) to continue on other sub-instructions", file=str(meta_path),
+                        field="train_subinstr_sha256")
+    return file
+
+
+def file_sha256(path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def world_info() -> tuple[int, int]:

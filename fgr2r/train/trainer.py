@@ -30,7 +30,7 @@ from fgr2r.train.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from fgr2r.train.config import derive
+from fgr2r.train.config import derive, file_sha256
 from fgr2r.train.experiment import Experiment, build_experiment
 from fgr2r.train.logger import NullLogger, RunLogger
 from fgr2r.train.recipes import get_recipe
@@ -141,7 +141,11 @@ class Trainer:
     def _write_run_files(self, overrides: list[str]) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.yaml").write_text(OmegaConf.to_yaml(self.cfg))
-        (self.run_dir / "run.json").write_text(json.dumps(describe_run(self.cfg, overrides), indent=2))
+        info = describe_run(self.cfg, overrides)
+        if self.exp.train_subinstr_file is not None:  # a resumed run is pinned to it (train.config)
+            info["train_subinstr_file"] = self.exp.train_subinstr_file
+            info["train_subinstr_sha256"] = file_sha256(self.exp.train_subinstr_file)
+        (self.run_dir / "run.json").write_text(json.dumps(info, indent=2))
         self.exp.vocab.save(self.run_dir / "vocab.json")
 
     # ------------------------------------------------------------------------------ checkpoints

@@ -2,6 +2,7 @@ root: null                 # data root; null: $FGR2R_DATA or ./data
 source: auto               # auto: real data when present in root, else the synthetic world | real | synthetic
 train_split: train
 train_subinstr: auto       # sub-instructions/sub-paths of train: released (FGR2R_train.json) | generated | auto
+                           # | the path of an FGR2R-format file; a resumed run keeps the file in its run.json
 official_ids: true         # evaluate instr_ids k in {0, 1, 2}, as the official evaluator
 max_train_episodes: null   # keep the first N training episodes (debugging)
 max_eval_episodes: null    # keep the first N episodes of each evaluation split
