@@ -1,0 +1,35 @@
+"""``python -m fgr2r.curves RUN_DIR ... [--split val_unseen] [--metric sr] [-o curves.png]``:
+learning curves of training runs, as a table (with each run's gain over its last iterations)
+and, with ``-o``, a picture."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from fgr2r.errors import run_command
+from fgr2r.eval.curves import METRICS, curves_table, learning_curve, plot_curves
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m fgr2r.curves", description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", help="run directories")
+    parser.add_argument("--split", default="val_unseen")
+    parser.add_argument("--metric", default="sr", choices=METRICS)
+    parser.add_argument("--last", type=int, default=1000,
+                        help="report each run's gain over its last N iterations (default 1000)")
+    parser.add_argument("-o", "--output", default=None, help="write the picture here (.png, .pdf, .svg)")
+    args = parser.parse_args(argv)
+
+    def run() -> None:
+        curves = [learning_curve(r, args.split, args.metric) for r in args.runs]
+        print(curves_table(curves, args.last))
+        if args.output:
+            plot_curves(curves).savefig(args.output, dpi=130)
+            print(f"wrote {args.output}")
+
+    return run_command(run)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

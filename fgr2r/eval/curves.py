@@ -1,0 +1,133 @@
+"""Learning curves of training runs: a validation metric against the iteration, from each run's
+``metrics.jsonl``, as a table, as a picture, and as the gain over the last iterations (has the
+curve flattened?).
+
+A run directory (written by training) holds ``config.yaml`` (agent, module, features, seed) and
+``metrics.jsonl`` (one JSON object per log line; evaluation lines carry ``<split>/<metric>``
+keys). A resumed run may log an iteration twice (the part after its last checkpoint is rerun);
+the later line wins.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from fgr2r.errors import DataError
+
+METRICS = ("pl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "cls")
+PERCENT = frozenset(METRICS) - {"pl", "ne"}  # rates, shown as percentages
+
+
+@dataclass(frozen=True)
+class Curve:
+    """One run's ``split``/``metric`` at each evaluated iteration (ascending)."""
+
+    run: str
+    agent: str
+    subinstr: bool
+    features: str
+    seed: int
+    split: str
+    metric: str
+    iterations: np.ndarray  # (E,) int
+    values: np.ndarray  # (E,) float, as logged (fractions for rates, metres for pl and ne)
+
+    @property
+    def label(self) -> str:
+        return f"{self.agent} {'with' if self.subinstr else 'without'} the module, seed {self.seed}"
+
+    def gain_over_last(self, iterations: int) -> float | None:
+        """Value at the last evaluation minus the value ``iterations`` earlier (linearly
+        interpolated between evaluations); None when the run is shorter than that."""
+        last = int(self.iterations[-1])
+        start = last - iterations
+        if start < int(self.iterations[0]):
+            return None
+        return float(self.values[-1] - np.interp(start, self.iterations, self.values))
+
+
+def learning_curve(run: str | Path, split: str = "val_unseen", metric: str = "sr") -> Curve:
+    run = Path(run)
+    if metric not in METRICS:
+        raise ValueError(f"unknown metric '{metric}'; known: {', '.join(METRICS)}")
+    for name in ("config.yaml", "metrics.jsonl"):
+        if not (run / name).is_file():
+            raise DataError("not a training run directory (missing file)", file=str(run / name))
+    cfg = OmegaConf.load(run / "config.yaml")
+    key = f"{split}/{metric}"
+    by_iteration: dict[int, float] = {}
+    with open(run / "metrics.jsonl", encoding="utf-8") as f:
+        for line_no, line in enumerate(f, 1):
+            if key not in line:
+                continue
+            try:
+                row = json.loads(line)
+                by_iteration[int(row["iteration"])] = float(row[key])  # a rerun iteration: the later wins
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+                raise DataError(f"line {line_no} is not a metrics record ({type(exc).__name__}: {exc})",
+                                file=str(run / "metrics.jsonl")) from None
+    if not by_iteration:
+        raise DataError(f"no evaluation logged for {key}", file=str(run / "metrics.jsonl"))
+    its = np.array(sorted(by_iteration), dtype=np.int64)
+    return Curve(str(run), str(cfg.agent.name), bool(cfg.subinstr), str(cfg.features.kind), int(cfg.seed),
+                 split, metric, its, np.array([by_iteration[i] for i in its.tolist()], dtype=float))
+
+
+def curves_table(curves: Sequence[Curve], last: int = 1000) -> str:
+    """Markdown: one row per evaluated iteration, one column per run (rates in %), and a last row
+    with each run's gain over its last ``last`` iterations."""
+    if not curves:
+        raise ValueError("no runs")
+    scale = 100.0 if curves[0].metric in PERCENT else 1.0
+    its = sorted({int(i) for c in curves for i in c.iterations})
+    head = ["iteration"] + [f"{c.agent} {'+' if c.subinstr else '−'}module s{c.seed}" for c in curves]
+    lines = [f"{curves[0].split} {curves[0].metric.upper()}" + (" (%)" if scale == 100 else ""), "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for it in its:
+        cells = [str(it)]
+        for c in curves:
+            hit = np.flatnonzero(c.iterations == it)
+            cells.append(f"{scale * c.values[hit[0]]:.1f}" if hit.size else "")
+        lines.append("| " + " | ".join(cells) + " |")
+    gains = [c.gain_over_last(last) for c in curves]
+    lines.append("| " + " | ".join([f"gain over the last {last}"] +
+                                   [f"{scale * g:+.1f}" if g is not None else "–" for g in gains]) + " |")
+    return "\n".join(lines)
+
+
+def plot_curves(curves: Sequence[Curve], ax=None):
+    """One line per run, a colour per (agent, module), a marker per seed -> the matplotlib Figure."""
+    import matplotlib
+
+    if ax is None:
+        matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(7, 4.2))
+    else:
+        fig = ax.figure
+    groups: dict[tuple, list[Curve]] = defaultdict(list)
+    for c in curves:
+        groups[(c.agent, c.subinstr)].append(c)
+    colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
+    markers = "os^Dv<>"
+    scale = 100.0 if curves and curves[0].metric in PERCENT else 1.0
+    for g, ((agent, sub), members) in enumerate(sorted(groups.items())):
+        for m, c in enumerate(sorted(members, key=lambda c: c.seed)):
+            ax.plot(c.iterations, scale * c.values, color=colours[g % len(colours)],
+                    marker=markers[m % len(markers)], markersize=4, linewidth=1.2,
+                    linestyle="-" if sub else "--", label=c.label)
+    if curves:
+        ax.set_xlabel("iteration")
+        ax.set_ylabel(f"{curves[0].split} {curves[0].metric.upper()}" + (" (%)" if scale == 100 else ""))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
