@@ -49,6 +49,7 @@ from fgr2r.agents.inputs import candidate_and_panorama_inputs
 from fgr2r.data.feature_dropout import drop_visual_channels
 from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import SoftDotAttention
+from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import EncodedInstruction
 from fgr2r.models.recurrent import run_lstm
 from fgr2r.sim.actions import StopLayout, angle_features
@@ -96,8 +97,8 @@ class EnvDrop(Backbone):
         self.text_attention = SoftDotAttention(h, h)
         self.attention_out = nn.Linear(2 * h, h, bias=False)
         self.candidate_query = nn.Linear(h, self.input_dim, bias=False)
-        self.critic = nn.Sequential(nn.Linear(h, h), nn.ReLU(), nn.Dropout(cfg.dropout), nn.Linear(h, 1))
-        self.dropout = nn.Dropout(cfg.dropout)
+        self.critic = nn.Sequential(nn.Linear(h, h), nn.ReLU(), Dropout(cfg.dropout), nn.Linear(h, 1))
+        self.dropout = Dropout(cfg.dropout)
 
     # ---------------------------------------------------------------------------------- encoding
     def encode(self, batch: Batch):

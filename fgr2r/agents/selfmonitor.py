@@ -34,6 +34,7 @@ from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
 from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import PositionalEncoding, SoftDotAttention, masked_softmax
+from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import InstructionEncoder
 from fgr2r.sim.actions import VIEW_ELEVATIONS, VIEW_HEADINGS, StopLayout
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
@@ -73,13 +74,13 @@ class SelfMonitor(Backbone):
         self.input_dim = feature_dim + 4 * cfg.angle_repeat
         self.encoder = InstructionEncoder(vocab_size, cfg.word_embedding, h, dropout=cfg.dropout, output_dropout=False)
         self.g = nn.Sequential(nn.BatchNorm1d(self.input_dim), nn.Linear(self.input_dim, p), nn.BatchNorm1d(p),
-                               nn.Dropout(cfg.dropout), nn.ReLU())
+                               Dropout(cfg.dropout), nn.ReLU())
         self.positional = PositionalEncoding(h, cfg.max_length, cfg.positional_dropout)
         self.text_attention = SoftDotAttention(h, h, bias=True)
         self.visual_query = nn.Linear(h, p)
         self.lstm = nn.LSTMCell(p + p + h, h)
         self.action_query = nn.Linear(h + h, p)
-        self.dropout = nn.Dropout(cfg.dropout)
+        self.dropout = Dropout(cfg.dropout)
         self.use_progress = use_progress and cfg.progress_monitor
         if self.use_progress:
             self.progress_gate = nn.Linear(h + p, h)

@@ -26,6 +26,7 @@ from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
 from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import SoftDotAttention
+from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import InstructionEncoder
 from fgr2r.sim.lowlevel import FORWARD, STOP
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
@@ -60,7 +61,7 @@ class Seq2Seq(Backbone):
         self.encoder = InstructionEncoder(vocab_size, cfg.word_embedding, h, cfg.bidirectional, cfg.dropout)
         self.init_h = nn.Linear(h, h)
         self.action_embedding = nn.Embedding(NUM_ACTIONS + 1, cfg.action_embedding)
-        self.dropout = nn.Dropout(cfg.dropout)
+        self.dropout = Dropout(cfg.dropout)
         self.lstm = nn.LSTMCell(cfg.action_embedding + feature_dim, h)
         self.attention = SoftDotAttention(h, h)
         self.attention_out = nn.Linear(2 * h, h, bias=False)

@@ -50,6 +50,7 @@ from fgr2r.agents.inputs import candidate_and_panorama_inputs
 from fgr2r.data.features import FeatureTable
 from fgr2r.errors import DataError
 from fgr2r.models.attention import SoftDotAttention
+from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import EncodedInstruction, InstructionEncoder
 from fgr2r.models.recurrent import run_lstm
 from fgr2r.sim.actions import StopLayout
@@ -131,7 +132,7 @@ class SpeakerFollower(Backbone):
         self.score_h = nn.Linear(h, cfg.scoring)
         self.score_u = nn.Linear(self.input_dim, cfg.scoring)
         self.score_out = nn.Linear(cfg.scoring, 1)
-        self.dropout = nn.Dropout(cfg.dropout)
+        self.dropout = Dropout(cfg.dropout)
         self.glove_loaded = False
 
     # ---------------------------------------------------------------------------------- GloVe

@@ -70,5 +70,7 @@ def drop_visual_channels(x: torch.Tensor, dim: int, p: float, training: bool, fe
     ``features.views_with_angles`` that needs no gradient. A no-op outside training, and on features
     that carry an environmental-dropout mask (it replaces the ordinary dropout). -> ``x``."""
     if training and p > 0 and not getattr(features, "replaces_feature_dropout", False):
-        torch.nn.functional.dropout(x[..., :dim], p, True, inplace=True)
+        from fgr2r.models.dropout import dropout
+
+        dropout(x[..., :dim], p, True, inplace=True)
     return x

@@ -7,6 +7,8 @@ import math
 import torch
 from torch import nn
 
+from fgr2r.models.dropout import Dropout
+
 
 def masked_softmax(logits: torch.Tensor, mask: torch.Tensor | None, dim: int = -1) -> torch.Tensor:
     """Softmax over ``dim`` where ``mask`` is True; a row with nothing unmasked gives zeros
@@ -46,7 +48,7 @@ class PositionalEncoding(nn.Module):
         table[:, 0::2] = torch.sin(position * div)
         table[:, 1::2] = torch.cos(position * div[: dim // 2])
         self.register_buffer("table", table, persistent=False)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.dropout(x + self.table[: x.shape[1]])

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from fgr2r.models.dropout import Dropout
 from fgr2r.models.recurrent import run_lstm
 
 
@@ -35,7 +36,7 @@ class InstructionEncoder(nn.Module):
         self.embedding = nn.Embedding(vocab_size, embedding, padding_idx=0)
         self.lstm = nn.LSTM(embedding, hidden // 2 if bidirectional else hidden, batch_first=True,
                             bidirectional=bidirectional)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
         self.output_dropout = output_dropout
         self.hidden = hidden
 

@@ -46,6 +46,7 @@ from fgr2r.data.feature_dropout import drop_visual_channels
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
 from fgr2r.models.attention import masked_softmax
+from fgr2r.models.dropout import Dropout
 from fgr2r.models.recurrent import run_lstm
 from fgr2r.sim.actions import NUM_VIEWS
 from fgr2r.sim.panoramic import STOP, PanoramicEnv
@@ -213,7 +214,7 @@ class Speaker(nn.Module):
         self.pad, self.unk, self.eos, self.bos = (vocab.id(s) for s in SPECIALS)
         h = cfg.hidden
         self.input_dim = self.feature_dim + 4 * cfg.angle_repeat  # a_t and the 36 views
-        self.drop = nn.Dropout(cfg.dropout)
+        self.drop = Dropout(cfg.dropout)
         self.action_lstm = nn.LSTM(self.input_dim, h // 2, batch_first=True, bidirectional=True)
         self.view_attention = _Attention(h, self.input_dim)
         self.post_lstm = nn.LSTM(h, h // 2, batch_first=True, bidirectional=True)

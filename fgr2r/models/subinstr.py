@@ -35,6 +35,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from fgr2r.models.dropout import Dropout
+
 
 @dataclass(frozen=True)
 class SubInstructionConfig:
@@ -64,7 +66,7 @@ class SubInstructionModule(nn.Module):
         self.w_c1 = nn.Linear(cfg.hidden + visual_dim + text_dim, state_dim, bias=False)
         self.w_c3 = nn.Linear(cfg.max_sub_instructions, cfg.count_embedding, bias=False)
         self.w_c2 = nn.Linear(cfg.count_embedding + state_dim, 1, bias=False)
-        self.dropout = nn.Dropout(cfg.dropout)
+        self.dropout = Dropout(cfg.dropout)
 
     @staticmethod
     def word_mask(spans: torch.Tensor, pointer: torch.Tensor) -> torch.Tensor:
