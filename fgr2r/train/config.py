@@ -38,6 +38,13 @@ def real_data_present(root: Path) -> bool:
     return (root / "connectivity").is_dir() and (root / "R2R" / "R2R_train.json").exists()
 
 
+def fused_adam(device: str) -> bool | None:
+    """Fused Adam where torch has the kernel (CPU and CUDA); torch's default elsewhere."""
+    import torch
+
+    return True if torch.device(device).type in ("cpu", "cuda") else None
+
+
 def resolve_device(name: str) -> str:
     import torch
 

@@ -37,7 +37,7 @@ from fgr2r.models.speaker import (
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab, tokenize
 from fgr2r.train.checkpoint import load_checkpoint, save_checkpoint
-from fgr2r.train.config import finish_derivation, resolve_device, start_derivation
+from fgr2r.train.config import finish_derivation, fused_adam, resolve_device, start_derivation
 from fgr2r.train.experiment import load_features
 from fgr2r.train.logger import RunLogger
 from fgr2r.train.trainer import EpisodeSampler, describe_run
@@ -228,7 +228,8 @@ class SpeakerTrainer:
         self.speaker = Speaker(SpeakerConfig(**OmegaConf.to_container(cfg.speaker)), self.vocab,
                                self.features.dim).to(cfg.device)
         oc = cfg.optimizer
-        self.optimizer = torch.optim.Adam(self.speaker.parameters(), lr=oc.lr, weight_decay=oc.weight_decay)
+        self.optimizer = torch.optim.Adam(self.speaker.parameters(), lr=oc.lr, weight_decay=oc.weight_decay,
+                                          fused=fused_adam(cfg.device))
         self.env = PanoramicEnv(self.graph)
         self.train_paths = [SpeakerPath(e.path_id, e.scan, self.graph.indices(e.scan, e.path), e.heading)
                             for e in episodes]
