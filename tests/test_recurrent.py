@@ -35,12 +35,12 @@ def test_fused_lstm_outputs_are_zero_past_each_length_and_ignore_padding():
     torch.manual_seed(0)
     lstm = nn.LSTM(3, 2, batch_first=True, bidirectional=True)
     x = torch.randn(len(LENGTHS), 9, 3)
-    out, (h, c) = run_lstm(lstm, x, LENGTHS, fused=True)
+    out, (h, _) = run_lstm(lstm, x, LENGTHS, fused=True)
     noisy = x.clone()
     for b, n in enumerate(LENGTHS.tolist()):
         assert not out[b, n:].any()
         noisy[b, n:] = 1e3  # whatever sits in the padding does not reach the real positions
-    out2, (h2, c2) = run_lstm(lstm, noisy, LENGTHS, fused=True)
+    out2, (h2, _) = run_lstm(lstm, noisy, LENGTHS, fused=True)
     torch.testing.assert_close(out2, out, rtol=0, atol=0)
     torch.testing.assert_close(h2, h, rtol=0, atol=0)
 
