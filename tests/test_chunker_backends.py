@@ -104,6 +104,16 @@ def ud(spec: str) -> list[tuple[str, str, int]]:
     return [(w.text, w.deprel, w.head) for w in sentence_to_ud(spacy_sentence(spec))]
 
 
+def chunks_of(spec: str) -> list[list[str]]:
+    """The chunker's sub-instructions of one adapted spaCy sentence."""
+    return chunk([sentence_to_ud(spacy_sentence(spec))])
+
+
+# spaCy's parse of "Exit the room then go straight.": "Exit" a subject of "go", "room" an npadvmod
+EXIT_THEN_GO = ("Exit/exit/NN/NOUN/nsubj>4 the/the/DT/DET/det>2 room/room/NN/NOUN/npadvmod>0 "
+                "then/then/RB/ADV/advmod>4 go/go/VB/VERB/ROOT>4 straight/straight/RB/ADV/advmod>4 ./././PUNCT/punct>4")
+
+
 def test_adapter_makes_a_misparsed_imperative_the_root():
     # en_core_web_sm: Turn/NN nsubj <- left/VBD ROOT
     words = ud("Turn/turn/NN/NOUN/nsubj>1 left/leave/VBD/VERB/ROOT>1 and/and/CC/CCONJ/cc>1 "
@@ -142,12 +152,12 @@ def test_adapter_coordinates_a_second_prepositional_phrase_with_the_first_object
             "and/and/CC/CCONJ/cc>0 past/past/IN/ADP/conj>0 the/the/DT/DET/det>7 area/area/NN/NOUN/pobj>5")
     words = ud(spec)
     assert words[5] == ("past", "conj", 4)  # under "hall", not the root: no clause conjunct
-    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["go", "down", "the", "hall", "and", "past",
+    assert chunks_of(spec) == [["go", "down", "the", "hall", "and", "past",
                                                               "the", "area"]]
     # a real second clause (a verb) still opens a chunk
     verb = ("Go/go/VB/VERB/ROOT>0 down/down/IN/ADP/prep>0 the/the/DT/DET/det>3 hall/hall/NN/NOUN/pobj>1 "
             "and/and/CC/CCONJ/cc>0 enter/enter/VB/VERB/conj>0 the/the/DT/DET/det>7 room/room/NN/NOUN/dobj>5")
-    assert chunk([sentence_to_ud(spacy_sentence(verb))]) == [["go", "down", "the", "hall"],
+    assert chunks_of(verb) == [["go", "down", "the", "hall"],
                                                              ["and", "enter", "the", "room"]]
     # after the verb's object: "pass the tub and into the hall"
     obj = ud("Pass/pass/VB/VERB/ROOT>0 the/the/DT/DET/det>2 tub/tub/NN/NOUN/dobj>0 and/and/CC/CCONJ/cc>0 "
@@ -160,7 +170,7 @@ def test_adapter_directional_particle_is_an_advmod_so_turn_around_is_a_lone_acti
             "past/past/IN/ADP/prep>3 the/the/DT/DET/det>6 bed/bed/NN/NOUN/pobj>4")
     assert ud(spec)[1] == ("around", "advmod", 1)
     # the released chunker glues the lone "turn around" to what follows
-    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["turn", "around", "go", "past", "the", "bed"]]
+    assert chunks_of(spec) == [["turn", "around", "go", "past", "the", "bed"]]
     # a non-directional particle stays compound:prt
     assert ud("Set/set/VB/VERB/ROOT>0 off/off/RP/ADP/prt>0")[1] == ("off", "compound:prt", 1)
 
@@ -172,7 +182,7 @@ def test_adapter_roots_an_imperative_after_an_opening_prepositional_phrase_at_th
             "the/the/DT/DET/det>9 door/door/NN/NOUN/pobj>7 ./././PUNCT/punct>0")
     assert ud(spec)[:7] == [("At", "case", 3), ("the", "det", 3), ("top", "obl", 4), ("turn", "root", 0),
                             ("left", "advmod", 4), ("and", "cc", 7), ("walk", "conj", 4)]
-    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["at", "the", "top", "turn", "left"],
+    assert chunks_of(spec) == [["at", "the", "top", "turn", "left"],
                                                              ["and", "walk", "through", "the", "door"]]
     # "At the end turn left(ROOT) and enter the room.": the left after the verb was the root
     end = ("At/at/IN/ADP/prep>4 the/the/DT/DET/det>3 end/end/NN/NOUN/compound>3 turn/turn/NN/NOUN/pobj>0 "
@@ -188,22 +198,20 @@ def test_adapter_left_conjunct_right_after_a_verb_is_its_advmod():
             "and/and/CC/CCONJ/cc>0 walk/walk/VB/VERB/conj>0 left/leave/VBD/VERB/conj>0 again/again/RB/ADV/advmod>6 "
             "down/down/IN/ADP/prep>6 the/the/DT/DET/det>10 hall/hall/NN/NOUN/pobj>8 ./././PUNCT/punct>0")
     assert ud(spec)[6] == ("left", "advmod", 6)
-    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [
+    assert chunks_of(spec) == [
         ["walk", "a", "few", "step"], ["and", "walk", "left", "again", "down", "the", "hall"]]
 
 
 def test_adapter_nominal_npadvmod_is_an_argument_of_the_verb():
-    # spaCy's parse of "Exit the room then go straight.": "room" an npadvmod; as the object of
-    # "Exit" it makes "exit the room then" a chunk of its own (no lone action)
-    spec = ("Exit/exit/NN/NOUN/nsubj>4 the/the/DT/DET/det>2 room/room/NN/NOUN/npadvmod>0 "
-            "then/then/RB/ADV/advmod>4 go/go/VB/VERB/ROOT>4 straight/straight/RB/ADV/advmod>4 ./././PUNCT/punct>4")
-    assert ud(spec)[2] == ("room", "obj", 1)
-    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["exit", "the", "room", "then"], ["go", "straight"]]
+    # "Exit the room then go straight.": "room" an npadvmod; as the object of "Exit" it makes
+    # "exit the room then" a chunk of its own (no lone action)
+    assert ud(EXIT_THEN_GO)[2] == ("room", "obj", 1)
+    assert chunks_of(EXIT_THEN_GO) == [["exit", "the", "room", "then"], ["go", "straight"]]
     # "Go up two steps then stop there.": a noun without a determiner is an obl
     steps = ("Go/go/VB/VERB/ROOT>0 up/up/RP/ADP/prt>0 two/two/CD/NUM/nummod>3 steps/step/NNS/NOUN/npadvmod>0 "
              "then/then/RB/ADV/advmod>0 stop/stop/VB/VERB/dep>0 there/there/RB/ADV/advmod>5 ./././PUNCT/punct>0")
     assert ud(steps)[3] == ("steps", "obl", 1)
-    assert chunk([sentence_to_ud(spacy_sentence(steps))]) == [["go", "up", "two", "step", "then"], ["stop", "there"]]
+    assert chunks_of(steps) == [["go", "up", "two", "step", "then"], ["stop", "there"]]
 
 
 def test_adapter_imperative_conjoined_to_a_noun_moves_up_to_the_verb():
@@ -213,7 +221,7 @@ def test_adapter_imperative_conjoined_to_a_noun_moves_up_to_the_verb():
             "./././PUNCT/punct>0")
     words = ud(spec)
     assert words[5] == ("exit", "conj", 1) and words[4] == ("and", "cc", 6)
-    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["turn", "to", "your", "left"],
+    assert chunks_of(spec) == [["turn", "to", "your", "left"],
                                                              ["and", "exit", "the", "door"]]
 
 
@@ -224,13 +232,10 @@ def test_adapter_bare_imperative_xcomp_is_a_clause_of_its_own():
             "the/the/DT/DET/det>4 bathroom/bathroom/NN/NOUN/pobj>2 wait/wait/VB/VERB/ROOT>5 "
             "on/on/IN/ADP/prep>5 the/the/DT/DET/det>8 rug/rug/NN/NOUN/pobj>6 ./././PUNCT/punct>5")
     assert ud(spec)[5] == ("wait", "parataxis", 1)
-    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["walk", "straight", "into", "the", "bathroom"],
+    assert chunks_of(spec) == [["walk", "straight", "into", "the", "bathroom"],
                                                              ["wait", "on", "the", "rug"]]
-    # "Exit the room then go straight." ("Exit" a subject of "go" in spaCy): after "then" it is a
-    # short "then" clause
-    then = ("Exit/exit/NN/NOUN/nsubj>4 the/the/DT/DET/det>2 room/room/NN/NOUN/npadvmod>0 "
-            "then/then/RB/ADV/advmod>4 go/go/VB/VERB/ROOT>4 straight/straight/RB/ADV/advmod>4 ./././PUNCT/punct>4")
-    assert ud(then)[4] == ("go", "parataxis", 1)
+    # "Exit the room then go straight.": after "then" it is a short "then" clause
+    assert ud(EXIT_THEN_GO)[4] == ("go", "parataxis", 1)
     # a real open complement stays one
     keep = "Keep/keep/VB/VERB/ROOT>0 going/go/VBG/VERB/xcomp>0 straight/straight/RB/ADV/advmod>1"
     assert ud(keep)[1] == ("going", "xcomp", 1)
@@ -241,14 +246,14 @@ def test_adapter_short_then_clause_is_parataxis_so_then_stays_with_the_clause_be
     spec = ("Pass/pass/VB/VERB/ROOT>0 the/the/DT/DET/det>2 bed/bed/NN/NOUN/dobj>0 then/then/RB/ADV/advmod>0 "
             "turn/turn/VB/VERB/dep>0 right/right/RB/ADV/advmod>4 ./././PUNCT/punct>0")
     assert ud(spec)[4] == ("turn", "parataxis", 1)
-    assert chunk([sentence_to_ud(spacy_sentence(spec))]) == [["pass", "the", "bed", "then"], ["turn", "right"]]
+    assert chunks_of(spec) == [["pass", "the", "bed", "then"], ["turn", "right"]]
     # a longer "then" clause after a longer first clause stays a conjunct: the chunk starts at "then"
     long = ("Walk/walk/VB/VERB/ROOT>0 down/down/IN/ADP/prep>0 the/the/DT/DET/det>3 hall/hall/NN/NOUN/pobj>1 "
             "to/to/IN/ADP/prep>0 the/the/DT/DET/det>6 end/end/NN/NOUN/pobj>4 then/then/RB/ADV/advmod>0 "
             "turn/turn/VB/VERB/dep>0 left/leave/VBN/VERB/xcomp>8 into/into/IN/ADP/prep>9 the/the/DT/DET/det>13 "
             "big/big/JJ/ADJ/amod>13 bedroom/bedroom/NN/NOUN/pobj>10 ./././PUNCT/punct>0")
     assert ud(long)[8] == ("turn", "conj", 1)
-    assert chunk([sentence_to_ud(spacy_sentence(long))]) == [
+    assert chunks_of(long) == [
         ["walk", "down", "the", "hall", "to", "the", "end"], ["then", "turn", "left", "into", "the", "big", "bedroom"]]
 
 
