@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from fgr2r.errors import run_command
-from fgr2r.paths import DATA_ENV, data_root
+from fgr2r.paths import DATA_ENV, data_root, file_sha256
 
 MANIFEST_PATH = Path(__file__).resolve().parent / "data" / "manifest.json"
 MIRROR_ENV = "FGR2R_MIRROR"
@@ -205,12 +205,7 @@ def _bar(total: int | None, desc: str, unit: str, opts: Options) -> Any:
 
 # --------------------------------------------------------------------------- hashing
 
-def sha256_file(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(CHUNK):
-            digest.update(block)
-    return digest.hexdigest()
+sha256_file = file_sha256  # the name this module and its tests use
 
 
 def _check_hash(path: Path, actual: str, entry: Entry) -> None:

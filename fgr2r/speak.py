@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from fgr2r.errors import run_command
+from fgr2r.paths import file_sha256
 
 
 def _run_sample_paths(args: argparse.Namespace) -> int:
@@ -96,23 +97,13 @@ def _run_generate(args: argparse.Namespace) -> int:
     write_paths(out, args.out)
     side = write_provenance(args.out, {
         "command": "python -m fgr2r.speak generate",
-        "speaker": {"checkpoint": str(Path(args.speaker).resolve()), "sha256": _sha256(args.speaker),
+        "speaker": {"checkpoint": str(Path(args.speaker).resolve()), "sha256": file_sha256(args.speaker),
                     "iteration": loaded.iteration},
         "decoding": f"greedy (argmax), UNK never emitted, at most {loaded.speaker.cfg.max_decode} words",
-        "paths": {"file": str(Path(args.paths).resolve()), "sha256": _sha256(args.paths)},
+        "paths": {"file": str(Path(args.paths).resolve()), "sha256": file_sha256(args.paths)},
         "instructions": len(out)})
     print(f"wrote {args.out}: {len(out)} instructions (provenance in {side})")
     return 0
-
-
-def _sha256(path) -> str:
-    import hashlib
-
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def write_provenance(data_file, record: dict) -> Path:

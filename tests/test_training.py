@@ -220,7 +220,7 @@ def test_a_training_sub_instruction_path_that_is_missing_names_the_field(real_ro
 
 @pytest.mark.realdata
 def test_a_run_records_its_training_sub_instructions_and_a_resume_keeps_them(real_root, tmp_path):
-    from fgr2r.train.config import file_sha256
+    from fgr2r.paths import file_sha256
 
     mine = tmp_path / "mine.json"
     _fgr2r_subset(real_root, mine, 4)

@@ -62,7 +62,7 @@ import numpy as np
 
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
-from fgr2r.paths import cache_dir, data_root
+from fgr2r.paths import cache_dir, data_root, file_sha256
 
 SubPath = tuple[int, int]
 ALIGNER_VERSION = 1
@@ -806,14 +806,6 @@ TRAIN_SOURCES = ("auto", "released", "generated")
 DEFAULT_PARSER = "spacy"
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 PIPELINE_SOURCES = ("chunker.py", "spacy_ud.py", "lemma_table.py", "parsers.py", "tokenizer.py", "aligner.py")
 
 
@@ -851,7 +843,7 @@ def generated_train_path(root: str | os.PathLike | None = None, parser: str = DE
     if aligner_fingerprint is None:
         aligner_fingerprint = f"v{ALIGNER_VERSION}-{default_weights().fingerprint()}-marginal-objects"
     code = text_pipeline_fingerprint(parser)
-    key = hashlib.sha1(f"{_sha256(src)}|{parser}|{aligner_fingerprint}|{code}".encode()).hexdigest()[:16]
+    key = hashlib.sha1(f"{file_sha256(src)}|{parser}|{aligner_fingerprint}|{code}".encode()).hexdigest()[:16]
     return cache_dir() / "generated" / f"FGR2R_train_{parser}_{key}.json"
 
 

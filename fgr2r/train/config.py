@@ -8,7 +8,6 @@ reads a config before this step, and nothing writes one after it.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -17,7 +16,7 @@ from typing import Sequence
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from fgr2r.errors import DataError
-from fgr2r.paths import data_root
+from fgr2r.paths import data_root, file_sha256
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "conf"
 
@@ -165,14 +164,6 @@ def pinned_train_subinstr(run_dir: Path) -> str | None:
                         "generated (or a path) to continue on other sub-instructions", file=str(meta_path),
                         field="train_subinstr_sha256")
     return file
-
-
-def file_sha256(path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def world_info() -> tuple[int, int]:

@@ -21,6 +21,7 @@ from fgr2r.agents.batch import collate
 from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import EvalResult, evaluate
 from fgr2r.eval.metrics import METRIC_KEYS
+from fgr2r.paths import file_sha256
 from fgr2r.perf import keep_freed_memory
 from fgr2r.train import distributed
 from fgr2r.train.callbacks_viz import tensorboard_pictures
@@ -30,7 +31,7 @@ from fgr2r.train.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from fgr2r.train.config import derive, file_sha256, fused_adam
+from fgr2r.train.config import derive, fused_adam
 from fgr2r.train.experiment import Experiment, build_experiment
 from fgr2r.train.logger import NullLogger, RunLogger
 from fgr2r.train.recipes import get_recipe
