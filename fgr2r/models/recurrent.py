@@ -83,6 +83,7 @@ class _Plan:
         self.batch, self.max_len = len(lens), max_len
         packed = np.concatenate([order[:n] * max_len + t for t, n in enumerate(self.sizes)]) if steps else np.zeros(0, np.int64)
         self.order = torch.from_numpy(order).to(device)
+        self.inverse = torch.from_numpy(np.argsort(order, kind="stable")).to(device)  # sorted -> caller's order
         self.packed = torch.from_numpy(packed.astype(np.int64)).to(device)
         # position t of row b read backwards: L_b - 1 - t for t < L_b, else t (padding stays)
         pos = np.arange(max_len)[None, :]
@@ -129,9 +130,7 @@ class _SortedLSTM(torch.autograd.Function):
         ctx.save_for_backward(xs, gates, cells, tanh_cells, hiddens, w_ih, w_hh)
         out = x.new_zeros(b * length, hidden)
         out.index_copy_(0, plan.packed, hiddens)
-        inverse = torch.empty_like(plan.order)
-        inverse[plan.order] = torch.arange(b, device=plan.order.device)
-        return out.view(b, length, hidden), h[inverse], c[inverse]
+        return out.view(b, length, hidden), h[plan.inverse], c[plan.inverse]
 
     @staticmethod
     def backward(ctx, d_out, d_h, d_c):

@@ -134,8 +134,9 @@ def build_experiment(cfg: DictConfig, vocab: Vocab | None = None, log: Callable 
                      with_train: bool = True) -> Experiment:
     """Build from a derived config. ``vocab`` (e.g. a run's saved one) skips building it."""
     graph = NavGraph.load(cfg.data.root)
-    sub_file = train_subinstr_file(cfg, log) if (with_train or vocab is None) else None
-    train_episodes = load_train_episodes(cfg, graph, log, sub_file) if (with_train or vocab is None) else []
+    need_train = with_train or vocab is None
+    sub_file = train_subinstr_file(cfg, log) if need_train else None
+    train_episodes = load_train_episodes(cfg, graph, log, sub_file) if need_train else []
     # R2R train gives the vocabulary and the object-vocabulary scans; without the module the
     # training episodes already are R2R train, so it is not read a second time
     reuse = train_episodes and not cfg.subinstr
