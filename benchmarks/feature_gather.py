@@ -3,12 +3,14 @@
 For a batch of 64 agents (val_unseen starts, random walks), the model inputs of one step are
 the candidates (B, K+1, D + 128) with STOP first and the panorama (B, 36, D + 128), each view
 or candidate feature followed by its 128 angle features (4 blocks of 32). They are built with
-``FeatureTable.views_with_angles`` and ``panorama_with_angles``, as the backbones build them, from (a) the object-feature
-store (D = 196) and (b) a ResNet-size store (D = 2048, random values, 10,567 viewpoints,
-3.1 GB in memory). The physical limit is a
-plain ``copy_`` of the same number of bytes as one step on the same machine, measured twice:
-from a source that stays in the CPU caches, and from a source rotating through 1 GiB (main
-memory, where a gather from a 3 GB table reads). Target: >= 50% of the copy.
+``FeatureTable.views_with_angles`` and ``panorama_with_angles``, as the backbones build them,
+from (a) the object-feature store (D = 196): in memory (``objects``); in memory without the
+spare zero row that padding is gathered from, so padding is zero-filled after the gather
+(``objects_zero_fill``); written as the memmap store training opens (``objects_memmap``); and
+(b) a ResNet-size store (D = 2048, random values, 10,567 viewpoints, 3.1 GB in memory). The
+physical limit is a plain ``copy_`` of the same number of bytes as one step on the same
+machine, measured twice: from a source that stays in the CPU caches, and from a source rotating
+through 1 GiB (main memory, where a gather from a 3 GB table reads). Target: >= 50% of the copy.
 
     python benchmarks/feature_gather.py [--data-dir DIR] [--steps 200]
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import random
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -28,7 +31,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import emit, real_data_root  # noqa: E402
 
 from fgr2r.data.episodes import load_r2r  # noqa: E402
-from fgr2r.data.features import FeatureTable, InMemoryFeatureStore, RandomFeatureStore  # noqa: E402
+from fgr2r.data.features import (  # noqa: E402
+    FeatureTable,
+    InMemoryFeatureStore,
+    RandomFeatureStore,
+    write_memmap_store,
+)
 from fgr2r.data.graph import NavGraph  # noqa: E402
 from fgr2r.data.object_features import build_object_features  # noqa: E402
 from fgr2r.perf import keep_freed_memory  # noqa: E402
@@ -105,19 +113,28 @@ def main() -> None:
     keys, array, _ = build_object_features(graph, root / "objects", vocab_scans=train_scans)
     results = {}
     big = None
-    for name, store in (("objects", InMemoryFeatureStore(keys, array)),
-                        ("resnet_size", RandomFeatureStore(graph.keys, dim=2048, seed=0))):
+    scratch = tempfile.TemporaryDirectory(prefix="fgr2r-gather-")
+    stores = (("objects", lambda: InMemoryFeatureStore(keys, array)),
+              # the same values in an array without the spare zero row: padding zero-filled
+              ("objects_zero_fill", lambda: InMemoryFeatureStore(keys, array.copy())),
+              ("objects_memmap", lambda: write_memmap_store(Path(scratch.name) / "objects", keys,
+                                                            array, array.shape[-1])),
+              ("resnet_size", lambda: RandomFeatureStore(graph.keys, dim=2048, seed=0)))
+    for name, make_store in stores:
+        store = make_store()
         table = FeatureTable(store, graph.keys, "cpu")
         gbps, per_step = bandwidth(table, obs, args.repeats)
         copy = copy_bandwidth(per_step)
         big = copy_bandwidth(per_step, repeats=100, source_bytes=2**30)
-        results[name] = {"dim": store.dim, "bytes_per_step": int(per_step), "gather_gb_s": gbps / 1e9,
+        results[name] = {"dim": store.dim, "padding_row": store.flat_with_padding_row() is not None,
+                         "bytes_per_step": int(per_step), "gather_gb_s": gbps / 1e9,
                          "copy_same_bytes_gb_s": copy / 1e9, "fraction_of_copy_same_bytes": gbps / copy,
                          "copy_same_bytes_from_memory_gb_s": big / 1e9, "fraction_of_copy_from_memory": gbps / big}
-        print(f"{name:12s} D={store.dim:5d}  {per_step / 2**20:6.2f} MiB/step  gather {gbps / 1e9:6.2f} GB/s  "
+        print(f"{name:17s} D={store.dim:5d}  {per_step / 2**20:6.2f} MiB/step  gather {gbps / 1e9:6.2f} GB/s  "
               f"= {100 * gbps / copy:5.1f}% of a same-size copy in cache ({copy / 1e9:.2f} GB/s), "
               f"{100 * gbps / big:5.1f}% of a same-size copy from main memory ({big / 1e9:.2f} GB/s)")
         del table, store
+    scratch.cleanup()
     emit({f"{k}_{m}": (round(v, 4) if isinstance(v, float) else v) for k, r in results.items() for m, v in r.items()}
          | {"batch": 64, "target_fraction_of_copy": 0.5, "keep_freed_memory": not args.default_allocator})
 

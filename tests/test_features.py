@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,7 @@ from fgr2r.data.features import (
     InMemoryFeatureStore,
     MemmapFeatureStore,
     RandomFeatureStore,
+    allocate_features,
     convert_tsv,
     count_lines,
     load_tsv,
@@ -312,16 +314,77 @@ def test_open_store_dispatches_on_path_or_spec(tmp_path, tsv, rows):
 # --- FeatureTable ------------------------------------------------------------------------------
 
 
-@pytest.fixture(params=["in-memory", "memmap", "read-only"])
+def drop_padding_row(store: MemmapFeatureStore) -> MemmapFeatureStore:
+    """The same store as written before features.npy carried its trailing zero view row."""
+    file = store.path / "features.npy"
+    with open(file, "rb+") as fh:
+        fh.truncate(file.stat().st_size - store.dim * 4)
+    return MemmapFeatureStore(store.path)
+
+
+@pytest.fixture(params=["in-memory", "in-memory padding row", "memmap", "memmap without padding row",
+                        "read-only"])
 def store(request, tmp_path, rows):
-    """The three FeatureTable paths: shared array, shared file mapping, and a copy with a
+    """Every FeatureTable path: a shared array or file mapping, each with and without a spare
+    zero row to gather padding from (without: zero-filled after the gather), and a copy with a
     trailing zero row (taken for a read-only array on CPU, as for every store on a GPU)."""
     keys, array = keys_of(rows), np.stack([f for _, _, f in rows])
-    if request.param == "memmap":
-        return write_memmap_store(tmp_path / "s", keys, array, DIM)
+    if request.param.startswith("memmap"):
+        written = write_memmap_store(tmp_path / "s", keys, array, DIM)
+        return drop_padding_row(written) if request.param.endswith("without padding row") else written
+    if request.param == "in-memory padding row":
+        spare = allocate_features(len(keys), DIM)
+        spare[:] = array
+        return InMemoryFeatureStore(keys, spare)
     if request.param == "read-only":
         array.flags.writeable = False
     return InMemoryFeatureStore(keys, array)
+
+
+def test_memmap_store_file_ends_with_one_zero_view_row_that_numpy_ignores(tmp_path, rows):
+    keys, array = keys_of(rows), np.stack([f for _, _, f in rows])
+    store = write_memmap_store(tmp_path / "s", keys, array, DIM)
+    file = tmp_path / "s" / "features.npy"
+    assert file.stat().st_size == store.array.offset + (len(keys) * NUM_VIEWS + 1) * DIM * 4
+    np.testing.assert_array_equal(np.load(file), array)  # a plain load reads the array alone
+    flat = store.flat_with_padding_row()
+    assert flat.shape == (len(keys) * NUM_VIEWS + 1, DIM) and not flat[-1].any()
+    np.testing.assert_array_equal(flat[:-1], array.reshape(-1, DIM))
+
+
+def test_stores_without_a_zero_spare_row_offer_none(tmp_path, rows):
+    keys, array = keys_of(rows), np.stack([f for _, _, f in rows])
+    assert InMemoryFeatureStore(keys, array).flat_with_padding_row() is None  # np.stack: no spare
+    written = write_memmap_store(tmp_path / "old", keys, array, DIM)
+    assert drop_padding_row(written).flat_with_padding_row() is None
+    write_memmap_store(tmp_path / "tampered", keys, array, DIM)
+    with open(tmp_path / "tampered" / "features.npy", "rb+") as fh:
+        fh.seek(-4, os.SEEK_END)
+        fh.write(np.float32(7.0).tobytes())  # the trailing row is not zeros: never gathered
+    assert MemmapFeatureStore(tmp_path / "tampered").flat_with_padding_row() is None
+    spare = allocate_features(len(keys), DIM)
+    spare.base[-1, 0] = 1.0
+    assert InMemoryFeatureStore(keys, spare).flat_with_padding_row() is None
+
+
+def test_padding_is_zero_whatever_follows_the_store_file(tmp_path, rows):
+    keys, array = keys_of(rows), np.stack([f for _, _, f in rows])
+    write_memmap_store(tmp_path / "s", keys, array, DIM)
+    with open(tmp_path / "s" / "features.npy", "rb+") as fh:
+        fh.seek(-DIM * 4, os.SEEK_END)
+        fh.write(np.ones(DIM, np.float32).tobytes())
+    table = FeatureTable(MemmapFeatureStore(tmp_path / "s"), keys, "cpu")
+    got = table.views_with_angles(np.array([[0, -1, 1]]), np.array([[-1, 3, 2]]), np.zeros(3), np.zeros(3))
+    assert not got[0, :2].any()
+    np.testing.assert_array_equal(got[0, 2, :DIM].numpy(), array[1, 2])
+
+
+def test_random_store_keeps_a_padding_row_and_its_values(rows):
+    keys = keys_of(rows)
+    store = RandomFeatureStore(keys, dim=8, seed=5)
+    drawn = np.random.default_rng(5).standard_normal((len(keys), NUM_VIEWS, 8), dtype=np.float32)
+    np.testing.assert_array_equal(store.array, drawn)
+    assert store.flat_with_padding_row() is not None
 
 
 def test_feature_table_follows_simulator_order(store, rows):

@@ -62,6 +62,32 @@ def viewpoint_key(scan: str, viewpoint: str) -> str:
 # Stores
 
 
+def allocate_features(num: int, dim: int) -> np.ndarray:
+    """A zero float32 array (num, 36, dim) followed in memory by one spare zero view row.
+
+    A :class:`FeatureTable` over a store of such an array gathers padding (padded candidates,
+    STOP) from the spare row, so each padded model input is written once, as zeros, instead of
+    gathered and then zero-filled (about 15 % of a step's gather with object features,
+    BENCHMARKS.md). The builders of in-memory stores allocate with it; any other array works too,
+    with the zero fill.
+    """
+    flat = np.zeros((num * NUM_VIEWS + 1, dim), dtype=np.float32)
+    return flat[:-1].reshape(num, NUM_VIEWS, dim)
+
+
+def _with_padding_row(array: np.ndarray) -> np.ndarray | None:
+    """The writable (N * 36 + 1, D) array over ``array``'s memory whose last row is the spare zero
+    row of :func:`allocate_features`, or None when ``array`` has none."""
+    base = array.base
+    n, _, dim = array.shape
+    if (not isinstance(base, np.ndarray) or isinstance(base, np.memmap) or base.ndim != 2
+            or base.shape != (n * NUM_VIEWS + 1, dim) or base.dtype != np.float32
+            or not base.flags.c_contiguous or not base.flags.writeable
+            or base.ctypes.data != array.ctypes.data or base[-1].any()):
+        return None
+    return base
+
+
 class FeatureStore:
     """Features of N viewpoints: ``keys`` (N,) and ``array`` (N, 36, D) float32.
 
@@ -140,6 +166,12 @@ class FeatureStore:
         memmap store)."""
         return self.array[self.rows_for(keys)]
 
+    def flat_with_padding_row(self) -> np.ndarray | None:
+        """A writable (N * 36, D) view of ``array``'s memory plus one zero row after it, (N * 36
+        + 1, D), when the store keeps such a spare row (see :func:`allocate_features`); else
+        None. :class:`FeatureTable` gathers padding from that row."""
+        return _with_padding_row(self.array)
+
 
 class InMemoryFeatureStore(FeatureStore):
     """A store over an array already in memory: ``keys`` (N,), ``array`` (N, 36, D) float32."""
@@ -161,7 +193,8 @@ class RandomFeatureStore(FeatureStore):
         if dim <= 0:
             raise DataError(f"random features need dim > 0, got {dim}", field="dim")
         rng = np.random.default_rng(seed)
-        array = rng.standard_normal((len(keys), NUM_VIEWS, dim), dtype=np.float32)
+        array = allocate_features(len(keys), dim)
+        rng.standard_normal(array.shape, dtype=np.float32, out=array)
         super().__init__(keys, array, name=f"random feature store (seed={seed}, dim={dim})")
         self.seed = seed
 
@@ -170,7 +203,9 @@ class MemmapFeatureStore(FeatureStore):
     """A converted store directory (``features.npy`` + ``keys.json``), memory-mapped read-only.
 
     Opening parses only ``keys.json`` and the .npy header; ``array`` is an ``np.memmap``
-    (N, 36, D) float32 whose pages are read when indexed.
+    (N, 36, D) float32 whose pages are read when indexed. Stores written by this version carry
+    one zero view row (D float32) after the array in ``features.npy``, which numpy ignores and
+    :meth:`flat_with_padding_row` maps; stores without it work the same, a little slower.
     """
 
     def __init__(self, path: str | os.PathLike):
@@ -201,6 +236,17 @@ class MemmapFeatureStore(FeatureStore):
         if not isinstance(array, np.memmap):  # e.g. an .npz archive saved under this name
             raise DataError("not a plain .npy array", file=str(file))
         return array
+
+    def flat_with_padding_row(self) -> np.memmap | None:
+        """The (N * 36 + 1, D) data plus the file's trailing zero view row, mapped copy-on-write,
+        when ``features.npy`` has that row (written since the padding row was introduced)."""
+        n, _, dim = self.array.shape
+        file, offset = self.path / FEATURES_FILE, self.array.offset
+        rows = n * NUM_VIEWS + 1
+        if n == 0 or file.stat().st_size < offset + rows * dim * 4:
+            return None
+        flat = np.memmap(file, dtype=np.float32, mode="c", shape=(rows, dim), offset=offset)
+        return flat if not flat[-1].any() else None
 
     def copy_on_write_array(self) -> np.memmap:
         """The same (N, 36, D) data mapped copy-on-write (``mmap_mode='c'``): writable for
@@ -260,6 +306,7 @@ class _StoreWriter:
                                                shape=(capacity, NUM_VIEWS, dim))
             self._data_offset = header.offset  # bytes before row 0
             del header
+            _append_padding_row(self.file, dim)
             # open_memmap leaves a sparse file; a full disk would then kill the process with
             # SIGBUS mid-write. Reserving the blocks now turns that into a clean error.
             _reserve(self.file)
@@ -312,6 +359,7 @@ class _StoreWriter:
                 exact[start:stop] = src[start:stop]
             exact.flush()
             del exact, src
+            _append_padding_row(exact_file, self.dim)
             os.replace(exact_file, self.file)
         _fsync(self.file)
         meta = {"keys": list(keys), "dim": self.dim, "source": self.source}
@@ -326,6 +374,13 @@ class _StoreWriter:
         else:
             os.replace(self.tmp, self.out_dir)
         return self.out_dir
+
+
+def _append_padding_row(file: Path, dim: int) -> None:
+    """Grow ``file`` by one zero view row (``dim`` float32) after the array: the spare row that
+    :meth:`MemmapFeatureStore.flat_with_padding_row` maps (``np.load`` ignores trailing bytes)."""
+    with open(file, "rb+") as fh:
+        fh.truncate(os.path.getsize(file) + dim * 4)  # the new bytes read as zeros
 
 
 def _reserve(file: Path) -> None:
@@ -503,7 +558,7 @@ def load_tsv(path: str | os.PathLike) -> InMemoryFeatureStore:
         keys.append(key)
     if not keys:
         raise DataError("holds no feature rows", file=str(path))
-    array = np.empty((len(keys),) + chunks[0].shape[1:], dtype=np.float32)
+    array = allocate_features(len(keys), chunks[0].shape[-1])
     for i in range(len(chunks)):
         start = i * chunk_rows
         stop = min(start + chunk_rows, len(keys))
@@ -616,10 +671,6 @@ def open_store(spec_or_path: str | os.PathLike, *, keys: Sequence[str] | None = 
 # Torch view in simulator order
 
 
-_VIEW_SIN_H, _VIEW_COS_H = np.sin(VIEW_HEADINGS).astype(np.float32), np.cos(VIEW_HEADINGS).astype(np.float32)
-_VIEW_SIN_E, _VIEW_COS_E = np.sin(VIEW_ELEVATIONS).astype(np.float32), np.cos(VIEW_ELEVATIONS).astype(np.float32)
-
-
 def _host(x, dtype=None) -> np.ndarray:
     """A numpy array of ``x`` (array, tensor on any device, or number), no copy when it already
     is one of ``dtype`` on the host."""
@@ -633,13 +684,22 @@ def _check_layout(layout: str) -> None:
         raise ValueError(f"unknown angle layout '{layout}'; known: blocks, interleaved")
 
 
-def _difference_sin_cos(sin_view, cos_view, angle, sin_out, cos_out) -> None:
-    """sin and cos of ``view - angle`` for the 36 view angles (36,) and ``angle`` (...), into
-    ``sin_out``, ``cos_out`` (..., 36): sin(a - b) = sin a cos b - cos a sin b, cos(a - b) =
-    cos a cos b + sin a sin b."""
-    s, c = np.sin(angle, dtype=np.float32)[..., None], np.cos(angle, dtype=np.float32)[..., None]
-    np.subtract(sin_view * c, cos_view * s, out=sin_out)
-    np.add(cos_view * c, sin_view * s, out=cos_out)
+def _panorama_angle_basis() -> np.ndarray:
+    """(4, 36 * 4) float32: the 36 views' [sin, cos] of (view heading - h) and of (view elevation
+    - e), as a linear map of the agent's [cos h, sin h, cos e, sin e], by sin(a - b) = sin a cos b
+    - cos a sin b and cos(a - b) = cos a cos b + sin a sin b. One small product then gives a
+    whole batch's panorama angles (``FeatureTable.panorama_with_angles``)."""
+    sin_h, cos_h = np.sin(VIEW_HEADINGS), np.cos(VIEW_HEADINGS)
+    sin_e, cos_e = np.sin(VIEW_ELEVATIONS), np.cos(VIEW_ELEVATIONS)
+    basis = np.zeros((4, NUM_VIEWS, 4))  # agent coefficient, view, output [sin h, cos h, sin e, cos e]
+    basis[0, :, 0], basis[1, :, 0] = sin_h, -cos_h
+    basis[0, :, 1], basis[1, :, 1] = cos_h, sin_h
+    basis[2, :, 2], basis[3, :, 2] = sin_e, -cos_e
+    basis[2, :, 3], basis[3, :, 3] = cos_e, sin_e
+    return basis.reshape(4, NUM_VIEWS * 4).astype(np.float32)
+
+
+_PANORAMA_ANGLE_BASIS = _panorama_angle_basis()
 
 
 class FeatureTable:
@@ -671,15 +731,24 @@ class FeatureTable:
         num = len(self.keys)
         self._pad = num  # the table index that padding is redirected to
         shared = None  # a writable array over the store's memory, for torch.from_numpy
+        # The flat (rows * 36, D) row that padded model inputs are gathered from, when it is
+        # zeros; otherwise (None) they are gathered from row 0 and zero-filled afterwards.
+        self._padding_row: int | None = None
         if self.device.type == "cpu" and len(store) > 0:
-            if isinstance(store, MemmapFeatureStore):
+            with_row = store.flat_with_padding_row()
+            if with_row is not None:
+                shared = with_row[:-1].reshape(store.array.shape)
+                self._padding_row = len(with_row) - 1
+            elif isinstance(store, MemmapFeatureStore):
                 shared = store.copy_on_write_array()
             elif store.array.flags.writeable:
                 shared = store.array
         self.zero_copy = shared is not None
         if self.zero_copy:
-            # Padding is redirected to store row 0 and masked to zero after the gather.
+            # Without a padding row, padding is gathered from store row 0 and zeroed afterwards.
             self._data = torch.from_numpy(shared)  # (N, 36, D), the store's memory
+            if self._padding_row is not None:  # the spare zero row after the data
+                self._flat = torch.from_numpy(with_row)  # (N * 36 + 1, D)
             self._rows: torch.Tensor | None = torch.from_numpy(np.append(rows, 0))  # (V + 1,)
         else:
             data = torch.zeros((num + 1, self.num_views, self.dim), dtype=torch.float32,
@@ -689,11 +758,17 @@ class FeatureTable:
                 data[start:start + len(chunk)] = torch.from_numpy(chunk).to(self.device)
             self._data = data
             self._rows = None
+            self._padding_row = num * self.num_views  # row V, view 0: zeros
         # Row of view 0 of each table index in the flat (rows * 36, D) view of ``_data``; the
         # last entry is padding's row, so index -1 lands there without a ``where``.
         # Kept on the host: the index arithmetic of a step runs in numpy (see views_with_angles).
         rows_or_self = self._rows.numpy() if self._rows is not None else np.arange(num + 1)
         self._first_view = rows_or_self * self.num_views  # (V + 1,) int64
+        # The flat rows of all 36 views of each table index (V + 1, 36): a panorama's index
+        # arithmetic is then one lookup.
+        self._view_rows = self._first_view[:, None] + np.arange(self.num_views)
+        if self._padding_row is None or not self.zero_copy:
+            self._flat = self._data.view(-1, self.dim)
 
     def __len__(self) -> int:
         return len(self.keys)
@@ -748,17 +823,19 @@ class FeatureTable:
         the buffer, so the repeated angle block of ``angle_features`` is never materialised.
         """
         _check_layout(layout)
-        vp, view_ix, heading, elevation = np.broadcast_arrays(
-            _host(vp, np.int64), _host(view_ix, np.int64), _host(heading), _host(elevation))
+        vp, view_ix = _host(vp, np.int64), _host(view_ix, np.int64)
+        heading, elevation = _host(heading, np.float32), _host(elevation, np.float32)
+        if not vp.shape == view_ix.shape == heading.shape == elevation.shape:
+            vp, view_ix, heading, elevation = np.broadcast_arrays(vp, view_ix, heading, elevation)
         shape = vp.shape
-        flat = (self._first_view[vp] + np.maximum(view_ix, 0)).reshape(-1)  # vp -1: padding's row
+        flat = self._first_view[vp].reshape(-1)  # vp -1: padding's row
+        flat += np.maximum(view_ix, 0).reshape(-1)
         pad = np.flatnonzero((vp | view_ix) < 0)  # either index negative (two's complement)
-        angles = np.empty((4, flat.size), dtype=np.float32)  # sin h, cos h, sin e, cos e
-        np.sin(heading.reshape(-1), out=angles[0])
-        np.cos(heading.reshape(-1), out=angles[1])
-        np.sin(elevation.reshape(-1), out=angles[2])
-        np.cos(elevation.reshape(-1), out=angles[3])
-        return self._inputs(flat, angles.T, pad, layout, repeat).view(*shape, -1)
+        angles = np.empty((2, 2, flat.size), dtype=np.float32)  # [h, e] x [sin, cos]
+        both = np.stack((heading.reshape(-1), elevation.reshape(-1)))  # (2, N) float32
+        np.sin(both, out=angles[:, 0])
+        np.cos(both, out=angles[:, 1])
+        return self._inputs(flat, angles.reshape(4, -1).T, pad, layout, repeat).view(*shape, -1)
 
     def panorama_with_angles(self, vp, heading, elevation=None, layout: str = "blocks",
                              repeat: int = 32) -> torch.Tensor:
@@ -772,20 +849,25 @@ class FeatureTable:
         viewpoint, not 36). Entries with ``vp < 0`` are zeros.
         """
         _check_layout(layout)
-        vp, heading = np.broadcast_arrays(_host(vp, np.int64), _host(heading))
+        vp, heading = _host(vp, np.int64), _host(heading, np.float32)
+        if vp.shape != heading.shape:
+            vp, heading = np.broadcast_arrays(vp, heading)
         shape = vp.shape
-        flat = (self._first_view[vp][..., None] + np.arange(NUM_VIEWS)).reshape(-1)
+        flat = self._view_rows[vp].reshape(-1)  # vp -1: padding's row
         missing = (vp < 0).reshape(-1)
         pad = (np.flatnonzero(np.repeat(missing, NUM_VIEWS)) if missing.any()
                else np.empty(0, dtype=np.int64))
-        angles = np.empty(shape + (NUM_VIEWS, 4), dtype=np.float32)
-        _difference_sin_cos(_VIEW_SIN_H, _VIEW_COS_H, heading, angles[..., 0], angles[..., 1])
+        coefficients = np.zeros((vp.size, 4), dtype=np.float32)  # cos h, sin h, cos e, sin e
+        np.cos(heading.reshape(-1), out=coefficients[:, 0])
+        np.sin(heading.reshape(-1), out=coefficients[:, 1])
         if elevation is None:
-            angles[..., 2], angles[..., 3] = _VIEW_SIN_E, _VIEW_COS_E
+            coefficients[:, 2] = 1.0  # e = 0: the views' own elevations
         else:
-            _difference_sin_cos(_VIEW_SIN_E, _VIEW_COS_E, np.broadcast_to(_host(elevation), shape),
-                                angles[..., 2], angles[..., 3])
-        out = self._inputs(flat, angles.reshape(-1, 4), pad, layout, repeat)
+            elevation = np.broadcast_to(_host(elevation, np.float32), shape).reshape(-1)
+            np.cos(elevation, out=coefficients[:, 2])
+            np.sin(elevation, out=coefficients[:, 3])
+        angles = (coefficients @ _PANORAMA_ANGLE_BASIS).reshape(-1, 4)  # (N * 36, 4)
+        out = self._inputs(flat, angles, pad, layout, repeat)
         return out.view(*shape, NUM_VIEWS, -1)
 
     def _inputs(self, flat: np.ndarray, angles: np.ndarray, pad: np.ndarray, layout: str,
@@ -796,16 +878,19 @@ class FeatureTable:
         import torch
 
         n, dim = flat.size, self.dim
-        out = torch.empty((n, dim + 4 * repeat), dtype=torch.float32, device=self.device)
-        torch.index_select(self._data.view(-1, dim), 0, self._on_device(flat), out=out[:, :dim])
+        fill = pad.size and self._padding_row is None
         if pad.size:
             angles[pad] = 0.0
+            if not fill:
+                flat[pad] = self._padding_row
+        out = torch.empty((n, dim + 4 * repeat), dtype=torch.float32, device=self.device)
+        torch.index_select(self._flat, 0, self._on_device(flat), out=out[:, :dim])
         parts = self._on_device(angles)  # (N, 4)
         if layout == "blocks":  # [sin h]*r [cos h]*r [sin e]*r [cos e]*r
             out[:, dim:].view(n, 4, repeat).copy_(parts[:, :, None].expand(n, 4, repeat))
         else:  # [sin h, cos h, sin e, cos e]*r
             out[:, dim:].view(n, repeat, 4).copy_(parts[:, None, :].expand(n, repeat, 4))
-        if pad.size:
+        if fill:
             out[:, :dim].index_fill_(0, self._on_device(pad), 0.0)
         return out
 

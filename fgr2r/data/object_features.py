@@ -71,6 +71,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from fgr2r.data.features import allocate_features
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError, read_json, run_command
 from fgr2r.paths import data_root
@@ -340,7 +341,7 @@ def build_object_features(graph: NavGraph, objects_dir: str | os.PathLike,
     n_obj = len(vocab) + num_buckets
     names = channel_names(vocab, num_buckets)
     V = len(graph)
-    array = np.zeros((V, NUM_VIEWS, len(names)), dtype=np.float32)
+    array = allocate_features(V, len(names))  # zeros, with the padding row FeatureTable uses
 
     for scan in graph.scans:
         path = objects_file(objects_dir, scan)
