@@ -257,6 +257,24 @@ def test_adapter_short_then_clause_is_parataxis_so_then_stays_with_the_clause_be
         ["walk", "down", "the", "hall", "to", "the", "end"], ["then", "turn", "left", "into", "the", "big", "bedroom"]]
 
 
+def test_adapter_passed_for_past_is_one_clause_after_its_verb_and_a_conjunct_later():
+    # spaCy's parse of "Turn around and walk passed the counter with bar stools.": "passed" a
+    # second conj of the root, which opened a chunk at its object ("... pass the | counter ...")
+    after_verb = ("Turn/turn/VB/VERB/ROOT>0 around/around/RB/ADV/advmod>0 and/and/CC/CCONJ/cc>0 "
+                  "walk/walk/VB/VERB/conj>0 passed/pass/VBD/VERB/conj>0 the/the/DT/DET/det>6 "
+                  "counter/counter/NN/NOUN/dobj>4 with/with/IN/ADP/prep>4 bar/bar/NN/NOUN/compound>9 "
+                  "stools/stool/NNS/NOUN/pobj>7 ./././PUNCT/punct>0")
+    assert ud(after_verb)[4] == ("passed", "xcomp", 4)
+    assert chunks_of(after_verb) == [["turn", "around", "and", "walk", "pass", "the", "counter", "with", "bar",
+                                      "stool"]]
+    # spaCy's parse of "Go down the hallway passed the stairs and living area.": a dep (parataxis,
+    # a chunk at "passed"); the reference parser's conj opens the chunk at its object
+    later = ("Go/go/VB/VERB/ROOT>0 down/down/IN/ADP/prt>0 the/the/DT/DET/det>3 hallway/hallway/NN/NOUN/npadvmod>0 "
+             "passed/pass/VBD/VERB/dep>0 the/the/DT/DET/det>6 stairs/stair/NNS/NOUN/dobj>4 and/and/CC/CCONJ/cc>6 "
+             "living/living/NN/NOUN/amod>9 area/area/NN/NOUN/conj>6 ./././PUNCT/punct>0")
+    assert ud(later)[4] == ("passed", "conj", 1)
+    assert chunks_of(later) == [["go", "down", "the", "hallway", "pass", "the"], ["stair", "and", "living", "area"]]
+
 def test_adapter_normalises_lemmas_toward_the_released_ones():
     words = sentence_to_ud(spacy_sentence(
         "Pass/pass/VB/VERB/ROOT>0 an/an/DT/DET/det>3 larger/large/JJR/ADJ/amod>3 "

@@ -47,6 +47,13 @@ is left out: exact chunking match / boundary F1; all tuning on val_seen only):
    takes no such complement (keep, start, continue, try, ...), is a clause of its own: it is
    treated as a ``dep`` clause (step 5): a conj after a comma or "then", a parataxis after no
    connective.
+4c. **"passed" for "past"** (runs before step 4b; +0.4 pts exact / +0.0014 F1 when added). "Turn
+   around and walk passed the counter", "Go down the hallway passed the stairs": a misspelt "past"
+   that spaCy reads as a verb clause (conj, dep, xcomp). Right after its verb it is that verb's
+   ``xcomp`` (one clause, as spaCy itself has "Walk passed the table" at a sentence start; as a
+   second conj it opened a chunk at its object). Later in the clause, with no connective before it
+   and no verb between, the reference parser coordinates it with the clause verb (``conj``, not a
+   parataxis), so the chunk opens at its object ("go down the hallway pass the | stair and ...").
 5. **``dep`` clauses** (-5.2 / -0.022). ClearNLP's catch-all ``dep`` for a second imperative
    under the root (or a main-clause conj): ``conj`` when a comma, "and", "then" (...) stands just
    before it, so the chunk starts at that connective; ``parataxis`` otherwise, so it starts at the
@@ -528,6 +535,35 @@ def _lift_imperative_conj(nodes: list[_Node]) -> None:
             _attach(nodes, k, main)
 
 
+def _passed_for_past(nodes: list[_Node]) -> None:
+    """"walk passed the counter", "go down the hallway passed the stairs": "passed" is a misspelt
+    "past" that spaCy (like the reference parser) reads as a verb, a clause of its own. Right after
+    the verb it follows ("go passed the painting"), it is that verb's open complement (``xcomp``;
+    one clause, as spaCy itself has it at the start of a sentence). Later in the clause, with no
+    connective before it, the reference parser coordinates it with the clause verb (``conj``, not
+    spaCy's ``dep``, which would be a parataxis), so its chunk opens at its object."""
+    for k, n in enumerate(nodes):
+        if k == 0 or n.text.lower() != "passed" or n.tag not in ("VBD", "VBN") or n.head < 0:
+            continue
+        if n.dep not in PASSED_DEPS or n.head > k:
+            continue
+        if any(nodes[c].dep in ("nsubj", "nsubjpass", "aux", "auxpass", "mark", "cc") for c in _children(nodes, k)):
+            continue
+        prev, h = nodes[k - 1], n.head
+        if prev.dep in ("punct", "cc") or prev.text.lower() in INTRO:
+            continue  # "..., passed the painting", "and passed the door": a clause of its own
+        if not (nodes[h].pos in ("VERB", "AUX") or _is_verb_like(nodes[h])):
+            continue
+        if h == k - 1 or _is_verb_like(prev) and prev.tag.startswith("VB") and prev.head == h:
+            if _attach(nodes, k, k - 1):
+                n.dep = "xcomp"
+        elif not any(nodes[j].pos in ("VERB", "AUX") for j in range(h + 1, k)):
+            n.dep = "conj"
+
+
+PASSED_DEPS = frozenset({"dep", "conj", "parataxis", "xcomp"})  # spaCy's clause readings of "passed"
+
+
 CATENATIVE = frozenset("keep start begin continue try need help let want have".split())
 
 
@@ -595,6 +631,7 @@ def sentence_to_ud(tokens: Sequence[SpacyToken], lemma_table: Mapping[str, str] 
     _left_right(nodes)
     _lift_conj_from_nominal(nodes)
     _lift_imperative_conj(nodes)
+    _passed_for_past(nodes)
     _xcomp_clauses(nodes)
     _dep_clauses(nodes)
     _coordinated_pp(nodes)
