@@ -139,8 +139,10 @@ def test_adapter_moves_cc_and_comma_onto_the_following_conjunct_and_flattens_cha
 
 
 def test_adapter_dep_clause_is_conj_after_a_connective_and_parataxis_otherwise():
+    # (a clause of more than five words: a shorter last one after a comma is a parataxis, step 9c)
     after_comma = ud("Go/go/VB/VERB/ROOT>0 up/up/RB/ADV/advmod>0 ,/,/,/PUNCT/punct>0 turn/turn/VB/VERB/dep>0 "
-                     "left/left/RB/ADV/advmod>3")
+                     "left/left/RB/ADV/advmod>3 into/into/IN/ADP/prep>3 the/the/DT/DET/det>7 big/big/JJ/ADJ/amod>7 "
+                     "bedroom/bedroom/NN/NOUN/pobj>5")
     bare = ud("Go/go/VB/VERB/ROOT>0 up/up/RB/ADV/advmod>0 turn/turn/VB/VERB/dep>0 left/left/RB/ADV/advmod>2")
     assert after_comma[3] == ("turn", "conj", 1) and after_comma[2] == (",", "punct", 4)
     assert bare[2] == ("turn", "parataxis", 1)
@@ -274,6 +276,27 @@ def test_adapter_passed_for_past_is_one_clause_after_its_verb_and_a_conjunct_lat
              "living/living/NN/NOUN/amod>9 area/area/NN/NOUN/conj>6 ./././PUNCT/punct>0")
     assert ud(later)[4] == ("passed", "conj", 1)
     assert chunks_of(later) == [["go", "down", "the", "hallway", "pass", "the"], ["stair", "and", "living", "area"]]
+
+def test_adapter_short_last_comma_clause_is_parataxis_so_it_stays_with_the_clause_before():
+    # spaCy's parse of "Walk past the sofa, go through the door, stop by the bed.": "Walk" an advcl
+    # (made the root), "stop" a dep (a conj after its comma, then a parataxis: a short last clause)
+    spec = ("Walk/walk/VB/VERB/advcl>5 past/past/IN/ADP/prep>0 the/the/DT/DET/det>3 sofa/sofa/NN/NOUN/pobj>1 "
+            ",/,/,/PUNCT/punct>5 go/go/VB/VERB/ROOT>5 through/through/IN/ADP/prep>5 the/the/DT/DET/det>8 "
+            "door/door/NN/NOUN/pobj>6 ,/,/,/PUNCT/punct>5 stop/stop/VB/VERB/dep>5 by/by/IN/ADP/prep>10 "
+            "the/the/DT/DET/det>13 bed/bed/NN/NOUN/pobj>11 ./././PUNCT/punct>5")
+    assert ud(spec)[5] == ("go", "conj", 1) and ud(spec)[10] == ("stop", "parataxis", 1)
+    assert chunks_of(spec) == [["walk", "past", "the", "sofa"], ["go", "through", "the", "door", "stop", "by",
+                                                                "the", "bed"]]
+    # "Walk down the hall, turn left into the bedroom, stop at the foot of the large bed.": a last
+    # clause of eight words stays a conjunct and opens its chunk
+    long = ("Walk/walk/VB/VERB/ROOT>0 down/down/IN/ADP/prep>0 the/the/DT/DET/det>3 hall/hall/NN/NOUN/pobj>1 "
+            ",/,/,/PUNCT/punct>0 turn/turn/VB/VERB/dep>0 left/leave/VBN/VERB/xcomp>5 into/into/IN/ADP/prep>6 "
+            "the/the/DT/DET/det>9 bedroom/bedroom/NN/NOUN/pobj>7 ,/,/,/PUNCT/punct>5 stop/stop/VB/VERB/conj>5 "
+            "at/at/IN/ADP/prep>11 the/the/DT/DET/det>14 foot/foot/NN/NOUN/pobj>12 of/of/IN/ADP/prep>14 "
+            "the/the/DT/DET/det>18 large/large/JJ/ADJ/amod>18 bed/bed/NN/NOUN/pobj>15 ./././PUNCT/punct>0")
+    assert ud(long)[11] == ("stop", "conj", 1)
+    assert chunks_of(long) == [["walk", "down", "the", "hall"], ["turn", "left", "into", "the", "bedroom"],
+                               ["stop", "at", "the", "foot", "of", "the", "large", "bed"]]
 
 def test_adapter_normalises_lemmas_toward_the_released_ones():
     words = sentence_to_ud(spacy_sentence(

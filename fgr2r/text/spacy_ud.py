@@ -79,6 +79,11 @@ is left out: exact chunking match / boundary F1; all tuning on val_seen only):
    most 3). The chunk then starts at the verb and "then" stays with the clause before ("pass the bed
    then | turn right"); longer "then" clauses stay conj, where the release mostly starts the chunk
    at "then".
+9c. **Short last comma clause** (runs after step 9b; +0.5 pts exact / +0.0012 F1 when added). "Walk
+   past the sofa, go through the door, stop by the bed.": the sentence's last clause, joined by a
+   comma alone and at most 5 words long, is UD ``parataxis``, not ``conj``, as the reference parser
+   mostly has it for a closing "stop ..."/"wait ..."; the chunker keeps it with the clause before
+   ("go through the door stop by the bed"). Longer ones stay conj.
 10. **Prepositions** (no effect measured; UD). ``prep`` -> ``pobj`` becomes ``case`` <- ``obl``
    (under a predicate) or ``nmod`` (under a noun); ``prep`` -> ``pcomp`` (a verb) becomes ``mark``
    <- ``advcl``/``acl``; a bare ``prep`` ("walk out") becomes advmod.
@@ -286,6 +291,26 @@ def _then_clauses(nodes: list[_Node]) -> None:
         if k == conjs[-1] and after <= THEN_AFTER_MAX or k == conjs[0] and before <= THEN_BEFORE_MAX:
             n.dep = "parataxis"
 
+
+def _short_comma_clause(nodes: list[_Node]) -> None:
+    """"Walk past the dining room, turn right, wait by the door.": the sentence's last clause,
+    joined to the main clause by a comma alone, is ``parataxis`` (UD's relation for clauses set
+    side by side with no conjunction) when it is short: the reference parser has it so for a
+    closing "stop at ..."/"wait by ..." (it opens a chunk there in 3 of 21 val_seen cases within
+    five words, in 17 of 35 longer ones), and the chunker then keeps it with the clause before.
+    Longer ones stay ``conj``, as for "then" (:func:`_then_clauses`, the same five words)."""
+    root = next((k for k, n in enumerate(nodes) if n.head < 0), None)
+    if root is None:
+        return
+    clauses = [k for k, n in enumerate(nodes) if n.dep in ("conj", "parataxis") and n.head == root]
+    if not clauses or nodes[clauses[-1]].dep != "conj":
+        return
+    k = clauses[-1]
+    n = nodes[k]
+    if k < 1 or nodes[k - 1].text not in (",", ";") or not (n.pos in ("VERB", "AUX") or _is_verb_like(n)):
+        return
+    if sum(1 for m in nodes[k:] if m.dep != "punct") <= THEN_AFTER_MAX:
+        n.dep = "parataxis"
 
 THEN_AFTER_MAX = 5  # words from "then" to the end of the sentence
 THEN_BEFORE_MAX = 3  # words of the clause before "then", from the sentence start
@@ -639,6 +664,7 @@ def sentence_to_ud(tokens: Sequence[SpacyToken], lemma_table: Mapping[str, str] 
     _connectives_to_conjunct(nodes)
     _flatten_conj(nodes)
     _then_clauses(nodes)
+    _short_comma_clause(nodes)
     _prepositions(nodes)
     _relabel(nodes)
     return [Word(n.text, _lemma(n, lemma_table), n.dep, n.head + 1) for n in nodes]
