@@ -204,6 +204,16 @@ def test_adapter_left_conjunct_right_after_a_verb_is_its_advmod():
         ["walk", "a", "few", "step"], ["and", "walk", "left", "again", "down", "the", "hall"]]
 
 
+def test_adapter_imperative_under_a_conjoined_left_heads_the_conjunct():
+    # spaCy's parse of "Go through the door, look left and enter the bedroom.": "look" an auxpass
+    # of "left" (JJ), the conjunct; as a lone "look left" it flows into the "and enter" chunk
+    spec = ("Go/go/VB/VERB/ROOT>0 through/through/IN/ADP/prep>0 the/the/DT/DET/det>3 door/door/NN/NOUN/pobj>1 "
+            ",/,/,/PUNCT/punct>0 look/look/VB/AUX/auxpass>6 left/left/JJ/ADJ/conj>0 and/and/CC/CCONJ/cc>6 "
+            "enter/enter/VB/VERB/conj>6 the/the/DT/DET/det>10 bedroom/bedroom/NN/NOUN/dobj>8 ./././PUNCT/punct>0")
+    assert ud(spec)[4:9] == [(",", "punct", 6), ("look", "conj", 1), ("left", "advmod", 6), ("and", "cc", 9),
+                             ("enter", "conj", 1)]
+    assert chunks_of(spec) == [["go", "through", "the", "door"], ["look", "left", "and", "enter", "the", "bedroom"]]
+
 def test_adapter_nominal_npadvmod_is_an_argument_of_the_verb():
     # "Exit the room then go straight.": "room" an npadvmod; as the object of "Exit" it makes
     # "exit the room then" a chunk of its own (no lone action)

@@ -27,6 +27,11 @@ is left out: exact chunking match / boundary F1; all tuning on val_seen only):
    (UD ``obl:npmod``, which the chunker does not count as an argument, so "exit the room" became a
    lone action). The reference parser made these arguments: a noun with a determiner is the
    ``obj`` ("exit the room"), any other noun an ``obl`` ("three steps").
+2d. **Imperative under a conjoined left/right** (runs right after step 2; +0.0001 F1 when added,
+   exact unchanged). "Go through the door, look left and enter the bedroom": mid-sentence, spaCy
+   makes the imperative the subject or auxiliary of the "left"/"right" after it, which it
+   conjoins to the clause before. As for a sentence-initial one (step 2), the verb heads the
+   conjunct and the left/right becomes its advmod.
 3. **Bare left/right** (-2.5 / -0.006). "turn left" with "left" tagged VBN/VBD and attached as
    acl, advcl, xcomp: a left/right with no determiner right after a verb becomes that verb's
    advmod (the chunker's "lone action phrase" test looks for advmod/xcomp). Also when spaCy made it
@@ -462,6 +467,29 @@ def _pp_imperative(nodes: list[_Node]) -> None:
                 nodes[c].head = noun
 
 
+def _conjoined_imperative_under_left_right(nodes: list[_Node]) -> None:
+    """"..., look left and go ...", "..., then veer left and continue ...": mid-sentence, spaCy
+    makes the imperative the subject (or auxiliary) of the "left"/"right" after it, which it reads
+    as a verb and conjoins to the clause before. UD, as for a sentence-initial imperative (step 2):
+    the verb heads the conjunct and the left/right is its advmod."""
+    for k, n in enumerate(nodes):
+        if k < 2 or n.text.lower() not in LEFT_RIGHT or n.head < 0 or n.dep not in ("conj", "dep"):
+            continue
+        j = k - 1
+        v = nodes[j]
+        if v.head != k or not _is_verb_like(v) or v.dep not in UNDER_LEFT_RIGHT:
+            continue
+        v.head, v.dep = n.head, n.dep
+        for c in _children(nodes, k):
+            if c != j:
+                nodes[c].head = j
+        n.head, n.dep = j, "advmod"
+        v.pos = "VERB"
+
+
+UNDER_LEFT_RIGHT = frozenset({"nsubj", "aux", "auxpass", "compound", "npadvmod", "amod", "nmod", "dep"})
+
+
 def _nominal_npadvmod(nodes: list[_Node]) -> None:
     """"Exit the room then ...", "Go down three steps then ...": spaCy's ``npadvmod`` (UD
     ``obl:npmod``) on the verb's noun. The reference parser made such nouns arguments: ``obj``
@@ -653,6 +681,7 @@ def sentence_to_ud(tokens: Sequence[SpacyToken], lemma_table: Mapping[str, str] 
     _pp_imperative(nodes)
     _nominal_npadvmod(nodes)
     _imperative_root(nodes)
+    _conjoined_imperative_under_left_right(nodes)
     _left_right(nodes)
     _lift_conj_from_nominal(nodes)
     _lift_imperative_conj(nodes)
