@@ -115,7 +115,9 @@ def _ddp_overrides(root, run_dir):
 
 
 def _ddp_worker(rank, world, root, run_dir, port, out):
-    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    # The rendezvous store is the parent's (as torchrun's agent hosts it): no port to race for.
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port),
+                      TORCHELASTIC_USE_AGENT_STORE="True")
     torch.manual_seed(0)
     trainer = Trainer(derive(compose(_ddp_overrides(root, run_dir)), log=QUIET), log=QUIET)
     trainer.train_step()
@@ -125,15 +127,13 @@ def _ddp_worker(rank, world, root, run_dir, port, out):
 
 @pytest.mark.realdata
 def test_two_gloo_processes_take_the_same_step_as_one_process_on_the_global_batch(real_root, tmp_path):
-    import socket
-
     import torch.multiprocessing as mp
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    # Port 0: the system picks a free port and the store keeps it bound while the workers run.
+    store = torch.distributed.TCPStore("127.0.0.1", 0, is_master=True, wait_for_workers=False)
     out = str(tmp_path / "params")
-    mp.spawn(_ddp_worker, args=(2, str(real_root), str(tmp_path / "ddp"), port, out), nprocs=2, join=True)
+    mp.spawn(_ddp_worker, args=(2, str(real_root), str(tmp_path / "ddp"), store.port, out), nprocs=2, join=True)
+    del store
     torch.manual_seed(0)
     single = Trainer(derive(compose(_ddp_overrides(real_root, tmp_path / "single")), log=QUIET), log=QUIET)
     initial = {k: v.detach().clone() for k, v in single.exp.agent.state_dict().items()}
