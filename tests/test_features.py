@@ -352,6 +352,21 @@ def test_memmap_store_file_ends_with_one_zero_view_row_that_numpy_ignores(tmp_pa
     np.testing.assert_array_equal(flat[:-1], array.reshape(-1, DIM))
 
 
+def test_a_store_finished_meanwhile_by_another_process_is_a_clear_error_and_stays_whole(tmp_path, rows):
+    keys, array, out = keys_of(rows), np.stack([f for _, _, f in rows]), tmp_path / "s"
+
+    def rows_then_a_rival():
+        for i, row in enumerate(array):
+            if i == 2:  # another process (another DDP rank) renames its finished store into place
+                write_memmap_store(out, keys, array, DIM)
+            yield row
+
+    with pytest.raises(DataError, match="s: already exists .written meanwhile by another process"):
+        write_memmap_store(out, keys, rows_then_a_rival(), DIM)
+    np.testing.assert_array_equal(MemmapFeatureStore(out).array, array)
+    assert [p.name for p in tmp_path.iterdir()] == ["s"]  # our temp directory is gone
+
+
 def test_stores_without_a_zero_spare_row_offer_none(tmp_path, rows):
     keys, array = keys_of(rows), np.stack([f for _, _, f in rows])
     assert InMemoryFeatureStore(keys, array).flat_with_padding_row() is None  # np.stack: no spare

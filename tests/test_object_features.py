@@ -18,6 +18,7 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+import torch
 import pytest
 
 from fgr2r.data.graph import NavGraph
@@ -301,6 +302,45 @@ def test_save_object_store_round_trip(world, tmp_path):
     np.testing.assert_array_equal(again, array)
     with pytest.raises(DataError, match="already exists"):
         save_object_store(out, graph, root / "objects", vocab_scans=[SCAN], min_count=1)
+
+
+def _objects_config(root):
+    from omegaconf import OmegaConf
+
+    return OmegaConf.create({"features": {"kind": "objects", "path": None, "min_count": 1, "num_buckets": 8},
+                             "data": {"root": str(root)}, "device": "cpu"})
+
+
+def test_training_uses_the_object_store_that_another_rank_built_first(world, monkeypatch):
+    import fgr2r.data.object_features as object_features
+    from fgr2r.train.experiment import load_features
+
+    root, graph = world
+    build = object_features.save_object_store
+
+    def a_rival_finishes_first(path, *args, **kwargs):
+        build(path, *args, **kwargs)  # the other rank's build lands first
+        return build(path, *args, **kwargs)  # ours then finds it there
+
+    monkeypatch.setattr(object_features, "save_object_store", a_rival_finishes_first)
+    table = load_features(_objects_config(root), graph, [SCAN], log=lambda *_: None)
+    keys, array, _ = build_object_features(graph, root / "objects", vocab_scans=[SCAN], min_count=1)
+    assert len(table) == len(keys)
+    np.testing.assert_array_equal(table.panorama(torch.tensor([0])).numpy()[0], array[0])
+
+
+def test_a_failed_object_store_build_still_raises_when_no_other_process_built_it(world, monkeypatch):
+    import fgr2r.data.object_features as object_features
+    from fgr2r.train.experiment import load_features
+
+    root, graph = world
+
+    def broken(path, *args, **kwargs):
+        raise DataError("cannot create the store (No space left on device)", file=str(path))
+
+    monkeypatch.setattr(object_features, "save_object_store", broken)
+    with pytest.raises(DataError, match="No space left"):
+        load_features(_objects_config(root), graph, [SCAN], log=lambda *_: None)
 
 
 def test_main_build_objects(world, tmp_path, capsys):

@@ -293,7 +293,7 @@ class _StoreWriter:
                  overwrite: bool):
         self.out_dir = Path(out_dir)
         _check_out_dir(self.out_dir, overwrite)
-        self.capacity, self.dim, self.source = capacity, dim, source
+        self.capacity, self.dim, self.source, self.overwrite = capacity, dim, source, overwrite
         self.out_dir.parent.mkdir(parents=True, exist_ok=True)
         # Same parent => same filesystem => os.rename is atomic. Not tempfile.mkdtemp: its 0700
         # mode would stay on the renamed store; mkdir honours the umask like any other directory.
@@ -365,14 +365,21 @@ class _StoreWriter:
         meta = {"keys": list(keys), "dim": self.dim, "source": self.source}
         (self.tmp / KEYS_FILE).write_text(json.dumps(meta), encoding="utf-8")
         _fsync(self.tmp / KEYS_FILE)
-        if self.out_dir.exists():  # overwrite=True was checked in __init__
+        if self.overwrite and self.out_dir.exists():
             trash = Path(tempfile.mkdtemp(prefix=f".{self.out_dir.name}.old-",
                                           dir=self.out_dir.parent))
             os.replace(self.out_dir, trash / "store")
             os.replace(self.tmp, self.out_dir)
             shutil.rmtree(trash, ignore_errors=True)
         else:
-            os.replace(self.tmp, self.out_dir)
+            try:
+                os.replace(self.tmp, self.out_dir)
+            except OSError as exc:
+                if exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                    raise
+                # another process (e.g. another DDP rank) finished the same store first
+                raise DataError("already exists (written meanwhile by another process); remove it "
+                                "or pass overwrite=True (--force)", file=str(self.out_dir)) from None
         return self.out_dir
 
 

@@ -122,8 +122,14 @@ def load_features(cfg: DictConfig, graph: NavGraph, train_scans: list[str], log:
             path = cache_dir() / "features" / f"objects_{key.hexdigest()[:16]}"
             if not path.exists():
                 log(f"features: building object features into {path}")
-                save_object_store(path, graph, root / "objects", vocab_scans=train_scans,
-                                  min_count=int(fc.min_count), num_buckets=int(fc.num_buckets))
+                try:
+                    save_object_store(path, graph, root / "objects", vocab_scans=train_scans,
+                                      min_count=int(fc.min_count), num_buckets=int(fc.num_buckets))
+                except DataError:
+                    # The store appears whole (a rename) or not at all: when it is there now,
+                    # another process (another DDP rank on a fresh machine) built it first.
+                    if not path.exists():
+                        raise
             store = MemmapFeatureStore(path)
     else:
         raise ValueError(f"features.kind={fc.kind}; known: objects, store, random")
