@@ -738,8 +738,9 @@ class FeatureTable:
         num = len(self.keys)
         self._pad = num  # the table index that padding is redirected to
         shared = None  # a writable array over the store's memory, for torch.from_numpy
-        # The flat (rows * 36, D) row that padded model inputs are gathered from, when it is
-        # zeros; otherwise (None) they are gathered from row 0 and zero-filled afterwards.
+        with_row = None  # the same plus the store's spare zero view row, flat (N * 36 + 1, D)
+        # The row of the flat table ``_flat`` (rows * 36 (+ 1), D) that padded model inputs are
+        # gathered from, when it is zeros; None: they are gathered from row 0 and zero-filled.
         self._padding_row: int | None = None
         if self.device.type == "cpu" and len(store) > 0:
             with_row = store.flat_with_padding_row()
@@ -754,8 +755,8 @@ class FeatureTable:
         if self.zero_copy:
             # Without a padding row, padding is gathered from store row 0 and zeroed afterwards.
             self._data = torch.from_numpy(shared)  # (N, 36, D), the store's memory
-            if self._padding_row is not None:  # the spare zero row after the data
-                self._flat = torch.from_numpy(with_row)  # (N * 36 + 1, D)
+            self._flat = (torch.from_numpy(with_row) if with_row is not None
+                          else self._data.view(-1, self.dim))
             self._rows: torch.Tensor | None = torch.from_numpy(np.append(rows, 0))  # (V + 1,)
         else:
             data = torch.zeros((num + 1, self.num_views, self.dim), dtype=torch.float32,
@@ -764,6 +765,7 @@ class FeatureTable:
                 chunk = np.ascontiguousarray(store.array[rows[start:start + 512]])
                 data[start:start + len(chunk)] = torch.from_numpy(chunk).to(self.device)
             self._data = data
+            self._flat = data.view(-1, self.dim)
             self._rows = None
             self._padding_row = num * self.num_views  # row V, view 0: zeros
         # Row of view 0 of each table index in the flat (rows * 36, D) view of ``_data``; the
@@ -774,8 +776,6 @@ class FeatureTable:
         # The flat rows of all 36 views of each table index (V + 1, 36): a panorama's index
         # arithmetic is then one lookup.
         self._view_rows = self._first_view[:, None] + np.arange(self.num_views)
-        if self._padding_row is None or not self.zero_copy:
-            self._flat = self._data.view(-1, self.dim)
 
     def __len__(self) -> int:
         return len(self.keys)
