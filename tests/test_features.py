@@ -193,6 +193,8 @@ def test_convert_with_blank_lines_writes_the_exact_row_count(tmp_path, rows):
     store = convert_tsv(path, tmp_path / "store", progress=False)
     assert store.array.shape == (len(rows), NUM_VIEWS, DIM)
     np.testing.assert_array_equal(np.asarray(store.array), np.stack([f for _, _, f in rows]))
+    flat = store.flat_with_padding_row()  # the exact-size rewrite keeps the trailing zero row
+    assert flat.shape == (len(rows) * NUM_VIEWS + 1, DIM) and not flat[-1].any()
 
 
 def test_convert_refuses_an_existing_out_dir_unless_overwrite(tmp_path, tsv, rows):
