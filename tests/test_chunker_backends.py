@@ -35,6 +35,7 @@ TWO_DOCS = """# newdoc id = a
 
 # ---------------------------------------------------------------------------------- CoNLL-U
 
+
 def test_conllu_reads_words_with_text_lemma_relation_and_head():
     (_, sentences), = ConllUParser(FIXTURES / "conj_split.conllu").documents
     assert sentences[0][5] == Word("turn", "turn", "conj", 1)
@@ -69,6 +70,7 @@ def test_get_parser_lists_the_known_backends():
 
 
 # ----------------------------------------------------------------------------------- Stanza
+
 
 def test_missing_stanza_models_give_one_clear_error(tmp_path):
     with pytest.raises(ParserUnavailableError) as err:
@@ -154,13 +156,11 @@ def test_adapter_coordinates_a_second_prepositional_phrase_with_the_first_object
             "and/and/CC/CCONJ/cc>0 past/past/IN/ADP/conj>0 the/the/DT/DET/det>7 area/area/NN/NOUN/pobj>5")
     words = ud(spec)
     assert words[5] == ("past", "conj", 4)  # under "hall", not the root: no clause conjunct
-    assert chunks_of(spec) == [["go", "down", "the", "hall", "and", "past",
-                                                              "the", "area"]]
+    assert chunks_of(spec) == [["go", "down", "the", "hall", "and", "past", "the", "area"]]
     # a real second clause (a verb) still opens a chunk
     verb = ("Go/go/VB/VERB/ROOT>0 down/down/IN/ADP/prep>0 the/the/DT/DET/det>3 hall/hall/NN/NOUN/pobj>1 "
             "and/and/CC/CCONJ/cc>0 enter/enter/VB/VERB/conj>0 the/the/DT/DET/det>7 room/room/NN/NOUN/dobj>5")
-    assert chunks_of(verb) == [["go", "down", "the", "hall"],
-                                                             ["and", "enter", "the", "room"]]
+    assert chunks_of(verb) == [["go", "down", "the", "hall"], ["and", "enter", "the", "room"]]
     # after the verb's object: "pass the tub and into the hall"
     obj = ud("Pass/pass/VB/VERB/ROOT>0 the/the/DT/DET/det>2 tub/tub/NN/NOUN/dobj>0 and/and/CC/CCONJ/cc>0 "
              "into/into/IN/ADP/conj>0 the/the/DT/DET/det>6 hall/hall/NN/NOUN/pobj>4")
@@ -184,8 +184,7 @@ def test_adapter_roots_an_imperative_after_an_opening_prepositional_phrase_at_th
             "the/the/DT/DET/det>9 door/door/NN/NOUN/pobj>7 ./././PUNCT/punct>0")
     assert ud(spec)[:7] == [("At", "case", 3), ("the", "det", 3), ("top", "obl", 4), ("turn", "root", 0),
                             ("left", "advmod", 4), ("and", "cc", 7), ("walk", "conj", 4)]
-    assert chunks_of(spec) == [["at", "the", "top", "turn", "left"],
-                                                             ["and", "walk", "through", "the", "door"]]
+    assert chunks_of(spec) == [["at", "the", "top", "turn", "left"], ["and", "walk", "through", "the", "door"]]
     # "At the end turn left(ROOT) and enter the room.": the left after the verb was the root
     end = ("At/at/IN/ADP/prep>4 the/the/DT/DET/det>3 end/end/NN/NOUN/compound>3 turn/turn/NN/NOUN/pobj>0 "
            "left/leave/VBD/VERB/ROOT>4 and/and/CC/CCONJ/cc>4 enter/enter/VB/VERB/conj>4 the/the/DT/DET/det>8 "
@@ -214,6 +213,7 @@ def test_adapter_imperative_under_a_conjoined_left_heads_the_conjunct():
                              ("enter", "conj", 1)]
     assert chunks_of(spec) == [["go", "through", "the", "door"], ["look", "left", "and", "enter", "the", "bedroom"]]
 
+
 def test_adapter_nominal_npadvmod_is_an_argument_of_the_verb():
     # "Exit the room then go straight.": "room" an npadvmod; as the object of "Exit" it makes
     # "exit the room then" a chunk of its own (no lone action)
@@ -233,8 +233,7 @@ def test_adapter_imperative_conjoined_to_a_noun_moves_up_to_the_verb():
             "./././PUNCT/punct>0")
     words = ud(spec)
     assert words[5] == ("exit", "conj", 1) and words[4] == ("and", "cc", 6)
-    assert chunks_of(spec) == [["turn", "to", "your", "left"],
-                                                             ["and", "exit", "the", "door"]]
+    assert chunks_of(spec) == [["turn", "to", "your", "left"], ["and", "exit", "the", "door"]]
 
 
 def test_adapter_bare_imperative_xcomp_is_a_clause_of_its_own():
@@ -244,8 +243,7 @@ def test_adapter_bare_imperative_xcomp_is_a_clause_of_its_own():
             "the/the/DT/DET/det>4 bathroom/bathroom/NN/NOUN/pobj>2 wait/wait/VB/VERB/ROOT>5 "
             "on/on/IN/ADP/prep>5 the/the/DT/DET/det>8 rug/rug/NN/NOUN/pobj>6 ./././PUNCT/punct>5")
     assert ud(spec)[5] == ("wait", "parataxis", 1)
-    assert chunks_of(spec) == [["walk", "straight", "into", "the", "bathroom"],
-                                                             ["wait", "on", "the", "rug"]]
+    assert chunks_of(spec) == [["walk", "straight", "into", "the", "bathroom"], ["wait", "on", "the", "rug"]]
     # "Exit the room then go straight.": after "then" it is a short "then" clause
     assert ud(EXIT_THEN_GO)[4] == ("go", "parataxis", 1)
     # a real open complement stays one
@@ -287,6 +285,7 @@ def test_adapter_passed_for_past_is_one_clause_after_its_verb_and_a_conjunct_lat
     assert ud(later)[4] == ("passed", "conj", 1)
     assert chunks_of(later) == [["go", "down", "the", "hallway", "pass", "the"], ["stair", "and", "living", "area"]]
 
+
 def test_adapter_short_last_comma_clause_is_parataxis_so_it_stays_with_the_clause_before():
     # spaCy's parse of "Walk past the sofa, go through the door, stop by the bed.": "Walk" an advcl
     # (made the root), "stop" a dep (a conj after its comma, then a parataxis: a short last clause)
@@ -295,8 +294,8 @@ def test_adapter_short_last_comma_clause_is_parataxis_so_it_stays_with_the_claus
             "door/door/NN/NOUN/pobj>6 ,/,/,/PUNCT/punct>5 stop/stop/VB/VERB/dep>5 by/by/IN/ADP/prep>10 "
             "the/the/DT/DET/det>13 bed/bed/NN/NOUN/pobj>11 ./././PUNCT/punct>5")
     assert ud(spec)[5] == ("go", "conj", 1) and ud(spec)[10] == ("stop", "parataxis", 1)
-    assert chunks_of(spec) == [["walk", "past", "the", "sofa"], ["go", "through", "the", "door", "stop", "by",
-                                                                "the", "bed"]]
+    assert chunks_of(spec) == [["walk", "past", "the", "sofa"],
+                               ["go", "through", "the", "door", "stop", "by", "the", "bed"]]
     # "Walk down the hall, turn left into the bedroom, stop at the foot of the large bed.": a last
     # clause of eight words stays a conjunct and opens its chunk
     long = ("Walk/walk/VB/VERB/ROOT>0 down/down/IN/ADP/prep>0 the/the/DT/DET/det>3 hall/hall/NN/NOUN/pobj>1 "
@@ -307,6 +306,7 @@ def test_adapter_short_last_comma_clause_is_parataxis_so_it_stays_with_the_claus
     assert ud(long)[11] == ("stop", "conj", 1)
     assert chunks_of(long) == [["walk", "down", "the", "hall"], ["turn", "left", "into", "the", "bedroom"],
                                ["stop", "at", "the", "foot", "of", "the", "large", "bed"]]
+
 
 def test_adapter_normalises_lemmas_toward_the_released_ones():
     words = sentence_to_ud(spacy_sentence(

@@ -505,6 +505,7 @@ def test_views_with_angles_rejects_an_unknown_layout(store):
     with pytest.raises(ValueError, match="unknown angle layout 'spiral'"):
         table.views_with_angles(torch.tensor([0]), torch.tensor([1]), torch.zeros(1), torch.zeros(1), "spiral")
 
+
 def test_feature_table_on_cpu_shares_an_in_memory_array(rows):
     store = InMemoryFeatureStore(keys_of(rows), np.stack([f for _, _, f in rows]))
     table = FeatureTable(store, store.keys, torch.device("cpu"))

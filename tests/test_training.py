@@ -65,7 +65,6 @@ def test_a_checkpoint_evaluates_to_the_numbers_training_logged(real_root, tmp_pa
     assert {p.name for p in out.iterdir()} == {"trajectories_val_seen.json", "metrics_val_seen.json", "steps_val_seen.json"}
 
 
-
 @pytest.mark.realdata
 def test_an_exported_model_evaluates_as_its_checkpoint_and_cannot_resume(real_root, tmp_path):
     from fgr2r.export import main as export_main
@@ -94,6 +93,7 @@ def test_an_export_never_overwrites_its_source(tmp_path):
     save_checkpoint(ckpt, model={}, config={}, vocab=[])
     with pytest.raises(DataError, match="overwrite its source"):
         export_checkpoint(ckpt, ckpt)
+
 
 def test_a_corrupt_checkpoint_is_one_clear_error(tmp_path):
     bad = tmp_path / "last.pt"

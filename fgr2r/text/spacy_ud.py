@@ -317,6 +317,7 @@ def _short_comma_clause(nodes: list[_Node]) -> None:
     if sum(1 for m in nodes[k:] if m.dep != "punct") <= THEN_AFTER_MAX:
         n.dep = "parataxis"
 
+
 THEN_AFTER_MAX = 5  # words from "then" to the end of the sentence
 THEN_BEFORE_MAX = 3  # words of the clause before "then", from the sentence start
 
@@ -607,7 +608,7 @@ def _passed_for_past(nodes: list[_Node]) -> None:
             continue  # "..., passed the painting", "and passed the door": a clause of its own
         if not (nodes[h].pos in ("VERB", "AUX") or _is_verb_like(nodes[h])):
             continue
-        if h == k - 1 or _is_verb_like(prev) and prev.tag.startswith("VB") and prev.head == h:
+        if h == k - 1 or (_is_verb_like(prev) and prev.tag.startswith("VB") and prev.head == h):
             if _attach(nodes, k, k - 1):
                 n.dep = "xcomp"
         elif not any(nodes[j].pos in ("VERB", "AUX") for j in range(h + 1, k)):
