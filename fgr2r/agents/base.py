@@ -98,9 +98,9 @@ class Backbone(nn.Module):
         raise NotImplementedError(f"{type(self).__name__} has no critic: A2C (agent.recipe=il_a2c) needs one")
 
     def auxiliary_losses(self, out: StepOutput, obs, first_obs, active: torch.Tensor,
-                         denom: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Extra losses of this step (e.g. the progress monitor), weighted, summed over the
-        ``active`` agents and divided by ``denom``."""
+                         denom: torch.Tensor, t: int) -> dict[str, torch.Tensor]:
+        """Extra losses of step ``t`` (0-based; e.g. the progress monitor), weighted, summed over
+        the ``active`` agents and divided by ``denom``."""
         return {}
 
 
@@ -245,7 +245,7 @@ class Agent(nn.Module):
             if imitation:
                 ce = F.cross_entropy(out.logits[active], inp.teacher[active], reduction="sum") / denom
                 losses["action"] = losses.get("action", 0.0) + ce
-                for name, value in bb.auxiliary_losses(out, obs, first_obs, active, denom).items():
+                for name, value in bb.auxiliary_losses(out, obs, first_obs, active, denom, t).items():
                     losses[name] = losses.get(name, 0.0) + value
             stop = bb.stop_action(inp)
             action = self._choose(out.logits, inp.teacher, feedback, generator)

@@ -12,7 +12,7 @@ Facts from the official code (``shared/docs/agents.md`` §3):
   h_{t-1} over g(candidates); LSTMCell([g(u_{t-1}); v_hat; c_hat]); action logits
   g(u_k) . W_a [c_hat; dropout(h_t)];
 - progress monitor: p_t = tanh(w [alpha_t; dropout(sigmoid(W [h_{t-1}; v_hat]) * tanh(c_t))]),
-  target (d_0 - d_t) / d_0 (1 within 3 m), MSE. The official loss is (1 - l) CE + l MSE with
+  target (d_0 - d_t) / d_0 (1 within 3 m), MSE, from the second step on (none at t = 0). The official loss is (1 - l) CE + l MSE with
   l = 0.5; here CE + ``progress_weight`` MSE with ``progress_weight = l / (1 - l) = 1``, the
   same up to a factor that Adam does not see.
 
@@ -147,8 +147,9 @@ class SelfMonitor(Backbone):
         return self.layout.to_env(action.cpu().numpy(), obs.candidate.shape[1])
 
     def auxiliary_losses(self, out: StepOutput, obs, first_obs, active: torch.Tensor,
-                         denom: torch.Tensor) -> dict[str, torch.Tensor]:
-        if not self.use_progress or not self.training:
+                         denom: torch.Tensor, t: int) -> dict[str, torch.Tensor]:
+        # the official loss has no progress term at t = 0 (its target there is 0 or, within 3 m, 1)
+        if not self.use_progress or not self.training or t == 0:
             return {}
         d0 = torch.from_numpy(first_obs.distance_to_goal).float().to(active.device)
         dt = torch.from_numpy(obs.distance_to_goal).float().to(active.device)

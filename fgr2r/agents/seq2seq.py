@@ -6,7 +6,7 @@ Facts from the official code (``shared/docs/agents.md`` §1):
   -> dropout; decoder starts from h_0 = tanh(W h_T), c_0 = c_T;
 - step t: x_t = dropout([Emb_a(a_{t-1}) (32); f_t]), f_t the feature of the view the agent
   faces; (h_t, c_t) = LSTMCell(x_t); attention with dropout(h_t) over the context;
-  h_tilde = tanh(W_out [c_t; h_t]); logits = Linear(h_tilde) over left, right, up, down,
+  h_tilde = tanh(W_out [c_t; dropout(h_t)]) (the same dropped h_t as the attention's query); logits = Linear(h_tilde) over left, right, up, down,
   forward, stop; ``forward`` is masked when nothing is in view;
 - a_0 = ``<start>``; 20 steps; student forcing (sampling) in training.
 
@@ -83,8 +83,9 @@ class Seq2Seq(Backbone):
         h0, c0, prev = state
         x = self.dropout(torch.cat([self.action_embedding(prev), inp.extra["f"]], -1))
         h1, c1 = self.lstm(x, (h0, c0))
-        context, alpha = self.attention(self.dropout(h1), text.context, word_mask)
-        h_tilde = torch.tanh(self.attention_out(torch.cat([context, h1], -1)))
+        h1_drop = self.dropout(h1)  # the official code attends with, and concatenates, the dropped h_t
+        context, alpha = self.attention(h1_drop, text.context, word_mask)
+        h_tilde = torch.tanh(self.attention_out(torch.cat([context, h1_drop], -1)))
         logits = self.decoder(h_tilde).masked_fill(~inp.valid, float("-inf"))
         return StepOutput(logits, h1, c1, context, alpha, (h1, c1))
 
