@@ -1,6 +1,12 @@
-"""``python -m fgr2r.analyze {shifts,trace,clusters} RUN_DIR --split val_unseen``: the paper's analyses.
+"""``python -m fgr2r.analyze {shifts,pointer,trace,clusters} RUN_DIR --split val_unseen``: the paper's analyses.
 
-- ``shifts``: TP, TN, FP, FN of the predicted shifts, accuracy, precision, recall, F1 (Table 3).
+- ``shifts``: TP, TN, FP, FN of the predicted shifts, accuracy, precision, recall, F1 (Table 3),
+  counted over the steps where a shift was possible against labels along the agent's own walk,
+  and beside it as the paper's Table 3 counts (every step, labels on the reference path's
+  timeline; :mod:`fgr2r.eval.shift_diagnostics`).
+- ``pointer``: where the predicted pointer goes wrong: its moves by their offset in steps from
+  the human sub-path end along the agent's walk, and failed episodes whose pointer reached the
+  last sub-instruction too early.
 - ``trace``: per sub-instruction, the agent's sub-trajectory, its nDTW against the human
   sub-path and the distance from the sub-path's end to where the agent shifted away.
 - ``clusters``: the sub-instructions in ``--clusters`` BLEU clusters ranked by that distance (Table 4).
@@ -55,20 +61,59 @@ def format_shift_row(label: str, s: dict) -> str:
     return head + "\n" + row
 
 
+def _walks(args, ev: an.Evaluation):
+    from fgr2r.data.graph import NavGraph
+    from fgr2r.eval.shift_diagnostics import episode_walks
+
+    root = _data_root(args, ev)
+    graph = NavGraph.load(root)
+    walks = episode_walks(graph, an.load_split_episodes(args.split, root, graph), ev.trajectories, ev.steps)
+    if not walks:
+        raise DataError(f"no evaluated episode of {args.split} has sub-paths (is FGR2R there?)", file=str(ev.folder))
+    return graph, walks
+
+
 def cmd_shifts(args, ev: an.Evaluation, out: Path) -> None:
+    from fgr2r.eval.shift_diagnostics import paper_confusion
+
     s = an.shift_confusion(ev.steps)
     saved = ev.summary.get("shift")
-    match = None if saved is None else all(int(saved[k]) == s[k] for k in SHIFT_KEYS)
+    match = None if not saved else all(int(saved[k]) == s[k] for k in SHIFT_KEYS)
+    paper = paper_confusion(_walks(args, ev)[1])
     print(format_shift_row(f"{args.split} {ev.folder.name}", s))
-    print("(rates in %; from the per-step records of", ev.folder, f"[{ev.why}])")
+    print(format_shift_row("as the paper counts", paper).splitlines()[1])
+    print("(rates in %; from the per-step records of", ev.folder, f"[{ev.why}]; the first row over the "
+          f"{s['steps']} steps where a shift was possible, labels along the agent's walk; the second over all "
+          f"{paper['steps']} steps, labels on the reference path's timeline, {paper['boundaries']} boundaries)")
     if match is False:
         counts = " ".join(f"{k.upper()} {saved[k]}" for k in SHIFT_KEYS)
         print(f"warning: differs from the summary in metrics_{args.split}.json: {counts}", file=sys.stderr)
     elif match:
         print(f"agrees with the summary in metrics_{args.split}.json")
     path = an.write_json(out / f"shifts_{args.split}.json",
-                         {**s, "split": args.split, "eval_dir": str(ev.folder), "matches_summary": match})
+                         {**s, "split": args.split, "eval_dir": str(ev.folder), "matches_summary": match,
+                          "paper_counting": paper})
     print(path)
+
+
+def cmd_pointer(args, ev: an.Evaluation, out: Path) -> None:
+    from fgr2r.eval.shift_diagnostics import early_last_pointer, shift_timing
+
+    graph, walks = _walks(args, ev)
+    timing = shift_timing(graph, walks)
+    early = early_last_pointer(graph, walks)
+    print(f"{args.split} {ev.folder.name} [{ev.why}]: {timing['moves']} pointer moves; offset in steps from the "
+          "nearest step completing the human sub-path along the walk (- early, + late):")
+    print("  " + "  ".join(f"{o:+d}: {n}" for o, n in timing["offsets"].items()))
+    print(f"  early {100 * timing['early']:.1f} %, on time {100 * timing['on_time']:.1f} %, late "
+          f"{100 * timing['late']:.1f} %; moved off a sub-path never completed: {timing['shifted_never_completed']}; "
+          f"completed but never left: {timing['completed_never_shifted']}; neither: {timing['never_either']}")
+    print(f"  {early['failed']} of {early['episodes']} episodes failed; in {early['early_last_pointer']} "
+          f"({100 * early['early_last_pointer_share_of_failed']:.1f} %) the pointer reached the last "
+          "sub-instruction before the walk completed the second-to-last sub-path; "
+          f"{early['ended_within_one_step']} of those ended within a step of it")
+    print(an.write_json(out / f"pointer_{args.split}.json",
+                        {"split": args.split, "eval_dir": str(ev.folder), "timing": timing, "early_last": early}))
 
 
 def cmd_trace(args, ev: an.Evaluation, out: Path) -> list[an.SubTrace]:
@@ -114,7 +159,7 @@ def cmd_clusters(args, ev: an.Evaluation, out: Path) -> None:
                         {"eval_dir": str(ev.folder), "n_clusters": args.clusters, "clusters": table}))
 
 
-COMMANDS = {"shifts": cmd_shifts, "trace": cmd_trace, "clusters": cmd_clusters}
+COMMANDS = {"shifts": cmd_shifts, "pointer": cmd_pointer, "trace": cmd_trace, "clusters": cmd_clusters}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -126,8 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--split", default="val_unseen")
         p.add_argument("--eval-dir", default=None, help="folder under RUN_DIR/eval (default: the best checkpoint's)")
         p.add_argument("--out", default=None, help="where results go (default: next to the evaluation)")
-        if name != "shifts":
-            p.add_argument("--data-dir", default=None, help="data root (default: the run's)")
+        p.add_argument("--data-dir", default=None, help="data root (default: the run's)")
         if name == "clusters":
             p.add_argument("--clusters", type=int, default=100)
             p.add_argument("--no-cache", action="store_true", help="do not read or write the BLEU matrix cache")

@@ -1,5 +1,9 @@
-"""``python -m fgr2r.results RUN_DIR ... [--split val_unseen] [-o table.md]``: the with/without
-table of evaluated runs (mean ± std over seeds) beside the paper's Table 1 SR."""
+"""``python -m fgr2r.results RUN_DIR ... [--split val_unseen] [-o table.md] [--keep-into results/r2r]``:
+the with/without table of evaluated runs (mean ± std over seeds) beside the paper's Table 1 SR.
+
+``--keep-into DIR`` first copies each run's small text records (config, run.json, overrides,
+metrics.jsonl, the evaluations' metrics; no checkpoints or trajectories) into ``DIR/<run name>``,
+where the same command regenerates the table without the runs."""
 
 from __future__ import annotations
 
@@ -8,7 +12,7 @@ import sys
 from pathlib import Path
 
 from fgr2r.errors import run_command
-from fgr2r.eval.results import results_table
+from fgr2r.eval.results import keep_run_records, results_table
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -18,9 +22,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-iteration", type=int, default=None,
                         help="ignore evaluations after this iteration (compare runs at one budget)")
     parser.add_argument("-o", "--output", default=None)
+    parser.add_argument("--keep-into", default=None, metavar="DIR",
+                        help="copy each run's records into DIR/<run name> (regenerates the table without the runs)")
     args = parser.parse_args(argv)
 
     def run() -> None:
+        if args.keep_into:
+            for r in args.runs:
+                files = keep_run_records(r, Path(args.keep_into) / Path(r).resolve().name)
+                print(f"kept {len(files)} records of {r} in {Path(args.keep_into) / Path(r).resolve().name}")
         table = results_table(args.runs, args.split, args.max_iteration)
         if args.output:
             Path(args.output).write_text(table + "\n")

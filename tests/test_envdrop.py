@@ -245,5 +245,7 @@ def test_speaker_and_listener_see_one_mask_per_augmented_batch_and_a_new_one_nex
     # per update: two passes on plain features (train), two on the masked ones (augmented)
     assert [m is None for m in masks] == [True, True, False, False] * 2
     assert torch.equal(masks[2], masks[3]) and not torch.equal(masks[2], masks[6])
-    assert [f.mask for f in seen["speaker"]] == [masks[2], masks[3], masks[6], masks[7]] or all(
-        torch.equal(s.mask, m) for s, m in zip(seen["speaker"], [masks[2], masks[3], masks[6], masks[7]]))
+    # the speaker wrote each augmented batch's instructions, through that batch's mask
+    speaker_masks = [getattr(f, "mask", None) for f in seen["speaker"]]
+    assert len(speaker_masks) == 4 and all(m is not None for m in speaker_masks)
+    assert all(torch.equal(s, m) for s, m in zip(speaker_masks, [masks[2], masks[3], masks[6], masks[7]]))

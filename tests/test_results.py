@@ -59,3 +59,24 @@ def test_a_budget_before_any_evaluation_is_a_clear_error(tmp_path):
 def test_a_folder_that_is_not_a_run_names_the_missing_file(tmp_path):
     with pytest.raises(DataError, match="config.yaml"):
         results_table([tmp_path])
+
+
+def test_kept_records_regenerate_the_same_table_without_the_heavy_files(tmp_path):
+    from fgr2r.eval.results import keep_run_records
+
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    a = _run(runs, 1, True, {500: _m(0.30, 0.40), 1000: _m(0.42, 0.50)})
+    b = _run(runs, 1, False, {500: _m(0.25, 0.30)})
+    for run in (a, b):  # what a run also holds, and the records must not carry
+        (run / "checkpoints").mkdir()
+        (run / "checkpoints" / "last.pt").write_bytes(b"weights")
+        (run / "eval" / "iter000500" / "trajectories_val_unseen.json").write_text("[]")
+        (run / "eval" / "iter000500" / "steps_val_unseen.json").write_text("{}")
+    kept = tmp_path / "results" / "r2r"
+    written = keep_run_records(a, kept / a.name) + keep_run_records(b, kept / b.name)
+    assert sorted(str(p.relative_to(kept)) for p in written) == sorted([
+        f"{a.name}/config.yaml", f"{a.name}/eval/iter000500/metrics_val_unseen.json",
+        f"{a.name}/eval/iter001000/metrics_val_unseen.json", f"{a.name}/metrics.jsonl",
+        f"{b.name}/config.yaml", f"{b.name}/eval/iter000500/metrics_val_unseen.json", f"{b.name}/metrics.jsonl"])
+    assert results_table([kept / a.name, kept / b.name]) == results_table([a, b])

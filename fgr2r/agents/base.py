@@ -229,6 +229,12 @@ class Agent(nn.Module):
             count = batch.sub_count
             positions = env.graph.positions
             boundary_prev = np.full((b, batch.spans.shape[1]), -1, dtype=np.int64)  # for re-reading
+            steps_under = np.zeros(b, dtype=np.int64)  # actions taken under the current sub-instruction
+            # scheduled sampling: these episodes' pointers follow their own predictions in training
+            own_pointer = np.zeros(b, dtype=bool)
+            if teacher_forced_shift and self.training and mod.cfg.shift_sampling > 0:
+                draws = torch.rand(b, generator=generator, device="cpu" if generator is None else generator.device)
+                own_pointer = (draws < mod.cfg.shift_sampling).cpu().numpy()
         if a2c is not None:
             log_probs, entropies, values, rewards, masks = [], [], [], [], []
             stopped = np.zeros(b, dtype=bool)
@@ -240,7 +246,7 @@ class Agent(nn.Module):
             if float(denom) == 0:
                 break
             inp = bb.observe(obs, features)
-            word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer)
+            word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer, count, batch.eos)
             out = bb.step(text, word_mask, inp, state)
             if imitation:
                 ce = F.cross_entropy(out.logits[active], inp.teacher[active], reduction="sum") / denom
@@ -285,22 +291,29 @@ class Agent(nn.Module):
                 gt_t = torch.from_numpy((gt > 0).astype(np.float32)).to(device)
                 valid = torch.from_numpy(can_shift).to(device)
                 if self.training and a2c is None:
+                    mod.record_labels(gt_t, valid.float())
                     bce = balanced_shift_loss(shift_logit, gt_t, valid, generator=None if generator is None
                                               or generator.device.type != "cpu" else generator)
                     if bce is not None:
                         losses["shift"] = losses.get("shift", 0.0) + mod.cfg.loss_weight * bce
-                prob = torch.sigmoid(shift_logit).detach()
-                predicted = (prob > mod.cfg.threshold) & torch.from_numpy(can_move).to(device)
+                shift_logit = shift_logit.detach()
+                prob = torch.sigmoid(mod.calibrated(shift_logit))
+                steps_under += active_np
+                predicted = mod.decide(shift_logit, torch.from_numpy(can_move).to(device),
+                                       torch.from_numpy(steps_under).to(device))
                 if teacher_forced_shift:
-                    step_shift = torch.from_numpy(gt * can_shift).to(device)
+                    own = torch.from_numpy(own_pointer).to(device)
+                    step_shift = torch.where(own, predicted.long(), torch.from_numpy(gt * can_shift).to(device))
                 else:
                     step_shift = predicted.long()
                 new_pointer = torch.minimum(pointer + step_shift, count - 1)
                 moved = (new_pointer > pointer).cpu().numpy()
+                steps_under[moved] = 0
                 boundary_prev[np.arange(b)[moved], new_pointer.cpu().numpy()[moved]] = before[moved]
                 if mod.cfg.reread_on_backtrack and not teacher_forced_shift:
                     back = (~moved) & (ptr_np > 0) & (obs.viewpoint == boundary_prev[np.arange(b), ptr_np]) & active_np
                     new_pointer = new_pointer - torch.from_numpy(back.astype(np.int64)).to(device)
+                    steps_under[back] = 0
                 if record:
                     rec.update(pointer=ptr_np, shift_prob=prob.cpu().numpy(), shift_pred=predicted.cpu().numpy(),
                                shift_gt=gt, shift_valid=can_shift)
@@ -312,7 +325,7 @@ class Agent(nn.Module):
             last_value = torch.zeros(b, device=device)
             if not stopped.all():  # ran out of steps: bootstrap from the critic of one more step
                 with torch.no_grad():
-                    word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer)
+                    word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer, count, batch.eos)
                     extra = bb.step(text, word_mask, bb.observe(obs, features), state)
                     last_value = bb.value(extra) * torch.from_numpy(~stopped).to(device)
             losses.update(a2c_losses(log_probs, entropies, values, rewards, masks, last_value, a2c,

@@ -33,6 +33,7 @@ class EncodedEpisode:
     goal: int  # -1 on the test split
     positions: list[np.ndarray] | None = None
     sub_ends: np.ndarray | None = None
+    eos_position: int = -1  # the encoder position of <EOS> (-1: the scheme has none, or it was truncated)
 
 
 def encode_episode(ep: Episode, graph: NavGraph, vocab: Vocab, scheme: EncodingScheme,
@@ -44,6 +45,8 @@ def encode_episode(ep: Episode, graph: NavGraph, vocab: Vocab, scheme: EncodingS
     start = graph.index(ep.scan, ep.start)
     goal = graph.index(ep.scan, ep.goal) if ep.goal is not None else -1
     enc = EncodedEpisode(ep, ids, length, start, goal)
+    if scheme.eos is not None and ids[length - 1] == vocab.id(scheme.eos):
+        enc.eos_position = length - 1
     if not sub_instructions:
         return enc
     if not ep.has_sub_instructions:
@@ -85,6 +88,7 @@ class Batch:
     spans: torch.Tensor | None = None  # (B, S, L) bool: sub-instruction s covers position l
     sub_count: torch.Tensor | None = None  # (B,) long
     sub_ends: np.ndarray | None = None  # (B, S) global viewpoints, -1 padded
+    eos: torch.Tensor | None = None  # (B,) long the <EOS> position (-1: none)
 
     @property
     def episodes(self) -> list[Episode]:
@@ -110,4 +114,5 @@ def collate(items: Sequence[EncodedEpisode], device: torch.device | str = "cpu")
         batch.spans = spans.to(device)
         batch.sub_count = torch.tensor([len(it.positions) for it in items], dtype=torch.long, device=device)
         batch.sub_ends = ends
+        batch.eos = torch.tensor([it.eos_position for it in items], dtype=torch.long, device=device)
     return batch

@@ -32,7 +32,10 @@ path or the metrics); candidates keep the graph's order, not the sweep's first-s
 scoring is per candidate, so the order does not change the model). The imitation loss is the
 skeleton's (per step, the mean over the agents still going; the official divides each step's sum
 by the batch size), and one RMSprop covers listener and critic with the norm clip over both (the
-official keeps three optimisers and clips encoder and decoder only).
+official keeps three optimisers and clips encoder and decoder only). With the module the encoder
+stays bidirectional, though the paper describes the instruction passing a unidirectional LSTM:
+with and without the module the listener is then the same network but for the module, so the
+comparison measures the module alone.
 """
 
 from __future__ import annotations

@@ -13,6 +13,10 @@ max_episodes: null          # only the first N episodes of each split (a quick l
 feedback: argmax
 oracle_shift: false        # move the sub-instruction pointer on the ground-truth shifts (a diagnostic)
 shift_threshold: null      # replace the trained p_shift threshold (null: the run's subinstr_module.threshold)
+calibration: null          # replace subinstr_module.calibration (none | prior)
+min_steps: null            # replace subinstr_module.min_steps (the predicted pointer's guard)
+eval_subinstr_dir: null    # a folder of FGR2R_<split>.json replacing the released sub-instructions/sub-paths
+merge_single_viewpoint: false  # merge single-viewpoint validation sub-instructions by the training rule
 out_dir: null              # null: <run dir>/eval/<checkpoint name> (+ _pragmatic_... in pragmatic mode)
 progress: true
 pragmatic:                 # Speaker-Follower's pragmatic inference (fgr2r.eval.pragmatic); off unless enabled or speaker is set

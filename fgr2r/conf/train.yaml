@@ -42,6 +42,12 @@ subinstr_module:
   reread_on_backtrack: false  # evaluation: back to the previous sub-instruction on return
   loss_weight: 1.0         # shift BCE weight beside the action loss
   dropout: 0.5
+  # variants the paper leaves open (off by default; BENCHMARKS.md "The sub-instruction module's variants")
+  span: current            # words attended: current | current_eos (+ the <EOS> position) | current_next (+ the next
+                           # sub-instruction) | adjacent (+ the previous and the next)
+  shift_sampling: 0.0      # share of training episodes whose pointer follows its own predicted shifts
+  calibration: none        # none | prior: correct the balanced-loss logit by the training shift rate's log-odds
+  min_steps: 1             # the predicted pointer leaves a sub-instruction after at least this many actions under it
 
 hydra:
   run:

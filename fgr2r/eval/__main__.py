@@ -28,7 +28,10 @@ def main(cfg: DictConfig) -> None:
         results = evaluate_checkpoint(cfg.ckpt, splits, cfg.data_root, cfg.device, cfg.out_dir, cfg.batch_size,
                                       cfg.feedback, cfg.progress, oracle_shift=cfg.oracle_shift,
                                       shift_threshold=cfg.shift_threshold, pragmatic=pragmatic,
-                                      max_episodes=cfg.max_episodes)
+                                      max_episodes=cfg.max_episodes,
+                                      module_options={"calibration": cfg.calibration, "min_steps": cfg.min_steps},
+                                      eval_subinstr_dir=cfg.eval_subinstr_dir,
+                                      merge_single_viewpoint=cfg.merge_single_viewpoint)
         scored = {s: {**r.metrics, **({"shift": r.shift} if r.shift else {})} for s, r in results.items() if r.metrics}
         if scored:
             print(format_metrics(f"{cfg.ckpt}", scored))

@@ -312,7 +312,12 @@ class _Searcher:
         state = self.bank.gather([x.state for x in nodes])
         text = _take(self.text, ep_t)
         pointer = torch.tensor([x.pointer for x in nodes], dtype=torch.long, device=self.device)
-        word_mask = text.mask if mod is None else mod.word_mask(_take(batch.spans, ep_t), pointer)
+        if mod is not None:
+            dev = batch.spans.device
+            word_mask = mod.word_mask(_take(batch.spans, ep_t), pointer, batch.sub_count[ep_t.to(dev)].to(self.device),
+                                      batch.eos[ep_t.to(dev)].to(self.device))
+        else:
+            word_mask = text.mask
         out = bb.step(text, word_mask, inp, state)
         logp = torch.log_softmax(out.logits.float(), -1).double().cpu().numpy()  # (N, A)
         valid = inp.valid.cpu().numpy()
@@ -334,10 +339,12 @@ class _Searcher:
             count = batch.sub_count[ep_t.to(batch.sub_count.device)].to(self.device)
             ptr = pointer.cpu().numpy()
             # as the rollout: no shift past the last sub-instruction (predicted shifts need no sub-paths)
-            can = ptr < count.cpu().numpy() - 1
+            can = torch.from_numpy(ptr < count.cpu().numpy() - 1).to(self.device)
+            # min_steps is refused by check_supported: every route may shift after any action
+            after_one = torch.ones(n, dtype=torch.long, device=self.device)
             for k, col in enumerate(columns):  # the shifting module sees the direction of the action taken
                 logit = mod(out.h, out.c, bb.chosen_visual(out, inp, col), out.attended, pointer, count)
-                shift = (torch.sigmoid(logit) > mod.cfg.threshold).cpu().numpy() & can
+                shift = mod.decide(logit, can, after_one).cpu().numpy()
                 next_pointer[:, k] = np.minimum(ptr + shift, count.cpu().numpy() - 1)
         return _Expansion(logp, valid, bb.stop_action(inp).cpu().numpy(), slot, nxt["viewpoint"], nxt["heading"],
                           nxt["elevation"], nxt["view"], next_pointer, out, inp)
@@ -528,6 +535,9 @@ def check_supported(agent: Agent) -> None:
     if agent.subinstr is not None and agent.subinstr.cfg.reread_on_backtrack:
         raise ValueError("pragmatic inference follows predicted shifts only: "
                          "subinstr_module.reread_on_backtrack=true is not supported")
+    if agent.subinstr is not None and agent.subinstr.cfg.min_steps != 1:
+        raise ValueError("pragmatic inference keeps no per-route step count: "
+                         "subinstr_module.min_steps other than 1 is not supported")
 
 
 def check_speaker(speaker: Speaker, vocab: Vocab, feature_dim: int, file: str | None = None) -> None:

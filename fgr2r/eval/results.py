@@ -11,9 +11,11 @@ a run trained longer contributes its best evaluation up to that iteration.
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from omegaconf import OmegaConf
@@ -70,3 +72,30 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
         cells.append(f"{paper[1 if sub else 0]:.1f}" if paper else "–")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+# The small text records of a run that regenerate its rows of the table (no checkpoints, no
+# trajectories, no per-step records): what ``keep_run_records`` copies.
+RECORD_FILES = ("config.yaml", "run.json", "metrics.jsonl", ".hydra/overrides.yaml")
+RECORD_GLOBS = ("eval/*/metrics_*.json", "eval/*/shifts_*.json", "eval/*/pointer_*.json")
+
+
+def keep_run_records(run: str | Path, dest: str | Path) -> list[Path]:
+    """Copy a run's records (``RECORD_FILES``, ``RECORD_GLOBS``) into ``dest``, keeping their
+    relative paths, so that :func:`results_table` gives the same rows from ``dest``. Each file is
+    written next to its target and renamed into place. -> the files written."""
+    run, dest = Path(run), Path(dest)
+    best_evaluation(run)  # refuses what is not an evaluated training run
+    if dest.resolve() == run.resolve():
+        raise DataError("the records' destination is the run itself", file=str(dest))
+    names = [n for n in RECORD_FILES if (run / n).is_file()] + \
+        sorted(str(p.relative_to(run)) for g in RECORD_GLOBS for p in run.glob(g))
+    written = []
+    for name in names:
+        target = dest / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+        shutil.copyfile(run / name, tmp)
+        os.replace(tmp, target)
+        written.append(target)
+    return written

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 from omegaconf import OmegaConf, open_dict
 
@@ -17,9 +17,11 @@ from fgr2r.train.experiment import Experiment, build_experiment
 
 
 def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str | None = None,
-                    device: str = "auto", log: Callable = print, max_episodes: int | None = None) -> Experiment:
+                    device: str = "auto", log: Callable = print, max_episodes: int | None = None,
+                    eval_subinstr_dir: str | None = None, merge_single_viewpoint: bool = False) -> Experiment:
     """The experiment of a checkpoint, weights loaded, ready to evaluate ``splits`` (whole, or
-    their first ``max_episodes``)."""
+    their first ``max_episodes``), with the sub-instructions of ``eval_subinstr_dir`` and the
+    training rule's merge when asked (see :func:`fgr2r.train.experiment.load_eval_episodes`)."""
     ckpt = load_checkpoint(ckpt_path, "cpu")
     cfg = OmegaConf.create(ckpt["config"])
     OmegaConf.set_readonly(cfg, False)
@@ -27,6 +29,8 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
         cfg.device = resolve_device(device)
         cfg.eval_splits = list(splits)
         cfg.data.max_eval_episodes = max_episodes
+        cfg.data.eval_subinstr_dir = None if eval_subinstr_dir is None else str(eval_subinstr_dir)
+        cfg.data.merge_eval_single_viewpoint = bool(merge_single_viewpoint)
         if data_root is not None:
             cfg.data.root = str(data_root)
     OmegaConf.set_readonly(cfg, True)
@@ -41,26 +45,38 @@ def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root:
                         feedback: str = "argmax", progress: bool = False, log: Callable = print,
                         max_episodes: int | None = None, oracle_shift: bool = False,
                         shift_threshold: float | None = None,
-                        pragmatic: PragmaticOptions | None = None) -> dict[str, EvalResult]:
+                        pragmatic: PragmaticOptions | None = None, module_options: dict | None = None,
+                        eval_subinstr_dir: str | None = None,
+                        merge_single_viewpoint: bool = False) -> dict[str, EvalResult]:
     """Evaluate and write, per split, ``trajectories_<split>.json`` (leaderboard format),
     ``metrics_<split>.json`` and ``steps_<split>.json``; the test split writes
     ``submission_test.json`` instead of metrics. ``oracle_shift`` moves the pointer on the
     ground-truth shifts; ``shift_threshold`` replaces the trained p_shift threshold (both for
-    agents with the module; the default output folder names them). ``pragmatic``
+    agents with the module; the default output folder names them), as ``module_options`` replaces
+    other ``subinstr_module`` options (``calibration``, ``min_steps``); ``eval_subinstr_dir`` and
+    ``merge_single_viewpoint`` change the validation sub-instructions. ``pragmatic``
     (:class:`~fgr2r.eval.pragmatic.PragmaticOptions`) replaces the rollout with pragmatic
     inference, writing ``pragmatic_<split>.json`` too."""
     ckpt_path = Path(ckpt_path)
     if pragmatic is not None and oracle_shift:
         raise ValueError("oracle_shift does not apply to pragmatic inference (its routes follow predicted shifts)")
-    exp = load_experiment(ckpt_path, splits, data_root, device, log, max_episodes)
-    if (oracle_shift or shift_threshold is not None) and exp.agent.subinstr is None:
-        raise ValueError("oracle_shift and shift_threshold need an agent with the sub-instruction module")
+    module_options = {k: v for k, v in (module_options or {}).items() if v is not None}
     if shift_threshold is not None:
+        module_options["threshold"] = float(shift_threshold)
+    exp = load_experiment(ckpt_path, splits, data_root, device, log, max_episodes, eval_subinstr_dir,
+                          merge_single_viewpoint)
+    if (oracle_shift or module_options or eval_subinstr_dir or merge_single_viewpoint) and exp.agent.subinstr is None:
+        raise ValueError("oracle_shift, shift_threshold, calibration, min_steps, eval_subinstr_dir and "
+                         "merge_single_viewpoint need an agent with the sub-instruction module")
+    if module_options:
         import dataclasses
 
-        exp.agent.subinstr.cfg = dataclasses.replace(exp.agent.subinstr.cfg, threshold=float(shift_threshold))
+        exp.agent.subinstr.cfg = dataclasses.replace(exp.agent.subinstr.cfg, **module_options)
     name = ckpt_path.stem + ("_oracle_shift" if oracle_shift else "") + \
-        (f"_threshold{shift_threshold:g}" if shift_threshold is not None else "") + \
+        "".join(f"_{'threshold' if k == 'threshold' else k + '-'}{v:g}" if isinstance(v, float)
+                else f"_{k}-{v}" for k, v in sorted(module_options.items())) + \
+        (f"_subinstr-{Path(eval_subinstr_dir).name}" if eval_subinstr_dir else "") + \
+        ("_merged" if merge_single_viewpoint else "") + \
         (pragmatic.folder_suffix() if pragmatic is not None else "")
     out = Path(out_dir) if out_dir is not None else ckpt_path.parent.parent / "eval" / name
     env = exp.make_env()

@@ -22,6 +22,16 @@ to: y^s = 0 and the step is left out of the loss and of the statistics. With
 ``max_shift_per_step > 1`` the pointer also passes the following sub-paths that end at the
 position after the action.
 
+Spans (``span``): a sub-instruction's span holds its words' encoder positions only, as in the
+public definition; the baseline's attention also sees the special positions (``<START>``,
+``<EOS>``). ``span=current_eos`` adds the ``<EOS>`` position (the encoder's summary of the whole
+instruction) to every span; ``span=current_next`` adds the next sub-instruction's words, so a
+pointer one sub-instruction late still sees them; ``span=adjacent`` adds the previous one's too.
+
+Variants the paper leaves open, each off by default (:class:`SubInstructionConfig`): scheduled
+sampling of the shift in training (``shift_sampling``), prior calibration of the logit
+(``calibration``), a minimum number of actions per sub-instruction (``min_steps``).
+
 Loss (:func:`balanced_shift_loss`): at each step, binary cross-entropy over an equal number of
 randomly drawn shift and no-shift samples (the paper's guard against the all-zero minimum).
 """
@@ -37,10 +47,14 @@ from torch.nn import functional as F
 
 from fgr2r.models.dropout import Dropout
 
+SPANS = ("current", "current_eos", "current_next", "adjacent")
+CALIBRATIONS = ("none", "prior")
+
 
 @dataclass(frozen=True)
 class SubInstructionConfig:
-    """Options of the module (``subinstr_module`` in the configs)."""
+    """Options of the module (``subinstr_module`` in the configs). The defaults are the paper's
+    module; the options after ``dropout`` are variants it leaves open (each off by default)."""
 
     threshold: float = 0.5  # shift when p^s_t exceeds this (evaluation)
     max_sub_instructions: int = 10  # size of the one-hot e_t (counts above are capped)
@@ -51,6 +65,38 @@ class SubInstructionConfig:
     reread_on_backtrack: bool = False  # go back one sub-instruction when the agent returns to its start
     loss_weight: float = 1.0  # weight of the shift BCE beside the action loss
     dropout: float = 0.5  # on h_t and h^c_t, as in the public definition
+    # the words attended: the current sub-instruction's (paper), with the instruction's <EOS>
+    # position, with the next sub-instruction's words too (a late pointer still sees them), or
+    # with the previous and the next ones' ("adjacent": a pointer one off either way still sees them)
+    span: str = "current"
+    # share of training episodes whose pointer follows its own predicted shifts instead of the
+    # ground truth (scheduled sampling of the shift; the label follows the pointer)
+    shift_sampling: float = 0.0
+    # "prior": add log(pi / (1 - pi)) to the shift logit, pi the shift rate among the training
+    # steps; the balanced loss trains p^s for a 50 % prior while about one step in five shifts
+    calibration: str = "none"
+    # the predicted pointer leaves a sub-instruction only after this many actions under it
+    # (1: the paper, a shift after any action)
+    min_steps: int = 1
+
+    def __post_init__(self):
+        if self.span not in SPANS:
+            raise ValueError(f"subinstr_module.span: unknown '{self.span}'; known: {', '.join(SPANS)}")
+        if self.calibration not in CALIBRATIONS:
+            raise ValueError(f"subinstr_module.calibration: unknown '{self.calibration}'; "
+                             f"known: {', '.join(CALIBRATIONS)}")
+        if not 0.0 <= self.shift_sampling <= 1.0:
+            raise ValueError(f"subinstr_module.shift_sampling: {self.shift_sampling} is not in [0, 1]")
+        if self.min_steps < 1:
+            raise ValueError(f"subinstr_module.min_steps: {self.min_steps} is below 1")
+        if not self.threshold >= 0.0:  # above 1: a pointer that never moves (a control)
+            raise ValueError(f"subinstr_module.threshold: {self.threshold} is not a probability threshold >= 0")
+
+    @property
+    def is_paper(self) -> bool:
+        """The paper's module: none of the variants switched on."""
+        return (self.span == "current" and self.shift_sampling == 0.0 and self.calibration == "none"
+                and self.min_steps == 1)
 
 
 class SubInstructionModule(nn.Module):
@@ -67,12 +113,51 @@ class SubInstructionModule(nn.Module):
         self.w_c3 = nn.Linear(cfg.max_sub_instructions, cfg.count_embedding, bias=False)
         self.w_c2 = nn.Linear(cfg.count_embedding + state_dim, 1, bias=False)
         self.dropout = Dropout(cfg.dropout)
+        # (shift labels, valid steps) seen in training: the prior of calibration=prior
+        self.register_buffer("label_counts", torch.zeros(2, dtype=torch.float64))
 
-    @staticmethod
-    def word_mask(spans: torch.Tensor, pointer: torch.Tensor) -> torch.Tensor:
-        """spans (B, S, L) bool (sub-instruction s covers encoder position l), pointer (B,) long
-        -> (B, L) bool: the words of each agent's current sub-instruction."""
-        return spans[torch.arange(len(pointer), device=spans.device), pointer]
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # checkpoints from before the counts existed load with none recorded
+        state_dict.setdefault(prefix + "label_counts", torch.zeros(2, dtype=torch.float64))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def word_mask(self, spans: torch.Tensor, pointer: torch.Tensor, count: torch.Tensor,
+                  eos: torch.Tensor) -> torch.Tensor:
+        """spans (B, S, L) bool (sub-instruction s covers encoder position l), pointer (B,) long,
+        count (B,) long sub-instructions, eos (B,) long the <EOS> position (-1: none) -> (B, L)
+        bool: the positions each agent attends to (``span``)."""
+        rows = torch.arange(len(pointer), device=spans.device)
+        mask = spans[rows, pointer]
+        if self.cfg.span in ("current_next", "adjacent"):
+            mask = mask | spans[rows, torch.minimum(pointer + 1, count - 1)]
+        if self.cfg.span == "adjacent":
+            mask = mask | spans[rows, (pointer - 1).clamp(min=0)]
+        elif self.cfg.span == "current_eos":
+            has = eos >= 0
+            mask = mask.clone()
+            mask[rows[has], eos[has]] = True
+        return mask
+
+    def record_labels(self, targets: torch.Tensor, valid: torch.Tensor) -> None:
+        """Count training shift labels (B,) among the ``valid`` (B,) steps, for ``calibration``."""
+        self.label_counts += torch.stack([(targets * valid).sum(), valid.sum()]).to(self.label_counts)
+
+    def calibrated(self, logits: torch.Tensor) -> torch.Tensor:
+        """The shift logits with ``calibration`` applied (B,)."""
+        if self.cfg.calibration == "none":
+            return logits
+        positive, total = (float(x) for x in self.label_counts)
+        if positive <= 0 or positive >= total:
+            raise ValueError("subinstr_module.calibration=prior: this module has no recorded training shift "
+                             "labels (train it with this version, or use calibration=none)")
+        return logits + float(np.log(positive / (total - positive)))
+
+    def decide(self, logits: torch.Tensor, can_move: torch.Tensor, steps_under: torch.Tensor) -> torch.Tensor:
+        """Predicted shifts (B,) bool from shift ``logits`` (B,): p^s above ``threshold``, where the
+        pointer ``can_move`` (B,) bool, after ``steps_under`` (B,) long actions under the current
+        sub-instruction (this one included) of at least ``min_steps``."""
+        prob = torch.sigmoid(self.calibrated(logits))
+        return (prob > self.cfg.threshold) & can_move & (steps_under >= self.cfg.min_steps)
 
     def remaining_one_hot(self, pointer: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
         """e_t (B, max_sub_instructions): one-hot of count - pointer - 1, capped."""
@@ -122,6 +207,6 @@ def balanced_shift_loss(logits: torch.Tensor, targets: torch.Tensor, valid: torc
     n = min(len(pos), len(neg))
     if n == 0:
         return None
-    pick = lambda idx: idx[torch.randperm(len(idx), generator=generator, device="cpu")[:n].to(idx.device)]  # noqa: E731
+    pick = lambda idx: idx[torch.randperm(len(idx), generator=generator, device="cpu")[:n].to(idx.device)]
     chosen = torch.cat([pick(pos), pick(neg)])
     return F.binary_cross_entropy_with_logits(logits[chosen], targets[chosen])

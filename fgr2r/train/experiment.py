@@ -3,9 +3,9 @@ agent, environments. Used by training, evaluation and the notebook API alike."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import torch
 from omegaconf import DictConfig, OmegaConf
@@ -90,9 +90,20 @@ def load_train_episodes(cfg: DictConfig, graph: NavGraph, log: Callable = print,
 
 
 def load_eval_episodes(cfg: DictConfig, split: str, graph: NavGraph) -> list[Episode]:
+    """An evaluation split; with the module, its sub-instructions and sub-paths from the released
+    FGR2R file, or from ``FGR2R_<split>.json`` in ``data.eval_subinstr_dir`` (e.g. the aligner's
+    sub-paths), merged by the training rule when ``data.merge_eval_single_viewpoint``."""
     root = Path(cfg.data.root)
     if cfg.subinstr:
-        episodes = load_fgr2r(split, root, graph, require_fine_grained=True)
+        folder = cfg.data.get("eval_subinstr_dir")
+        file = None
+        if folder is not None:
+            file = Path(folder) / f"FGR2R_{split}.json"
+            if not file.is_file():
+                raise DataError("no such file (data.eval_subinstr_dir holds FGR2R_<split>.json per split)",
+                                file=str(file), field="data.eval_subinstr_dir")
+        episodes = load_fgr2r(split, root, graph, file=file, require_fine_grained=True,
+                              merge_single_viewpoint=bool(cfg.data.get("merge_eval_single_viewpoint", False)))
     else:
         episodes = load_r2r(split, root, graph)
     if cfg.data.official_ids:

@@ -9,7 +9,9 @@ returns the weighted losses it back-propagated, for logging. The trainer then cl
 - ``il_a2c`` (EnvDrop): a teacher-forced imitation pass on one batch, weighted by
   ``agent.imitation_weight``, and a sampled A2C pass on a second batch
   (``shared/docs/agents.md`` §4.5). With the sub-instruction module, the shift loss comes from
-  the teacher-forced pass only, and the A2C pass follows the predicted shifts (the paper).
+  the teacher-forced pass only (the paper), on its own weight unless ``agent.shift_weight`` is
+  ``imitation``, and the A2C pass follows the predicted shifts unless ``agent.a2c_pointer`` is
+  ``teacher``.
 - ``bt_envdrop`` (EnvDrop stage 2, §4.7): the ``il_a2c`` pair on a train batch, then the pair
   again on a batch of sampled paths whose instructions the speaker writes on the fly, both
   speaker and listener seeing the batch through one environmental-dropout channel mask; the
@@ -22,7 +24,8 @@ its state is rebuilt, not checkpointed (the sampled-path order restarts on resum
 from __future__ import annotations
 
 import contextlib
-from typing import TYPE_CHECKING, Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -34,7 +37,7 @@ if TYPE_CHECKING:
     from fgr2r.train.trainer import Trainer
 
 
-def _backward(trainer: "Trainer", losses: dict[str, torch.Tensor], sync: bool) -> dict[str, float]:
+def _backward(trainer: Trainer, losses: dict[str, torch.Tensor], sync: bool) -> dict[str, float]:
     total = sum(losses.values())
     no_sync = getattr(trainer.model, "no_sync", None)
     with (no_sync() if (no_sync is not None and not sync) else contextlib.nullcontext()):
@@ -42,27 +45,54 @@ def _backward(trainer: "Trainer", losses: dict[str, torch.Tensor], sync: bool) -
     return {k: float(v.detach()) for k, v in losses.items()}
 
 
-def imitation(trainer: "Trainer") -> dict[str, float]:
+def imitation(trainer: Trainer) -> dict[str, float]:
     batch = trainer.next_batch()
     roll = trainer.model(trainer.env, batch, trainer.exp.features, feedback=trainer.cfg.agent.feedback,
                          generator=trainer.sample_gen)
     return _backward(trainer, roll.losses, sync=True)
 
 
-def _il_a2c_pair(trainer: "Trainer", batches, features, weight: float, last: bool, prefix: str = "") -> dict[str, float]:
-    """The teacher-forced imitation pass on ``batches()`` then the sampled A2C pass on the next."""
+SHIFT_WEIGHTS = ("separate", "imitation")
+A2C_POINTERS = ("predicted", "teacher")
+
+
+def imitation_pass_weights(losses: dict[str, torch.Tensor], weight: float, shift_weight: str) -> dict[str, torch.Tensor]:
+    """The imitation pass's losses weighted: ``action`` by ``weight`` (EnvDrop's mlWeight); the
+    ``shift`` loss by it too when ``shift_weight`` is ``imitation``, on its own weight when
+    ``separate``; the backbone's other losses as they are."""
+    if shift_weight not in SHIFT_WEIGHTS:
+        raise ValueError(f"agent.shift_weight: unknown '{shift_weight}'; known: {', '.join(SHIFT_WEIGHTS)}")
+    scaled = ("action", "shift") if shift_weight == "imitation" else ("action",)
+    return {k: weight * v if k in scaled else v for k, v in losses.items()}
+
+
+def merge_pass_losses(first: dict[str, float], second: dict[str, float]) -> dict[str, float]:
+    """The logged losses of two passes of one update; a name in both is an error, not an overwrite."""
+    both = sorted(set(first) & set(second))
+    if both:
+        raise RuntimeError(f"two passes of one update logged the same losses: {', '.join(both)}")
+    return {**first, **second}
+
+
+def _il_a2c_pair(trainer: Trainer, batches, features, weight: float, last: bool, prefix: str = "") -> dict[str, float]:
+    """The teacher-forced imitation pass on ``batches()`` then the sampled A2C pass on the next.
+    With the module the shift loss comes from the imitation pass (``agent.shift_weight``), and
+    the A2C pass's pointer follows its predicted shifts or the ground truth (``agent.a2c_pointer``)."""
     cfg = trainer.cfg.agent
     a2c = A2CConfig(**OmegaConf.to_container(cfg.a2c))
+    a2c_pointer = str(cfg.get("a2c_pointer", "predicted"))
+    if a2c_pointer not in A2C_POINTERS:
+        raise ValueError(f"agent.a2c_pointer: unknown '{a2c_pointer}'; known: {', '.join(A2C_POINTERS)}")
     teacher = trainer.model(trainer.env, batches(), features, feedback="teacher", generator=trainer.sample_gen)
-    losses = {k: weight * v if k == "action" else v for k, v in teacher.losses.items()}
+    losses = imitation_pass_weights(teacher.losses, weight, str(cfg.get("shift_weight", "separate")))
     logged = _backward(trainer, losses, sync=False)
     sampled = trainer.model(trainer.env, batches(), features, feedback=cfg.feedback, generator=trainer.sample_gen,
-                            a2c=a2c)
-    logged.update(_backward(trainer, sampled.losses, sync=last))
+                            a2c=a2c, teacher_forced_shift=a2c_pointer == "teacher")
+    logged = merge_pass_losses(logged, _backward(trainer, sampled.losses, sync=last))
     return {prefix + k: v for k, v in logged.items()}
 
 
-def il_a2c(trainer: "Trainer") -> dict[str, float]:
+def il_a2c(trainer: Trainer) -> dict[str, float]:
     return _il_a2c_pair(trainer, trainer.next_batch, trainer.exp.features, float(trainer.cfg.agent.imitation_weight),
                         last=True)
 
@@ -79,7 +109,7 @@ class BackTranslation:
     batches are logged with the prefix ``aug_``.
     """
 
-    def __init__(self, trainer: "Trainer"):
+    def __init__(self, trainer: Trainer):
         from fgr2r.data.episodes import read_items
         from fgr2r.errors import DataError
         from fgr2r.train.checkpoint import load_checkpoint
@@ -121,7 +151,7 @@ class BackTranslation:
             trainer.exp.agent.load_state_dict(load_checkpoint(bt.listener, trainer.cfg.device)["model"])
             trainer.log(f"back-translation: listener from {bt.listener}")
 
-    def augmented_batch(self, trainer: "Trainer", features):
+    def augmented_batch(self, trainer: Trainer, features):
         """A batch of sampled paths with the speaker's instructions for them (seen through ``features``)."""
         from fgr2r.agents.batch import collate, encode_episodes
         from fgr2r.models.speaker import path_inputs
@@ -139,24 +169,27 @@ class BackTranslation:
         return collate(encode_episodes(episodes, exp.graph, exp.vocab, exp.agent.backbone.scheme, trainer.cfg.subinstr),
                        trainer.cfg.device)
 
-    def __call__(self, trainer: "Trainer") -> dict[str, float]:
-        from fgr2r.data.feature_dropout import ChannelMaskedFeatures, environment_dropout_mask
+    def __call__(self, trainer: Trainer) -> dict[str, float]:
+        from fgr2r.data.feature_dropout import (
+            ChannelMaskedFeatures,
+            environment_dropout_mask,
+        )
 
         bt, features = trainer.cfg.agent.bt, trainer.exp.features
         logged = _il_a2c_pair(trainer, trainer.next_batch, features, float(trainer.cfg.agent.imitation_weight),
                               last=False)
         mask = environment_dropout_mask(features.dim, float(bt.env_dropout), self.mask_gen, features.device)
         masked = ChannelMaskedFeatures(features, mask)  # one mask: speaker and listener, both batches
-        logged.update(_il_a2c_pair(trainer, lambda: self.augmented_batch(trainer, masked), masked,
-                                   float(bt.augmented_weight), last=True, prefix="aug_"))
-        return logged
+        augmented = _il_a2c_pair(trainer, lambda: self.augmented_batch(trainer, masked), masked,
+                                 float(bt.augmented_weight), last=True, prefix="aug_")
+        return merge_pass_losses(logged, augmented)
 
 
 RECIPES: dict[str, Callable] = {"imitation": imitation, "il_a2c": il_a2c, "bt_envdrop": BackTranslation}
 STATEFUL = {"bt_envdrop"}
 
 
-def get_recipe(name: str, trainer: "Trainer") -> Callable[["Trainer"], dict[str, float]]:
+def get_recipe(name: str, trainer: Trainer) -> Callable[[Trainer], dict[str, float]]:
     """The update function of recipe ``name`` (a stateful recipe is built here, with ``trainer``)."""
     if name not in RECIPES:
         raise ValueError(f"agent.recipe={name}; known: {', '.join(sorted(RECIPES))}")

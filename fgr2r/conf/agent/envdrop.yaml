@@ -15,6 +15,10 @@ iterations: 80000          # the official stage-1 schedule
 eval_every: 1000           # the official code evaluates every 100; 1000 keeps CPU runs affordable
 recipe: il_a2c             # fgr2r.train.recipes: a teacher-forced imitation pass + a sampled A2C pass
 imitation_weight: 0.2      # mlWeight: the imitation loss's weight beside A2C
+shift_weight: separate     # with the module: the shift loss on subinstr_module.loss_weight alone (separate)
+                           # or also times imitation_weight, as the action loss (imitation)
+a2c_pointer: predicted     # with the module: the A2C pass's pointer follows its predicted shifts (the paper's
+                           # "shift trained on the imitation branch" read as: the sampled pass uses its own) | teacher
 feedback: sample           # the A2C pass samples its actions
 eval_feedback: argmax
 a2c:                       # fgr2r.agents.base.A2CConfig

@@ -3,6 +3,8 @@ source: auto               # auto: real data when present in root, else the synt
 train_split: train
 train_subinstr: auto       # sub-instructions/sub-paths of train: released (FGR2R_train.json) | generated | auto
                            # | the path of an FGR2R-format file; a resumed run keeps the file in its run.json
+eval_subinstr_dir: null    # a folder of FGR2R_<split>.json replacing the released validation sub-instructions/sub-paths
+merge_eval_single_viewpoint: false  # merge validation single-viewpoint sub-instructions by the training rule (a diagnostic)
 official_ids: true         # evaluate instr_ids k in {0, 1, 2}, as the official evaluator
 max_train_episodes: null   # keep the first N training episodes (debugging)
 max_eval_episodes: null    # keep the first N episodes of each evaluation split
