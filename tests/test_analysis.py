@@ -205,16 +205,18 @@ def test_identical_sub_instructions_share_a_cluster_and_the_medoid_is_a_member(t
     rows = trace_rows(texts, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0])
     clusters = an.cluster_sub_instructions(rows, n_clusters=4, log=lambda *a: None)
     assert sum(c.frequency for c in clusters) == len(texts)
-    sim = an.bleu_similarity([t.split() for t in sorted(set(texts))])
-    labels = dict(zip(sorted(set(texts)), an.cluster_labels(sim, 4)))
+    # the four groups a reader sees, and their mean distances worked out from the list above
+    want = {frozenset({"turn left"}): (3, 3.0), frozenset({"walk down the hall", "walk down the hallway"}): (3, 5.0),
+            frozenset({"go up the stair", "go up the stairs"}): (2, 6.5), frozenset({"stop"}): (1, 8.0)}
+    got = {}
     for c in clusters:
-        members = {t for t in texts if labels[t] == c.cluster}
+        members = frozenset(c.members)
+        got[members] = (c.frequency, c.mean_distance)
         assert c.representative in members
-        assert c.frequency == sum(t in members for t in texts)  # every occurrence of a text is in it
-        want = np.mean([r.distance for r in rows if r.text in members])
-        assert c.mean_distance == pytest.approx(want)
-    ranked = [c.mean_distance for c in clusters]
-    assert ranked == sorted(ranked) and [c.rank for c in clusters] == [1, 2, 3, 4]
+    assert got.keys() == want.keys()
+    for members, (frequency, distance) in want.items():
+        assert got[members][0] == frequency and got[members][1] == pytest.approx(distance)
+    assert {c.representative for c in clusters} >= {"turn left", "walk down the hall", "stop"}
 
 
 def test_the_medoid_has_the_largest_summed_similarity_counting_repeats():

@@ -22,15 +22,48 @@ def test_every_agent_yaml_has_a_registered_backbone():
     assert AGENTS == known_backbones()
 
 
+# The official codes' schedules and sizes (shared/docs/agents.md §1-4), written out here.
+OFFICIAL = {
+    "seq2seq": {"batch_size": 100, "iterations": 20000, "max_steps": 20, "hidden": 512, "word_embedding": 256,
+                "optimizer": "adam", "lr": 1e-4, "weight_decay": 5e-4},
+    "speaker_follower": {"batch_size": 100, "iterations": 20000, "max_steps": 10, "hidden": 512,
+                         "word_embedding": 300, "optimizer": "adam", "lr": 1e-4, "weight_decay": 5e-4},
+    "selfmonitor": {"batch_size": 64, "iterations": 60000, "max_steps": 10, "hidden": 512, "word_embedding": 256,
+                    "optimizer": "adam", "lr": 1e-4, "weight_decay": 0.0},
+    "envdrop": {"batch_size": 64, "iterations": 80000, "max_steps": 35, "hidden": 512, "word_embedding": 256,
+                "optimizer": "rmsprop", "lr": 1e-4, "weight_decay": 0.0},
+}
+# v^a_t, the visual input of the shifting module, for D = 196 object features: the view feature
+# (Seq2Seq), g(u) of the chosen candidate (Self-Monitoring, 1024 wide), or the candidate's feature
+# with its 128 angle features (Speaker-Follower, EnvDrop)
+VISUAL = {"seq2seq": 196, "speaker_follower": 196 + 128, "selfmonitor": 1024, "envdrop": 196 + 128}
+
+
+def test_every_agent_s_defaults_are_the_official_schedule_and_sizes():
+    for agent, want in OFFICIAL.items():
+        a = compose([f"agent={agent}"]).agent
+        got = {"batch_size": a.batch_size, "iterations": a.iterations, "max_steps": a.params.max_steps,
+               "hidden": a.params.hidden, "word_embedding": a.params.word_embedding,
+               "optimizer": a.optimizer.name, "lr": a.optimizer.lr, "weight_decay": a.optimizer.weight_decay}
+        assert got == pytest.approx(want), agent
+
+
 @pytest.mark.parametrize("agent,subinstr,features", list(itertools.product(AGENTS, [False, True], FEATURES)))
-def test_every_combination_composes_and_instantiates(agent, subinstr, features):
+def test_every_combination_composes_into_the_backbone_and_module_it_names(agent, subinstr, features):
     cfg = compose([f"agent={agent}", f"subinstr={str(subinstr).lower()}", f"features={features}"])
     assert cfg.agent.name == agent and cfg.subinstr is subinstr
     backbone = build_backbone(agent, OmegaConf.to_container(cfg.agent.params), 100, 196, subinstr)
+    assert (backbone.state_dim, backbone.visual_dim, backbone.text_dim, backbone.max_steps) == \
+        (512, VISUAL[agent], 512, OFFICIAL[agent]["max_steps"])
     sub = SubInstructionConfig(**OmegaConf.to_container(cfg.subinstr_module)) if subinstr else None
     model = Agent(backbone, sub)
-    assert (model.subinstr is not None) == subinstr
-    assert sum(p.numel() for p in model.parameters()) > 0
+    if not subinstr:
+        assert model.subinstr is None
+        return
+    assert model.subinstr.cfg == SubInstructionConfig() and model.subinstr.cfg.is_paper  # the paper's module
+    # W_c0 512 x 512, W_c1 (512 + v + 512) x 512, W_c3 10 x 32, W_c2 (32 + 512) x 1, all bias-free
+    want = 512 * 512 + (512 + VISUAL[agent] + 512) * 512 + 10 * 32 + (32 + 512)
+    assert sum(p.numel() for p in model.subinstr.parameters()) == want
 
 
 def test_config_keys_match_the_component_dataclasses():

@@ -311,10 +311,8 @@ def _real_data_root() -> Path:
 
 
 @pytest.mark.realdata
-def test_shipped_manifest_matches_real_data() -> None:
-    root = _real_data_root()
-    if not (root / "connectivity").is_dir():
-        pytest.skip(f"no real data at {root}")
+def test_shipped_manifest_matches_real_data(real_root) -> None:
+    root = real_root  # the fixture fails under CI when the data is missing, skips elsewhere
     manifest = json.loads(dl.MANIFEST_PATH.read_text())
     entries = dl.load_manifest(manifest)
     assert len({e.name for e in entries}) == len(entries)

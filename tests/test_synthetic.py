@@ -287,8 +287,8 @@ def test_sub_instruction_words_align_with_the_raw_text(fgr2r):
 
 
 def test_the_span_aligner_places_every_sub_instruction_word(fgr2r):
-    spans = pytest.importorskip("fgr2r.text.spans")
-    tokenizer = pytest.importorskip("fgr2r.text.tokenizer")
+    from fgr2r.text import spans, tokenizer  # the library's own modules: a broken import fails, never skips
+
     for ep in fgr2r["val_unseen"]:
         tokens = tokenizer.tokenize(ep.instruction)
         words = [w for sub in ep.sub_instructions for w in sub]

@@ -376,6 +376,7 @@ class Cluster:
     mean_ndtw: float
     mean_viewpoints: float  # viewpoints of the human sub-paths
     representative: str  # the medoid: max count-weighted summed similarity within the cluster
+    members: tuple[str, ...] = ()  # its distinct sub-instructions, sorted (in the JSON, not the CSV)
 
 
 def cluster_labels(similarity: np.ndarray, n_clusters: int) -> np.ndarray:
@@ -435,7 +436,7 @@ def cluster_sub_instructions(rows: Sequence[SubTrace], n_clusters: int = 100, ca
         out.append(Cluster(0, int(c), int(mine.sum()), len(members), int(reached.sum()),
                            float(dist[reached].mean()) if reached.any() else math.nan,
                            float(nd[reached].mean()) if reached.any() else math.nan,
-                           float(vps[mine].mean()), texts[medoid]))
+                           float(vps[mine].mean()), texts[medoid], tuple(texts[m] for m in members)))
     out.sort(key=lambda c: (math.isnan(c.mean_distance), c.mean_distance, -c.frequency))
     for r, c in enumerate(out, start=1):
         c.rank = r
@@ -475,4 +476,4 @@ def clusters_as_rows(clusters: Sequence[Cluster]) -> list[dict]:
     return [asdict(c) for c in clusters]
 
 
-CLUSTER_COLUMNS = tuple(Cluster.__dataclass_fields__)
+CLUSTER_COLUMNS = tuple(f for f in Cluster.__dataclass_fields__ if f != "members")

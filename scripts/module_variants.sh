@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# The sub-instruction module's variants against the baseline and the paper's module, at one fixed
+# budget per backbone (Self-Monitoring 3,000 updates, EnvDrop stage 1 1,500), three seeds each,
+# on the real data. Each run goes in the background with its log in its run folder and resumes
+# where it stopped when the script is started again; then the runs' small records are kept under
+# results/r2r (python -m fgr2r.results --keep-into) and the table is written.
+#   DATA=../shared/data PARALLEL=2 bash scripts/module_variants.sh
+#   ONLY="sm-paper sm-baseline" SEEDS=1 bash scripts/module_variants.sh   # a subset
+set -euo pipefail
+DATA=${DATA:-data}
+THREADS=${THREADS:-1}
+OUT=${OUT:-runs/module_variants}
+KEEP=${KEEP:-results/r2r}
+SM="agent=selfmonitor iterations=${SM_ITERATIONS:-3000} eval_every=500"
+ED="agent=envdrop iterations=${ED_ITERATIONS:-1500} eval_every=500"
+# name | overrides (the paper's module is "paper"; every variant changes one thing from it)
+VARIANTS=(
+  "sm-baseline|$SM subinstr=false"
+  "sm-baseline-no-monitor|$SM subinstr=false agent.params.progress_monitor=false"
+  "sm-paper|$SM subinstr=true"
+  "sm-shift-sampling|$SM subinstr=true subinstr_module.shift_sampling=0.5"
+  "sm-span-adjacent|$SM subinstr=true subinstr_module.span=adjacent"
+  "sm-span-next|$SM subinstr=true subinstr_module.span=current_next"
+  "sm-span-eos|$SM subinstr=true subinstr_module.span=current_eos"
+  "ed-baseline|$ED subinstr=false"
+  "ed-paper|$ED subinstr=true"
+  "ed-shift-weight|$ED subinstr=true agent.shift_weight=imitation"
+  "ed-a2c-teacher|$ED subinstr=true agent.a2c_pointer=teacher"
+  "ed-shift-sampling|$ED subinstr=true subinstr_module.shift_sampling=0.5"
+)
+mkdir -p "$OUT"
+for entry in "${VARIANTS[@]}"; do
+  name=${entry%%|*}
+  overrides=${entry#*|}
+  if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]]; then continue; fi
+  for seed in ${SEEDS:-1 2 3}; do
+    dir="$OUT/$name-seed$seed"
+    mkdir -p "$dir"
+    # shellcheck disable=SC2086
+    nohup nice -n "${NICE:-10}" python -m fgr2r.train $overrides seed="$seed" data.root="$DATA" \
+      threads="$THREADS" progress=false resume=auto run_dir="$dir" > "$dir/train.log" 2>&1 &
+    if [ "${PARALLEL:-2}" -le "$(jobs -rp | wc -l)" ]; then wait -n; fi
+  done
+done
+wait
+python -m fgr2r.results "$OUT"/* --keep-into "$KEEP" -o "$OUT/results.md"
