@@ -21,7 +21,12 @@ import pytest
 from fgr2r.data.episodes import load_fgr2r, load_r2r
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.object_features import build_object_features
-from fgr2r.data.synthetic import GENERATOR_VERSION, WorldSizes, generate_world, synthetic_data_root
+from fgr2r.data.synthetic import (
+    GENERATOR_VERSION,
+    WorldSizes,
+    generate_world,
+    synthetic_data_root,
+)
 from fgr2r.data.synthetic.catalog import ROOM_KINDS, all_names
 from fgr2r.eval.score import score
 from fgr2r.sim.panoramic import PanoramicEnv, nearest_view
@@ -287,7 +292,10 @@ def test_sub_instruction_words_align_with_the_raw_text(fgr2r):
 
 
 def test_the_span_aligner_places_every_sub_instruction_word(fgr2r):
-    from fgr2r.text import spans, tokenizer  # the library's own modules: a broken import fails, never skips
+    from fgr2r.text import (  # the library's own modules: a broken import fails, never skips
+        spans,
+        tokenizer,
+    )
 
     for ep in fgr2r["val_unseen"]:
         tokens = tokenizer.tokenize(ep.instruction)
