@@ -213,3 +213,23 @@ def test_agreement_with_human_val_seen_sub_paths(real_root, real_graph):
                           for e in episodes], [e.sub_paths for e in episodes])
     assert got["exact"] >= VAL_SEEN_EXACT_FLOOR
     assert got["exact"] > base["exact"] + 0.1 and got["mae"] < base["mae"]
+
+
+def test_the_full_output_on_a_hand_built_walk_with_two_turns(tmp_path):
+    # A 4 x 4 grid, 1 m apart (x = row, y = column; headings from +y, clockwise). The path goes
+    # (0,0) -> (0,2) along +y, turns right at (0,2) (index 2) to run along +x to (2,2), turns left
+    # there (index 4) and ends one step on at (2,3). Read as a person would: "walk forward" to the
+    # first corner, "turn right" there (one viewpoint), "walk forward" to the second corner, "turn
+    # left" onto the last edge, "stop" at the goal (one viewpoint).
+    from worlds import grid_world
+
+    cells = grid_world(tmp_path, rows=4, cols=4)
+    graph = NavGraph.load(tmp_path, cache=False)
+    path = [cells[c] for c in [(0, 0), (0, 1), (0, 2), (1, 2), (2, 2), (2, 3)]]
+    subs = [["walk", "forward"], ["turn", "right"], ["walk", "forward"], ["turn", "left"], ["stop"]]
+    aligner = al.SubPathAligner(graph)
+    assert aligner.align(subs, "grid", path, 0.0) == ((0, 2), (2, 2), (2, 4), (4, 5), (5, 5))
+    item = {"scan": "grid", "path_id": 1, "path": path, "heading": 0.0, "new_instructions": repr([subs])}
+    (out,) = aligner.align_items([item], "hand.json")
+    assert out["chunk_view"] == [[[1, 3], [3, 3], [3, 5], [5, 6], [6, 6]]]  # 1-based, as released
+    assert {k: out[k] for k in item} == item  # every other key kept
