@@ -4,7 +4,6 @@ import itertools
 
 import pytest
 import torch
-from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
 from fgr2r.agents.base import Agent
@@ -75,7 +74,8 @@ def test_derived_config_is_frozen(real_root, tmp_path):
 
 
 def test_unknown_agent_lists_the_known_ones():
-    with pytest.raises(ConfigCompositionException, match="selfmonitor"):
+    with pytest.raises(DataError, match=r"^field 'agent': unknown choice agent=selfmonitr; "
+                                        "known: envdrop, selfmonitor, seq2seq, speaker_follower$"):
         compose(["agent=selfmonitr"])
     with pytest.raises(ValueError, match="unknown agent 'selfmonitr'; known: .*selfmonitor.*seq2seq"):
         build_backbone("selfmonitr", {}, 10, 10, False)

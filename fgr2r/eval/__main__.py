@@ -13,6 +13,7 @@ import hydra
 from omegaconf import DictConfig
 
 from fgr2r.errors import run_command
+from fgr2r.train.config import EVAL_RULES, check_config, check_overrides
 
 
 @hydra.main(config_path="pkg://fgr2r.conf", config_name="eval", version_base="1.3")
@@ -21,10 +22,10 @@ def main(cfg: DictConfig) -> None:
     from fgr2r.eval.run import evaluate_checkpoint
     from fgr2r.train.trainer import format_metrics
 
-    splits = [cfg.split] if cfg.split else list(cfg.splits)
-
     def run() -> None:
+        check_config(cfg, EVAL_RULES)
         pragmatic = PragmaticOptions.from_group(cfg.pragmatic)
+        splits = [cfg.split] if cfg.split else list(cfg.splits)
         results = evaluate_checkpoint(cfg.ckpt, splits, cfg.data_root, cfg.device, cfg.out_dir, cfg.batch_size,
                                       cfg.feedback, cfg.progress, oracle_shift=cfg.oracle_shift,
                                       shift_threshold=cfg.shift_threshold, pragmatic=pragmatic,
@@ -32,6 +33,9 @@ def main(cfg: DictConfig) -> None:
         scored = {s: {**r.metrics, **({"shift": r.shift} if r.shift else {})} for s, r in results.items() if r.metrics}
         if scored:
             print(format_metrics(f"{cfg.ckpt}", scored))
+        if cfg.max_episodes is not None:
+            print(f"max_episodes={cfg.max_episodes}: metrics over the first "
+                  + ", ".join(f"{len(r.trajectories)} episodes of {s}" for s, r in results.items()))
         for s, r in results.items():
             if not r.metrics:
                 print(f"{s}: wrote a submission of {len(r.trajectories)} trajectories")
@@ -40,5 +44,9 @@ def main(cfg: DictConfig) -> None:
     if code:
         sys.exit(code)
 
+
 if __name__ == "__main__":
+    # a bad override is one line and exit 2 before Hydra (which prints several, exit 1) sees it
+    if code := check_overrides(sys.argv[1:], "eval", EVAL_RULES):
+        sys.exit(code)
     main()

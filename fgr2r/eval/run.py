@@ -6,12 +6,14 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from omegaconf import OmegaConf, open_dict
+from omegaconf.errors import OmegaConfBaseException
 
 from fgr2r.eval.evaluate import EvalResult, evaluate
 from fgr2r.eval.pragmatic import PragmaticOptions
 from fgr2r.eval.score import write_submission
 from fgr2r.text.tokenizer import Vocab
-from fgr2r.train.checkpoint import load_checkpoint
+from fgr2r.errors import DataError
+from fgr2r.train.checkpoint import load_checkpoint, load_weights
 from fgr2r.train.config import resolve_device
 from fgr2r.train.experiment import Experiment, build_experiment
 
@@ -21,18 +23,28 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
     """The experiment of a checkpoint, weights loaded, ready to evaluate ``splits`` (whole, or
     their first ``max_episodes``)."""
     ckpt = load_checkpoint(ckpt_path, "cpu")
-    cfg = OmegaConf.create(ckpt["config"])
-    OmegaConf.set_readonly(cfg, False)
-    with open_dict(cfg):
-        cfg.device = resolve_device(device)
-        cfg.eval_splits = list(splits)
-        cfg.data.max_eval_episodes = max_episodes
-        if data_root is not None:
-            cfg.data.root = str(data_root)
-    OmegaConf.set_readonly(cfg, True)
-    specials = tuple(w for w in ckpt["vocab"] if w.startswith("<") and w.endswith(">"))
-    exp = build_experiment(cfg, vocab=Vocab(list(ckpt["vocab"]), specials), log=log, with_train=False)
-    exp.agent.load_state_dict(ckpt["model"])
+    words = ckpt.get("vocab")
+    if not (isinstance(words, list) and words and all(isinstance(w, str) for w in words)):
+        raise DataError("expected the vocabulary as a list of words", file=str(ckpt_path), field="vocab")
+    if not isinstance(ckpt["config"], dict):
+        raise DataError("expected the run's config as a mapping", file=str(ckpt_path), field="config")
+    try:  # the run's config as saved: a key it lacks is the file's fault, not a bug
+        cfg = OmegaConf.create(ckpt["config"])
+        OmegaConf.set_readonly(cfg, False)
+        with open_dict(cfg):
+            cfg.device = resolve_device(device)
+            cfg.eval_splits = list(splits)
+            cfg.data.max_eval_episodes = max_episodes
+            if data_root is not None:
+                cfg.data.root = str(data_root)
+        OmegaConf.set_readonly(cfg, True)
+        specials = tuple(w for w in words if w.startswith("<") and w.endswith(">"))
+        exp = build_experiment(cfg, vocab=Vocab(list(words), specials), log=log, with_train=False)
+    except OmegaConfBaseException as exc:
+        key = getattr(exc, "full_key", None) or "?"
+        raise DataError(f"the run's config lacks or mistypes {key} ({type(exc).__name__})", file=str(ckpt_path),
+                        field=f"config.{key}") from None
+    load_weights(exp.agent, ckpt["model"], ckpt_path)
     return exp
 
 

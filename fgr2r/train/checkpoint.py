@@ -5,6 +5,7 @@ writes the weights-plus-config bundle of one, for release."""
 from __future__ import annotations
 
 import os
+import pickle
 import random
 from pathlib import Path
 from typing import Any
@@ -12,6 +13,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from fgr2r.atomic import atomic_path
 from fgr2r.errors import DataError
 
 FORMAT = 1
@@ -43,12 +45,9 @@ def _py_state(state):
 
 def save_checkpoint(path: str | os.PathLike, **payload) -> Path:
     """Write ``payload`` (plain types and tensors) to ``path`` atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    torch.save({"format": FORMAT, **payload}, tmp)
-    os.replace(tmp, path)
-    return path
+    with atomic_path(path) as tmp:
+        torch.save({"format": FORMAT, **payload}, tmp)
+    return Path(path)
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
@@ -56,15 +55,59 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     path = Path(path)
     if not path.exists():
         raise DataError("no such checkpoint", file=str(path))
+    if path.is_dir():
+        raise DataError("is a directory, not a checkpoint file", file=str(path))
+    if path.stat().st_size == 0:
+        raise DataError("is empty (0 bytes), not a checkpoint", file=str(path))
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError:
+        # torch's own message here suggests the unsafe load; fgr2r never writes such objects
+        raise DataError("holds Python objects beyond tensors and plain types, so it is not an fgr2r "
+                        "checkpoint; only safe loads (weights_only=True) are done", file=str(path)) from None
     except Exception as exc:  # torch raises many types for a damaged file
-        raise DataError(f"not a readable checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0][:200]})",
+        raise DataError(f"not a readable checkpoint: truncated or not a torch file ({type(exc).__name__})",
                         file=str(path)) from None
     for key in ("format", "model", "config"):
         if not isinstance(ckpt, dict) or key not in ckpt:
             raise DataError("not an fgr2r checkpoint", file=str(path), field=key)
     return ckpt
+
+
+def load_weights(module: torch.nn.Module, state: Any, path: str | os.PathLike) -> None:
+    """``module.load_state_dict(state)``; weights that do not fit (another agent, a run with or
+    without the sub-instruction module, other sizes) are one :class:`DataError` saying which."""
+    if not isinstance(state, dict):
+        raise DataError("expected the model's weights as a mapping", file=str(path), field="model")
+    own = module.state_dict()
+    missing, unexpected = sorted(set(own) - set(state)), sorted(set(state) - set(own))
+    if missing or unexpected:
+        if all(".subinstr." in f".{k}" for k in missing + unexpected):
+            message = ("the checkpoint has the sub-instruction module (subinstr=true), this model has not"
+                       if unexpected else "the checkpoint has no sub-instruction module (subinstr=false), this model has")
+        else:
+            def some(keys):
+                return ", ".join(keys[:3]) + (" ..." if len(keys) > 3 else "")
+            message = "the weights are not this model's (another agent?): " + "; ".join(
+                [f"missing {some(missing)}"] * bool(missing) + [f"unexpected {some(unexpected)}"] * bool(unexpected))
+        raise DataError(message, file=str(path), field="model")
+    for key, value in own.items():
+        theirs = state[key]
+        if not isinstance(theirs, torch.Tensor) or theirs.shape != value.shape:
+            shape = tuple(theirs.shape) if isinstance(theirs, torch.Tensor) else type(theirs).__name__
+            raise DataError(f"the weights have other sizes than this model ({key}: {shape} in the checkpoint, "
+                            f"{tuple(value.shape)} here)", file=str(path), field="model")
+    module.load_state_dict(state)
+
+
+def check_same_run(ckpt: dict[str, Any], cfg, path: str | os.PathLike) -> None:
+    """A checkpoint to resume must be of the same agent, with the same ``subinstr``, as the run."""
+    saved = ckpt.get("config") if isinstance(ckpt.get("config"), dict) else {}
+    agent = (saved.get("agent") or {}).get("name") if isinstance(saved.get("agent"), dict) else None
+    if agent != cfg.agent.name or saved.get("subinstr") != cfg.subinstr:
+        raise DataError(f"is a checkpoint of agent={agent} subinstr={saved.get('subinstr')}, this run is "
+                        f"agent={cfg.agent.name} subinstr={cfg.subinstr}; resume with the run's own settings "
+                        "or start in another run_dir", file=str(path), field="config")
 
 
 # What a checkpoint holds only to resume training; an exported model leaves it out.

@@ -9,9 +9,11 @@ reads a config before this step, and nothing writes one after it.
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 from omegaconf import DictConfig, OmegaConf, open_dict
 
@@ -22,15 +24,155 @@ CONFIG_DIR = Path(__file__).resolve().parents[1] / "conf"
 
 
 def compose(overrides: Sequence[str] = (), config_name: str = "train") -> DictConfig:
-    """The composed (not yet derived) config, as ``python -m fgr2r.train OVERRIDES`` would see it."""
+    """The composed (not yet derived) config, as ``python -m fgr2r.train OVERRIDES`` would see it.
+    An override Hydra cannot apply (an unknown group choice or key, bad syntax) is one
+    :class:`DataError`; an unknown choice lists the known ones."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException, MissingConfigException
 
     if GlobalHydra.instance().is_initialized():
         GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        return hydra_compose(config_name=config_name, overrides=list(overrides))
+    try:
+        with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+            return hydra_compose(config_name=config_name, overrides=list(overrides))
+    except MissingConfigException as exc:
+        group, _, choice = str(exc.missing_cfg_file or "").partition("/")
+        if exc.options is None or not choice:
+            raise DataError(_first_lines(str(exc)), file=config_name + ".yaml") from None
+        raise DataError(f"unknown choice {group}={choice}; known: {', '.join(sorted(exc.options))}",
+                        field=group) from None
+    except HydraException as exc:  # unknown key, bad override syntax
+        raise DataError(f"bad override: {_first_lines(str(exc))}") from None
+
+
+def _first_lines(message: str) -> str:
+    """Hydra's several-line message as one line (its search-path listing dropped)."""
+    lines = [ln.strip() for ln in message.split("Config search path")[0].splitlines() if ln.strip()]
+    return " ".join(lines)
+
+
+# ---------------------------------------------------------------------------------- checks
+# The type and range of every setting a user sets: dotted key -> (check, what is expected).
+# A key missing from the config (another command's) is skipped; a null is allowed where the
+# key's comment in the YAML says what null means.
+Rule = tuple[Callable[[Any], bool], str]
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_real(v) -> bool:
+    return (isinstance(v, (int, float)) and not isinstance(v, bool)) and math.isfinite(v)
+
+
+BOOL: Rule = (lambda v: isinstance(v, bool), "true or false")
+COUNT: Rule = (lambda v: _is_int(v) and v >= 1, "an integer >= 1")
+COUNT0: Rule = (lambda v: _is_int(v) and v >= 0, "an integer >= 0")
+POSITIVE: Rule = (lambda v: _is_real(v) and v > 0, "a finite number > 0")
+NONNEG: Rule = (lambda v: _is_real(v) and v >= 0, "a finite number >= 0")
+FRACTION: Rule = (lambda v: _is_real(v) and 0 <= v <= 1, "a number in [0, 1]")
+DROPOUT: Rule = (lambda v: _is_real(v) and 0 <= v < 1, "a number in [0, 1)")
+DEVICE: Rule = (lambda v: isinstance(v, str) and re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", v) is not None,
+                "auto, cpu, cuda, cuda:N or mps")
+
+
+def nullable(rule: Rule) -> Rule:
+    check, expected = rule
+    return (lambda v: v is None or check(v), f"{expected}, or null")
+
+
+def one_of(*choices: str) -> Rule:
+    return (lambda v: v in choices, "one of " + ", ".join(choices))
+
+
+_RUN = {"seed": COUNT0, "device": DEVICE, "threads": nullable(COUNT), "iterations": nullable(COUNT),
+        "batch_size": nullable(COUNT), "eval_every": nullable(COUNT), "log_every": COUNT,
+        "tensorboard": BOOL, "progress": BOOL,
+        "data.source": one_of("auto", "real", "synthetic"), "data.official_ids": BOOL,
+        "data.max_train_episodes": nullable(COUNT), "data.max_eval_episodes": nullable(COUNT),
+        "data.synthetic_seed": COUNT0, "data.synthetic_iterations": COUNT, "data.synthetic_batch_size": COUNT,
+        "data.synthetic_lr": nullable(POSITIVE)}
+TRAIN_RULES: dict[str, Rule] = {
+    **_RUN, "subinstr": BOOL, "resume": BOOL, "deterministic": BOOL, "keep_freed_memory": BOOL,
+    "tb_pictures": COUNT0, "augment.pretrain_iterations": COUNT0,
+    "agent.batch_size": COUNT, "agent.iterations": COUNT, "agent.eval_every": COUNT,
+    "agent.optimizer.lr": POSITIVE, "agent.optimizer.weight_decay": NONNEG,
+    "agent.optimizer.grad_clip": nullable(NONNEG),
+    "subinstr_module.threshold": FRACTION, "subinstr_module.max_sub_instructions": COUNT,
+    "subinstr_module.hidden": COUNT, "subinstr_module.count_embedding": COUNT,
+    "subinstr_module.radius": NONNEG, "subinstr_module.max_shift_per_step": COUNT,
+    "subinstr_module.reread_on_backtrack": BOOL, "subinstr_module.loss_weight": NONNEG,
+    "subinstr_module.dropout": DROPOUT}
+SPEAKER_RULES: dict[str, Rule] = {
+    **_RUN, **{f"{s}.{k}": COUNT for s in ("official", "synthetic") for k in ("iterations", "batch_size")},
+    "official.eval_every": COUNT, "synthetic.eval_every": nullable(COUNT), "official.lr": POSITIVE,
+    "synthetic.lr": POSITIVE, "max_eval_paths": nullable(COUNT), "vocab_min_count": COUNT,
+    **{f"speaker.{k}": COUNT for k in ("word_embedding", "hidden", "angle_repeat", "max_length", "max_decode")},
+    "speaker.dropout": DROPOUT, "speaker.feature_dropout": DROPOUT,
+    "optimizer.lr": nullable(POSITIVE), "optimizer.weight_decay": NONNEG, "optimizer.grad_clip": nullable(NONNEG)}
+EVAL_RULES: dict[str, Rule] = {
+    "device": DEVICE, "batch_size": COUNT, "max_episodes": nullable(COUNT), "feedback": one_of("argmax", "sample"),
+    "oracle_shift": BOOL, "shift_threshold": nullable(FRACTION), "progress": BOOL,
+    "pragmatic.enabled": BOOL, "pragmatic.beam": COUNT, "pragmatic.weight": FRACTION,
+    "pragmatic.search": one_of("state_factored", "beam"), "pragmatic.batch_size": COUNT,
+    "pragmatic.speaker_batch_size": COUNT, "pragmatic.physical_traversal": BOOL, "pragmatic.save_candidates": BOOL}
+_ABSENT = object()
+
+
+def check_config(cfg: DictConfig, rules: dict[str, Rule]) -> None:
+    """Refuse a setting of the wrong type or range (``subinstr=flase``, ``iterations=-5``,
+    ``batch_size=0``, ``seed=abc``, ``device=tpu``) and any NaN or infinite number anywhere, as
+    one :class:`DataError` naming the key; the commands' derivations all call this first."""
+    for key, (check, expected) in rules.items():
+        value = OmegaConf.select(cfg, key, default=_ABSENT, throw_on_missing=False)
+        if value is _ABSENT or OmegaConf.is_missing(cfg, key):
+            continue
+        if not check(value):
+            raise DataError(f"got {_show(value)}; expected {expected}", field=key)
+    for key, value in _leaves(OmegaConf.to_container(cfg, resolve=False)):
+        if isinstance(value, float) and not math.isfinite(value):
+            raise DataError(f"got {value}; expected a finite number", field=key)
+
+
+def _show(value) -> str:
+    return "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
+
+
+def _leaves(tree, key: str = ""):
+    """(dotted key, value) of every leaf of a plain config tree."""
+    if isinstance(tree, dict):
+        for k, v in tree.items():
+            yield from _leaves(v, f"{key}.{k}" if key else str(k))
+    elif isinstance(tree, list):
+        for i, v in enumerate(tree):
+            yield from _leaves(v, f"{key}[{i}]")
+    else:
+        yield key, tree
+
+
+def check_overrides(overrides: Sequence[str], config_name: str, rules: dict[str, Rule]) -> int:
+    """For a Hydra entry point, before ``@hydra.main`` runs: compose ``overrides`` and check them;
+    bad ones are one line on stderr and the return value 2 (0 when fine). Sweeps (``-m``,
+    ``a=1,2``) and Hydra's own flags are left to Hydra."""
+    from fgr2r.errors import run_command
+
+    plain = [o for o in overrides if not o.startswith("-") and not o.startswith(("hydra.", "hydra/", "~hydra"))]
+    if len(plain) != len(overrides) or any(_is_sweep(o) for o in plain):
+        return 0
+    return run_command(lambda: check_config(compose(plain, config_name), rules))
+
+
+def _is_sweep(override: str) -> bool:
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    try:
+        return OverridesParser.create().parse_override(override).is_sweep_override()
+    except HydraException:
+        return False  # compose reports the syntax error
 
 
 def real_data_present(root: Path) -> bool:
@@ -45,8 +187,11 @@ def fused_adam(device: str) -> bool | None:
 
 
 def resolve_device(name: str) -> str:
+    """``auto`` -> cuda when available, else cpu; any other name checked (:data:`DEVICE`)."""
     import torch
 
+    if not DEVICE[0](name):
+        raise DataError(f"got {name}; expected {DEVICE[1]}", field="device")
     if name == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
     if name.startswith("cuda") and not torch.cuda.is_available():
@@ -78,14 +223,16 @@ def resolve_data(data: DictConfig, log=print) -> tuple[Path, str]:
     return synthetic, source
 
 
-def start_derivation(cfg: DictConfig, log=print) -> tuple[DictConfig, bool]:
+def start_derivation(cfg: DictConfig, log=print, rules: dict[str, Rule] | None = None) -> tuple[DictConfig, bool]:
     """The part every run's derivation shares -> (a copy of ``cfg``, fresh). Not derived yet
-    (fresh): ``device``, ``data.root`` and ``data.source`` resolved, the rest still to fill.
+    (fresh): the settings checked (:func:`check_config` with ``rules``, the follower's by
+    default), ``device``, ``data.root`` and ``data.source`` resolved, the rest still to fill.
     Derived already: the copy, read-only, to be returned as it is."""
     cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
     if OmegaConf.select(cfg, "_derived", default=False):
         OmegaConf.set_readonly(cfg, True)
         return cfg, False
+    check_config(cfg, TRAIN_RULES if rules is None else rules)
     with open_dict(cfg):
         cfg.device = resolve_device(str(cfg.device))
         root, source = resolve_data(cfg.data, log)

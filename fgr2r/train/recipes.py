@@ -82,7 +82,7 @@ class BackTranslation:
     def __init__(self, trainer: "Trainer"):
         from fgr2r.data.episodes import read_items
         from fgr2r.errors import DataError
-        from fgr2r.train.checkpoint import load_checkpoint
+        from fgr2r.train.checkpoint import load_checkpoint, load_weights
         from fgr2r.train.speaker import load_speaker
 
         bt = trainer.cfg.agent.bt
@@ -118,7 +118,7 @@ class BackTranslation:
             self.aligner = SubPathAligner.from_data_root(trainer.cfg.data.root, graph)
         resuming = trainer.cfg.resume and (trainer.run_dir / "checkpoints" / "last.pt").exists()
         if bt.listener is not None and not resuming:  # a resumed run has its own weights
-            trainer.exp.agent.load_state_dict(load_checkpoint(bt.listener, trainer.cfg.device)["model"])
+            load_weights(trainer.exp.agent, load_checkpoint(bt.listener, trainer.cfg.device)["model"], bt.listener)
             trainer.log(f"back-translation: listener from {bt.listener}")
 
     def augmented_batch(self, trainer: "Trainer", features):

@@ -37,7 +37,7 @@ from fgr2r.models.speaker import (
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab, tokenize
 from fgr2r.train.checkpoint import load_checkpoint, save_checkpoint
-from fgr2r.train.config import finish_derivation, fused_adam, resolve_device, start_derivation
+from fgr2r.train.config import SPEAKER_RULES, finish_derivation, fused_adam, resolve_device, start_derivation
 from fgr2r.train.experiment import load_features
 from fgr2r.train.logger import RunLogger
 from fgr2r.train.trainer import EpisodeSampler, describe_run
@@ -49,7 +49,7 @@ CHECKPOINT_KIND = "speaker"
 def derive_speaker(cfg: DictConfig, log: Callable = print) -> DictConfig:
     """The speaker's one derivation step (as :func:`fgr2r.train.config.derive` for followers):
     device, data root and source, the real or synthetic schedule, run directory; read-only after."""
-    cfg, fresh = start_derivation(cfg, log)
+    cfg, fresh = start_derivation(cfg, log, SPEAKER_RULES)
     if not fresh:
         return cfg
     source = cfg.data.source

@@ -26,7 +26,9 @@ from fgr2r.perf import keep_freed_memory
 from fgr2r.train import distributed
 from fgr2r.train.callbacks_viz import tensorboard_pictures
 from fgr2r.train.checkpoint import (
+    check_same_run,
     load_checkpoint,
+    load_weights,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -169,7 +171,8 @@ class Trainer:
         if "exported" in ckpt or "optimizer" not in ckpt:
             raise DataError("an exported model (weights only) cannot resume training; resume from the run's "
                             "own checkpoints/last.pt", file=str(path), field="optimizer")
-        self.exp.agent.load_state_dict(ckpt["model"])
+        check_same_run(ckpt, self.cfg, path)
+        load_weights(self.exp.agent, ckpt["model"], path)
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.sampler.load_state_dict(ckpt["sampler"])
         if self.pretrain_sampler is not None and "pretrain_sampler" in ckpt:

@@ -1,0 +1,147 @@
+"""Safe writes: every file fgr2r writes goes through :func:`atomic_path` (or its text and JSON
+forms), so that the final path holds either the old content or the complete new content.
+
+The new content goes to a temporary file in the target's directory (same filesystem, so the
+rename is atomic), named ``.<name>.<pid>-<random>.partial<suffix>`` (the target's suffix last,
+so writers that pick a format from it, ``np.save`` or ``savefig``, see the right one). It is
+renamed over the target only when the writer finished; on any failure (an exception, a full
+disk, Ctrl-C) it is removed. A process killed with SIGKILL cannot remove its temporary file:
+the next write to the same target, and the next training start in a run directory
+(:func:`remove_stale_temps`), delete the ones whose process is gone.
+
+A target that exists and is not a regular file (a directory, a device such as ``/dev/null``, a
+FIFO, a symlink to one of those) is refused: a rename would replace it. A symlink to a regular
+file is written through (the file it names is replaced, the link stays).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import secrets
+import shutil
+import stat
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from fgr2r.errors import DataError, os_error
+
+# .<name>.<pid>-<6 hex>.partial<suffix>; the legacy forms are what earlier versions left behind:
+# <stem>.tmp<pid> (checkpoints), .<name>.<pid>.tmp, <stem>.<pid>.tmp.npz, .<name>.tmp-<pid>-<hex>
+_TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)-[0-9a-f]{6}\.partial(\.[^.]*)?$")
+_LEGACY = (re.compile(r"^(?P<name>.+)\.tmp(?P<pid>\d+)$"),
+           re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.tmp(\.json)?$"),
+           re.compile(r"^(?P<name>.+)\.(?P<pid>\d+)\.tmp\.npz$"),
+           re.compile(r"^\.(?P<name>.+)\.tmp-(?P<pid>\d+)-[0-9a-f]{8}$"))
+
+
+def temp_path(target: Path) -> Path:
+    """A fresh temporary name beside ``target`` (see the module docstring)."""
+    return target.parent / f".{target.name}.{os.getpid()}-{secrets.token_hex(3)}.partial{target.suffix}"
+
+
+def checked_target(path: str | os.PathLike) -> Path:
+    """``path`` as a write target, its parent folders created. Refused (one :class:`DataError`):
+    an existing non-regular file, a symlink to one or to nothing, a parent that is a file. A
+    symlink to a regular file resolves to that file."""
+    path = Path(path)
+    if path.is_symlink() or path.exists():
+        try:
+            mode = os.stat(path).st_mode  # follows symlinks
+        except FileNotFoundError:
+            raise DataError("is a symlink to nothing; give a file path", file=str(path)) from None
+        if stat.S_ISDIR(mode):
+            raise DataError("is a directory; give a file path", file=str(path))
+        if not stat.S_ISREG(mode):
+            raise DataError("is not a regular file (a device, FIFO or socket); refusing to replace it",
+                            file=str(path))
+        path = path.resolve()
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        blocker = next((p for p in (parent, *parent.parents) if p.exists() and not p.is_dir()), parent)
+        raise DataError(f"cannot write here: {blocker} is a file, not a folder", file=str(path)) from None
+    except OSError as exc:
+        raise os_error(exc, parent) from None
+    return path
+
+
+def _remove(path: Path) -> None:
+    try:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """``with atomic_path(out) as tmp: write(tmp)``: the writer writes ``tmp`` (a file or a
+    folder); on a normal exit it replaces ``out``, on any exception (KeyboardInterrupt
+    included) it is removed and ``out`` is untouched. An OSError of the writer (a full disk, a
+    read-only folder) becomes one :class:`DataError` naming ``out``."""
+    target = checked_target(path)
+    remove_stale_temps(target.parent, name=target.name)
+    tmp = temp_path(target)
+    try:
+        yield tmp
+        if not tmp.exists():
+            raise DataError("the writer produced nothing", file=str(target))
+        os.replace(tmp, target)
+    except OSError as exc:
+        _remove(tmp)
+        raise os_error(exc, target) from None
+    except BaseException:
+        _remove(tmp)
+        raise
+
+
+def write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8") -> Path:
+    """Write ``text`` to ``path`` atomically; returns the path written (a symlink's file)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding=encoding)
+    return checked_target(path)
+
+
+def write_json(path: str | os.PathLike, obj, **dumps) -> Path:
+    """``json.dumps(obj, **dumps)`` to ``path`` atomically (serialised first: an object JSON
+    cannot hold fails before anything is written)."""
+    return write_text(path, json.dumps(obj, **dumps))
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # EPERM: alive, another user's
+        return True
+    return True
+
+
+def remove_stale_temps(directory: str | os.PathLike, name: str | None = None, recursive: bool = False) -> list[Path]:
+    """Delete the temporary files (and folders) that killed writers left in ``directory`` (only
+    those of ``name`` when given; every subfolder too with ``recursive``): those whose process
+    is no longer running. Returns what was removed."""
+    directory = Path(directory)
+    removed: list[Path] = []
+    try:
+        entries = list(os.scandir(directory))
+    except OSError:
+        return removed
+    for entry in entries:
+        match = _TEMP.match(entry.name) or next((m for p in _LEGACY if (m := p.match(entry.name))), None)
+        if match is not None and (name is None or match["name"] in (name, Path(name).stem)) \
+                and not _pid_alive(int(match["pid"])):
+            _remove(Path(entry.path))
+            removed.append(Path(entry.path))
+        elif recursive and entry.is_dir(follow_symlinks=False):
+            removed += remove_stale_temps(entry.path, name, recursive)
+    return removed
