@@ -5,7 +5,7 @@
 
 Prints the agreement table of val_seen (the tuning split) and val_unseen (held out), then one JSON
 line. ``--train`` also chunks all of ``R2R_train.json`` (14,039 instructions) and times it.
-``--token-cache`` keeps spaCy's own parses in ``<cache>/spacy_tokens.pkl`` ($FGR2R_CACHE or
+``--token-cache`` keeps spaCy's own parses in ``<cache>/spacy_tokens.json`` ($FGR2R_CACHE or
 ~/.cache/fgr2r) and reuses them, so that only the adapter and the chunker run again (a few
 seconds; the throughput figures are then not parse rates and are left out).
 """
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     root = real_data_root(args.data_dir)
     t0 = time.perf_counter()
-    token_cache = cache_dir() / "spacy_tokens.pkl" if args.token_cache else None
+    token_cache = cache_dir() / "spacy_tokens.json" if args.token_cache else None
     parser = get_parser("spacy", token_cache=token_cache)
     figures: dict = {"benchmark": "chunker_agreement", "parser": f"spacy:{parser.model}",
                      "load_s": round(time.perf_counter() - t0, 2), "token_cache": bool(token_cache)}

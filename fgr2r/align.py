@@ -14,13 +14,12 @@ the file, the item and the field.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 
+from fgr2r.atomic import write_json
 from fgr2r.errors import DataError, run_command
 from fgr2r.paths import data_root
 from fgr2r.text.aligner import (
@@ -55,11 +54,7 @@ def align_file(in_path: str | os.PathLike, out_path: str | os.PathLike, root: st
     graph = NavGraph.load(root, scans)
     aligner = SubPathAligner.from_data_root(root, graph, decode=decode)
     out = aligner.align_items(items, str(in_path))
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(f".{out_path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(out))
-    os.replace(tmp, out_path)
+    write_json(out_path, out)
     return sum(len(item["chunk_view"]) for item in out)
 
 

@@ -145,3 +145,11 @@ def remove_stale_temps(directory: str | os.PathLike, name: str | None = None, re
         elif recursive and entry.is_dir(follow_symlinks=False):
             removed += remove_stale_temps(entry.path, name, recursive)
     return removed
+
+
+def save_figure(fig, path: str | os.PathLike, **savefig) -> Path:
+    """``fig.savefig(path)`` atomically; the format is the path's suffix (png without one)."""
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        fig.savefig(tmp, format=target.suffix[1:] or "png", **savefig)
+    return target

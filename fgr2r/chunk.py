@@ -9,12 +9,11 @@ script took only the first three; R2R items have three, val_seen path 757 has fo
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 
+from fgr2r.atomic import write_json
 from fgr2r.data.episodes import read_items
 from fgr2r.errors import DataError, run_command
 from fgr2r.text.chunker import chunk
@@ -92,9 +91,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         t0 = time.perf_counter()
         out = chunk_items(items, parser, args.input, progress=not args.quiet)
         seconds = time.perf_counter() - t0
-        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-        with open(args.output, "w") as f:
-            json.dump(out, f, ensure_ascii=False, indent=4)
+        write_json(args.output, out, ensure_ascii=False, indent=4)
         n = sum(len(item["instructions"]) for item in out)
         print(f"wrote {len(out)} items ({n} instructions) to {args.output}: "
               f"{n / max(seconds, 1e-9):.0f} instructions/s with the {parser.name} parser")

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from fgr2r.atomic import save_figure
 from fgr2r.errors import run_command
 from fgr2r.eval.curves import METRICS, curves_table, learning_curve, plot_curves
 
@@ -25,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
         curves = [learning_curve(r, args.split, args.metric) for r in args.runs]
         print(curves_table(curves, args.last))
         if args.output:
-            plot_curves(curves).savefig(args.output, dpi=130)
+            save_figure(plot_curves(curves), args.output, dpi=130)
             print(f"wrote {args.output}")
 
     return run_command(run)

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fgr2r.atomic import atomic_path, write_text
 from fgr2r.errors import run_command
 from fgr2r.paths import DATA_ENV, data_root, file_sha256
 
@@ -424,9 +425,8 @@ def _fetch_merged(entry: Entry, root: Path, opts: Options) -> None:
         except ValueError as exc:
             raise DownloadError(f"{url} (for {entry.name}) is not a viewpoint BBox file: "
                                 f"{exc}") from None
-        tmp = target.with_suffix(".tmp")
-        tmp.write_bytes(raw)
-        os.replace(tmp, target)  # atomic: a half-written file never looks done
+        with atomic_path(target) as tmp:  # a half-written file never looks done
+            tmp.write_bytes(raw)
 
     bar = _bar(len(viewpoints), entry.name, "vp", opts)
     pool = concurrent.futures.ThreadPoolExecutor(max(1, opts.workers))
@@ -551,7 +551,7 @@ def pin(manifest_path: str | os.PathLike, source_dir: str | os.PathLike) -> int:
                 row.update(sha256=sha, size=size)
                 row.pop("note", None)
                 changed += 1
-    path.write_text(json.dumps(manifest, indent=1) + "\n")
+    write_text(path, json.dumps(manifest, indent=1) + "\n")
     return changed
 
 

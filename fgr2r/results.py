@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
+from fgr2r.atomic import write_text
 from fgr2r.errors import run_command
 from fgr2r.eval.results import results_table
 
@@ -23,7 +23,7 @@ def main(argv: list[str] | None = None) -> int:
     def run() -> None:
         table = results_table(args.runs, args.split, args.max_iteration)
         if args.output:
-            Path(args.output).write_text(table + "\n")
+            write_text(args.output, table + "\n")
         print(table)
 
     return run_command(run)

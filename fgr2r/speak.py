@@ -24,6 +24,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from fgr2r.atomic import write_text
 from fgr2r.errors import run_command
 from fgr2r.paths import file_sha256
 
@@ -114,8 +115,8 @@ def write_provenance(data_file, record: dict) -> Path:
     from fgr2r.train.trainer import git_sha
 
     side = Path(f"{data_file}.provenance.json")
-    side.write_text(json.dumps({**record, "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),
-                                "fgr2r_git_sha": git_sha()}, indent=2) + "\n")
+    write_text(side, json.dumps({**record, "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),
+                                 "fgr2r_git_sha": git_sha()}, indent=2) + "\n")
     return side
 
 

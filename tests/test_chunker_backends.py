@@ -376,7 +376,7 @@ def test_spacy_token_cache_is_reused_and_dropped_when_its_key_changes(tmp_path, 
         pytest.skip("spaCy is not installed (pip install 'fgr2r[spacy]')")
     from fgr2r.text import parsers
 
-    cache = tmp_path / "tokens.pkl"
+    cache = tmp_path / "tokens.json"
     first = get_parser("spacy", token_cache=cache)
     texts = ["Walk down the hall and turn left.", "Stop at the sink."]
     parsed = first.parse(texts)

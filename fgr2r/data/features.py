@@ -27,7 +27,6 @@ import errno
 import itertools
 import json
 import os
-import secrets
 import shutil
 import sys
 import tempfile
@@ -36,6 +35,7 @@ from typing import TYPE_CHECKING, Iterable, Iterator, Sequence
 
 import numpy as np
 
+from fgr2r.atomic import remove_stale_temps, temp_path
 from fgr2r.errors import DataError
 
 if TYPE_CHECKING:  # torch is only needed by FeatureTable; the converter CLI stays light
@@ -297,8 +297,8 @@ class _StoreWriter:
         self.out_dir.parent.mkdir(parents=True, exist_ok=True)
         # Same parent => same filesystem => os.rename is atomic. Not tempfile.mkdtemp: its 0700
         # mode would stay on the renamed store; mkdir honours the umask like any other directory.
-        unique = f"{os.getpid()}-{secrets.token_hex(4)}"
-        self.tmp = self.out_dir.parent / f".{self.out_dir.name}.tmp-{unique}"
+        remove_stale_temps(self.out_dir.parent, name=self.out_dir.name)  # what a killed writer left
+        self.tmp = temp_path(self.out_dir)
         self.tmp.mkdir()
         self.file = self.tmp / FEATURES_FILE
         try:

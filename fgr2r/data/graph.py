@@ -21,6 +21,7 @@ node, so the 8 included viewpoints without edges still exist (with infinite dist
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from fgr2r.atomic import atomic_path
 from fgr2r.errors import DataError, read_json
 from fgr2r.paths import cache_dir, data_root
 
@@ -75,12 +77,26 @@ def read_connectivity(path: str | os.PathLike, scan: str) -> ScanData:
         for field in ("image_id", "pose", "included", "unobstructed"):
             if not isinstance(item, dict) or field not in item:
                 raise DataError("missing key", file=str(path), item=str(k), field=field)
-        if len(item["pose"]) != 16:
-            raise DataError("pose must have 16 numbers", file=str(path), item=item["image_id"], field="pose")
+        if not isinstance(item["image_id"], str) or not item["image_id"]:
+            raise DataError(f"expected a viewpoint id (a string), got {item['image_id']!r}"[:200], file=str(path),
+                            item=str(k), field="image_id")
+        where = {"file": str(path), "item": item["image_id"]}
+        pose = item["pose"]
+        if not isinstance(pose, list) or len(pose) != 16 or not all(_is_number(x) for x in pose):
+            raise DataError("pose must be a list of 16 finite numbers (a 4x4 matrix)", **where, field="pose")
+        if not isinstance(item["included"], bool):
+            raise DataError(f"expected true or false, got {item['included']!r}"[:200], **where, field="included")
+        if "height" in item and not _is_number(item["height"]):
+            raise DataError(f"expected a number of metres, got {item['height']!r}"[:200], **where, field="height")
         for field in ("unobstructed", "visible"):
-            if field in item and len(item[field]) != n_all:
-                raise DataError(f"expected {n_all} flags, got {len(item[field])}", file=str(path),
-                                item=item["image_id"], field=field)
+            if field not in item:
+                continue
+            flags = item[field]
+            if not isinstance(flags, list) or len(flags) != n_all:
+                got = len(flags) if isinstance(flags, list) else type(flags).__name__
+                raise DataError(f"expected {n_all} flags, got {got}", **where, field=field)
+            if not all(isinstance(x, bool) for x in flags):
+                raise DataError("expected a list of true/false flags", **where, field=field)
     keep = [k for k, item in enumerate(items) if item["included"]]
     pose = np.asarray([items[k]["pose"] for k in keep], dtype=np.float64)
     unob = np.asarray([items[k]["unobstructed"] for k in keep], dtype=bool)[:, keep]
@@ -103,6 +119,10 @@ def read_connectivity(path: str | os.PathLike, scan: str) -> ScanData:
         visible=visible,
         source=str(path),
     )
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 def _all_pairs(positions: np.ndarray, adjacency: np.ndarray, neighbour_local: np.ndarray):
@@ -128,6 +148,17 @@ def _all_pairs(positions: np.ndarray, adjacency: np.ndarray, neighbour_local: np
     return dist, next_slot
 
 
+def content_fingerprint(scans: Sequence[ScanData]) -> str:
+    """A hash of everything a graph is built from (scan names, viewpoint ids, positions,
+    heights, adjacency): the key of caches derived from the graph."""
+    digest = hashlib.sha1(str(_CACHE_VERSION).encode())
+    for s in scans:
+        digest.update(f"{s.scan}\0{chr(1).join(s.viewpoints)}\0".encode())
+        for a in (s.positions, s.heights, s.adjacency):
+            digest.update(np.ascontiguousarray(a).tobytes())
+    return digest.hexdigest()[:16]
+
+
 class NavGraph:
     """Navigation graphs of a set of scans with one global viewpoint index. See module doc."""
 
@@ -135,6 +166,7 @@ class NavGraph:
         if not scans:
             raise DataError("a navigation graph needs at least one scan")
         self.scans: list[str] = [s.scan for s in scans]
+        self.fingerprint = content_fingerprint(scans)
         self.scan_data: dict[str, ScanData] = {s.scan: s for s in scans}
         sizes = np.array([len(s.viewpoints) for s in scans], dtype=np.int64)
         self.scan_offset = np.concatenate([[0], np.cumsum(sizes)])  # (S+1,)
@@ -175,18 +207,15 @@ class NavGraph:
         """Load the graphs of ``scans`` (default: every scan) from ``<root>/connectivity``.
 
         All-pairs distances and next hops are cached under the cache directory, keyed by the
-        connectivity files' size and modification time, so later loads skip Dijkstra.
+        graphs' content (:func:`content_fingerprint`: a file edited in place, even to the same
+        size and time, gets its own entry), so later loads skip Dijkstra.
         """
         root = data_root(root)
         scans = list(scans) if scans is not None else list_scans(root)
         data = [read_connectivity(connectivity_file(root, s), s) for s in scans]
         if not cache:
             return cls(data)
-        key = hashlib.sha1(str(_CACHE_VERSION).encode())
-        for s in scans:
-            st = connectivity_file(root, s).stat()
-            key.update(f"{s}:{st.st_size}:{st.st_mtime_ns};".encode())
-        path = cache_dir(root) / f"navgraph_{key.hexdigest()[:16]}.npz"
+        path = cache_dir(root) / f"navgraph_{content_fingerprint(data)}.npz"
         if path.exists():
             try:
                 with np.load(path) as z:
@@ -201,9 +230,8 @@ class NavGraph:
             n = len(data[k].viewpoints)
             arrays[f"d{k}"] = graph.dist_flat[a:b].reshape(n, n)
             arrays[f"n{k}"] = graph.next_slot_flat[a:b].reshape(n, n)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            np.savez(tmp, **arrays)
         return graph
 
     # ----------------------------------------------------------------------------------- lookups

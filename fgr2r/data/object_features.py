@@ -59,7 +59,6 @@ inside the store directory) and :func:`main`, the ``build-objects`` command.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -71,6 +70,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from fgr2r.atomic import write_json
 from fgr2r.data.features import allocate_features
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError, read_json, run_command
@@ -420,9 +420,7 @@ def save_object_store(out_dir: str | os.PathLike, graph: NavGraph, objects_dir: 
               f"[{nv + num_buckets}:{d}] ({', '.join(GEOMETRY_CHANNELS)}); vocabulary and "
               f"channel names in {VOCAB_FILE}; objects from {objects_dir}")
     store = write_memmap_store(out_dir, keys, array, d, source=source, overwrite=overwrite)
-    tmp = Path(out_dir) / f".{VOCAB_FILE}.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps(meta, indent=1), encoding="utf-8")
-    os.replace(tmp, Path(out_dir) / VOCAB_FILE)
+    write_json(Path(out_dir) / VOCAB_FILE, meta, indent=1)
     return store
 
 

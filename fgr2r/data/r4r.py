@@ -17,12 +17,12 @@ The reference's optional heading filter is off by default there and not offered 
 
 from __future__ import annotations
 
-import json
 import os
 from collections import defaultdict
 from pathlib import Path
 from typing import Sequence
 
+from fgr2r.atomic import write_json
 from fgr2r.data.graph import NavGraph
 
 R4R_DISTANCE_THRESHOLD = 3.0  # metres, inclusive
@@ -64,9 +64,5 @@ def generate_r4r(items: Sequence[dict], graph: NavGraph,
 
 def write_r4r(items: Sequence[dict], path: str | os.PathLike) -> Path:
     """Write R4R JSON the way the reference does (indent 2, sorted keys)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(list(items), indent=2, sort_keys=True, separators=(",", ": ")))
-    os.replace(tmp, path)
-    return path
+    write_json(path, list(items), indent=2, sort_keys=True, separators=(",", ": "))
+    return Path(path)

@@ -13,7 +13,6 @@ in [0, 2pi)). Everything is deterministic from the seed.
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fgr2r.atomic import write_json
 from fgr2r.data.episodes import SPLITS, _check_path, _field, read_items, split_file
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError, read_json
@@ -143,12 +143,8 @@ def sample_paths(root: str | os.PathLike, num_paths: int | None = None, seed: in
 
 def write_paths(items: Sequence[dict], out: str | os.PathLike) -> Path:
     """Write items as an R2R-format JSON list (atomically)."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(list(items), indent=1))
-    os.replace(tmp, out)
-    return out
+    write_json(out, list(items), indent=1)
+    return Path(out)
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fgr2r import atomic
 from fgr2r.data.episodes import Episode
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError, read_json
@@ -354,10 +355,8 @@ def cached_bleu_similarity(sentences: Sequence[Sequence[str]], cache_dir: str | 
         except (OSError, ValueError):  # a half-written or foreign file: recompute it
             pass
     sim = bleu_similarity(sentences, progress=progress)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp.npy")
-    np.save(tmp, sim)
-    os.replace(tmp, path)
+    with atomic.atomic_path(path) as tmp:
+        np.save(tmp, sim)
     return sim
 
 
@@ -444,11 +443,7 @@ def cluster_sub_instructions(rows: Sequence[SubTrace], n_clusters: int = 100, ca
 
 # ------------------------------------------------------------------------------ writing
 def write_json(path: Path, obj) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=_json_default, allow_nan=True))
-    os.replace(tmp, path)
-    return path
+    return atomic.write_json(path, obj, indent=1, default=_json_default, allow_nan=True)
 
 
 def _json_default(obj):
@@ -460,14 +455,11 @@ def _json_default(obj):
 
 
 def write_csv(path: Path, rows: Sequence[Mapping], columns: Sequence[str]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic.atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(columns))
         w.writeheader()
         for row in rows:
             w.writerow({k: row[k] for k in columns})
-    os.replace(tmp, path)
     return path
 
 

@@ -3,7 +3,6 @@ the shift confusion counts (TP, TN, FP, FN of predicted vs ground-truth shifts).
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,6 +11,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from fgr2r.atomic import write_json
 from fgr2r.agents.base import Agent
 from fgr2r.agents.batch import EncodedEpisode, collate
 from fgr2r.eval.score import score
@@ -60,9 +60,7 @@ class EvalResult:
 
 
 def _write(path: Path, obj) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj))
-    os.replace(tmp, path)
+    write_json(path, obj)
 
 
 @torch.no_grad()

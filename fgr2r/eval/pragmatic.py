@@ -61,7 +61,6 @@ from __future__ import annotations
 
 import dataclasses
 import heapq
-import json
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -73,6 +72,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
+from fgr2r.atomic import write_json
 from fgr2r.agents.base import Agent
 from fgr2r.agents.batch import Batch, EncodedEpisode, collate
 from fgr2r.data.graph import NavGraph
@@ -758,9 +758,7 @@ class PragmaticResult:
                                                   for r in routes]}
                                  for iid, routes in self.candidates.items()}
         path = Path(out_dir) / f"pragmatic_{self.result.split}.json"
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(out, allow_nan=False))
-        os.replace(tmp, path)
+        write_json(path, out, allow_nan=False)
 
 
 def evaluate_pragmatic(agent: Agent, env, items: Sequence[EncodedEpisode], features, split: str,

@@ -11,12 +11,12 @@ ignored, as officially, and counted in the result.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
+from fgr2r.atomic import write_json
 from fgr2r.data.episodes import Episode
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError, read_json
@@ -126,8 +126,5 @@ def write_submission(path: str | os.PathLike, graph: NavGraph, episodes: Sequenc
     """Validate and write a leaderboard submission (``instr_id`` + full ``trajectory`` triples)."""
     path = Path(path)
     validate_submission(graph, episodes, entries, str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps([{"instr_id": e["instr_id"], "trajectory": e["trajectory"]} for e in entries]))
-    os.replace(tmp, path)
+    write_json(path, [{"instr_id": e["instr_id"], "trajectory": e["trajectory"]} for e in entries])
     return path

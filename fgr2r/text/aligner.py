@@ -60,6 +60,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fgr2r.atomic import write_json
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
 from fgr2r.paths import cache_dir, data_root, file_sha256
@@ -903,10 +904,7 @@ def make_generated_train(root: str | os.PathLike | None = None,
         chunk_fn = lambda texts: chunk_instructions(texts, parser)
     src = Path(src) if src is not None else root / "R2R" / "R2R_train.json"
     fg_items = chunk_and_align(read_items(src), str(src), chunk_fn, aligner, log)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(fg_items))
-    os.replace(tmp, out)
+    write_json(out, fg_items)
     return out
 
 

@@ -16,12 +16,15 @@ All imports of stanza and spaCy are lazy; a missing package or model raises
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from collections.abc import Sequence
+from dataclasses import astuple
 from pathlib import Path
 from typing import Protocol
 
+from fgr2r.atomic import write_json
 from fgr2r.errors import DataError
 from fgr2r.text.chunker import Word
 
@@ -220,28 +223,28 @@ class SpacyParser:
                 f"tokens-v{SPACY_TOKENS_VERSION}")
 
     def _load_cache(self) -> dict[str, list]:
+        """The cached token records (JSON: ``{"key": cache_key, "texts": {text: [[row, ...], ...]}}``,
+        a row being the :class:`~fgr2r.text.spacy_ud.SpacyToken` fields in order). A file with another
+        key, or one that is damaged or of another shape, is not trusted: parsing starts afresh."""
         if self._cached is None:
             self._cached = {}
             if self.token_cache is not None and self.token_cache.exists():
-                import pickle
+                from fgr2r.text.spacy_ud import SpacyToken
 
                 try:
-                    with open(self.token_cache, "rb") as f:
-                        key, table = pickle.load(f)
-                    if key == self.cache_key():
-                        self._cached = table
-                except (OSError, EOFError, pickle.UnpicklingError, ValueError, TypeError):
+                    data = json.loads(self.token_cache.read_text(encoding="utf-8"))
+                    if data["key"] == self.cache_key():
+                        self._cached = {text: [[SpacyToken(*_token_row(row)) for row in sentence]
+                                               for sentence in sentences]
+                                        for text, sentences in data["texts"].items()}
+                except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError):
                     self._cached = {}
         return self._cached
 
     def _save_cache(self) -> None:
-        import pickle
-
-        self.token_cache.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.token_cache.with_name(f".{self.token_cache.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as f:
-            pickle.dump((self.cache_key(), self._cached), f)
-        os.replace(tmp, self.token_cache)
+        texts = {text: [[list(astuple(token)) for token in sentence] for sentence in sentences]
+                 for text, sentences in self._cached.items()}
+        write_json(self.token_cache, {"key": self.cache_key(), "texts": texts}, ensure_ascii=False)
 
     def parse_tokens(self, texts: Sequence[str]) -> list[list[list]]:
         """Per text, its sentences of :class:`~fgr2r.text.spacy_ud.SpacyToken` (spaCy's own
@@ -266,6 +269,15 @@ class SpacyParser:
         from fgr2r.text.spacy_ud import sentences_to_ud
 
         return [sentences_to_ud(s) for s in self.parse_tokens(texts)]
+
+
+def _token_row(row) -> list:
+    """A cached token row, its types checked (text, lemma, tag, pos, dep: str; head: int; space:
+    bool; verb_lemma: str or None)."""
+    if not (isinstance(row, list) and len(row) == 8 and all(isinstance(v, str) for v in row[:5])
+            and isinstance(row[5], int) and isinstance(row[6], bool) and (row[7] is None or isinstance(row[7], str))):
+        raise ValueError("not a token row")
+    return row
 
 
 # -------------------------------------------------------------------------------------- CoNLL-U

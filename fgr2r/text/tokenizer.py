@@ -19,6 +19,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from fgr2r.atomic import write_json
 from fgr2r.errors import DataError
 
 PAD, UNK, EOS, BOS = "<PAD>", "<UNK>", "<EOS>", "<BOS>"
@@ -75,7 +76,7 @@ class Vocab:
         return self._index[special]
 
     def save(self, path: str | os.PathLike) -> None:
-        Path(path).write_text(json.dumps({"words": self.words, "specials": list(self.specials)}))
+        write_json(path, {"words": self.words, "specials": list(self.specials)})
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Vocab":

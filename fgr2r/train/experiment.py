@@ -18,7 +18,7 @@ from fgr2r.data.features import FeatureTable, MemmapFeatureStore, RandomFeatureS
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
 from fgr2r.models.subinstr import SubInstructionConfig
-from fgr2r.paths import cache_dir
+from fgr2r.paths import cache_dir, file_sha256
 from fgr2r.sim.lowlevel import LowLevelEnv
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab
@@ -118,7 +118,11 @@ def load_features(cfg: DictConfig, graph: NavGraph, train_scans: list[str], log:
         else:
             import hashlib
 
-            key = hashlib.sha1(f"{root}|{sorted(train_scans)}|{fc.min_count}|{fc.num_buckets}|{len(graph)}".encode())
+            # keyed on content: the graph's and the object files' (an edit in place gets its own store)
+            objects = sorted((root / "objects").glob("*_objects.json"))
+            key = hashlib.sha1(f"{graph.fingerprint}|{sorted(train_scans)}|{fc.min_count}|{fc.num_buckets}|".encode())
+            for file in objects:
+                key.update(f"{file.name}:{file_sha256(file)};".encode())
             path = cache_dir() / "features" / f"objects_{key.hexdigest()[:16]}"
             if not path.exists():
                 log(f"features: building object features into {path}")

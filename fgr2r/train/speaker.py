@@ -11,7 +11,6 @@ all of the path's human instructions. Checkpoints ``last.pt`` and
 
 from __future__ import annotations
 
-import json
 import random
 import time
 import warnings
@@ -23,6 +22,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from fgr2r.atomic import remove_stale_temps, write_json, write_text
 from fgr2r.data.episodes import load_r2r
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
@@ -241,9 +241,9 @@ class SpeakerTrainer:
         self.last_eval: dict[str, float] = {}
         self.logger = RunLogger(self.run_dir, cfg.tensorboard)
         self.callbacks: list[Callable] = [log_loss, evaluate_bleu]
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        (self.run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
-        (self.run_dir / "run.json").write_text(json.dumps(describe_run(cfg, list(overrides)), indent=2))
+        remove_stale_temps(self.run_dir, recursive=True)  # what a killed run left
+        write_text(self.run_dir / "config.yaml", OmegaConf.to_yaml(cfg))
+        write_json(self.run_dir / "run.json", describe_run(cfg, list(overrides)), indent=2)
         self.vocab.save(self.run_dir / "vocab.json")
 
     def checkpoint(self, name: str) -> Path:

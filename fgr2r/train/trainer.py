@@ -3,7 +3,6 @@ callbacks; the entry point (``python -m fgr2r.train``) only parses and calls thi
 
 from __future__ import annotations
 
-import json
 import platform
 import random
 import subprocess
@@ -17,6 +16,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from fgr2r.atomic import remove_stale_temps, write_json, write_text
 from fgr2r.agents.batch import collate
 from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import EvalResult, evaluate
@@ -145,13 +145,13 @@ class Trainer:
 
     # ------------------------------------------------------------------------------ run files
     def _write_run_files(self, overrides: list[str]) -> None:
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        (self.run_dir / "config.yaml").write_text(OmegaConf.to_yaml(self.cfg))
+        remove_stale_temps(self.run_dir, recursive=True)  # what a killed run left
+        write_text(self.run_dir / "config.yaml", OmegaConf.to_yaml(self.cfg))
         info = describe_run(self.cfg, overrides)
         if self.exp.train_subinstr_file is not None:  # a resumed run is pinned to it (train.config)
             info["train_subinstr_file"] = self.exp.train_subinstr_file
             info["train_subinstr_sha256"] = file_sha256(self.exp.train_subinstr_file)
-        (self.run_dir / "run.json").write_text(json.dumps(info, indent=2))
+        write_json(self.run_dir / "run.json", info, indent=2)
         self.exp.vocab.save(self.run_dir / "vocab.json")
 
     # ------------------------------------------------------------------------------ checkpoints

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 
 import numpy as np
 
+from fgr2r.atomic import save_figure
 from fgr2r.data.episodes import Episode
 from fgr2r.data.graph import NavGraph
 
@@ -102,8 +102,7 @@ def plot_episode(graph: NavGraph, episode: Episode, trajectory: Sequence[str] | 
     _instruction_text(fig, ax, episode, cmap)
     _frame(fig, ax, lo, hi)
     if out is not None:
-        Path(out).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out)
+        save_figure(fig, out)
     return fig
 
 

@@ -7,7 +7,6 @@ import json
 import math
 import os
 import shutil
-import uuid
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from fgr2r.atomic import remove_stale_temps, temp_path, write_json, write_text
 from fgr2r.data.synthetic.house import FLOOR_HEIGHT, House, build_house
 from fgr2r.data.synthetic.instructions import STOP_DISTANCE, PathDescriber
 from fgr2r.data.synthetic.views import viewpoint_objects
@@ -256,9 +256,7 @@ def layout(house: House) -> dict:
 
 
 def _write_json(path: Path, data, indent: int | None = None) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(data, indent=indent, separators=(",", ":") if indent is None else None)
-    path.write_text(text, encoding="utf-8")
+    write_json(path, data, indent=indent, separators=(",", ":") if indent is None else None)
 
 
 def sub_instruction_stats(items: list[dict]) -> dict[str, float]:
@@ -325,7 +323,7 @@ def generate_world(out_dir: str | os.PathLike, seed: int = 0, *, overwrite: bool
         _write_json(out / "connectivity" / f"{house.scan}_connectivity.json", connectivity_items(house))
         _write_json(out / "objects" / f"{house.scan}_objects.json", viewpoint_objects(house))
         _write_json(out / "layout" / f"{house.scan}_layout.json", layout(house))
-    (out / "connectivity" / "scans.txt").write_text("".join(f"{h.scan}\n" for _, h in houses))
+    write_text(out / "connectivity" / "scans.txt", "".join(f"{h.scan}\n" for _, h in houses))
     for split, (r2r, fg) in items.items():
         _write_json(out / "R2R" / f"R2R_{split}.json", r2r, indent=2)
         _write_json(out / "FGR2R" / f"FGR2R_{split}.json", fg, indent=4)
@@ -352,7 +350,7 @@ def generate_world(out_dir: str | os.PathLike, seed: int = 0, *, overwrite: bool
                     "viewpoints": int(h.included.sum()), "objects": len(h.objects)} for kind, h in houses],
         "statistics": stats,
     }
-    (out / "README").write_text(_README.format(seed=seed, version=GENERATOR_VERSION))
+    write_text(out / "README", _README.format(seed=seed, version=GENERATOR_VERSION))
     _write_json(out / "world.json", world, indent=1)
     return out
 
@@ -385,7 +383,8 @@ def synthetic_data_root(seed: int = 0, **sizes) -> Path:
     if (root / "world.json").exists():
         return root
     root.parent.mkdir(parents=True, exist_ok=True)
-    tmp = root.parent / f".{root.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
+    remove_stale_temps(root.parent, name=root.name)  # what a killed generation left
+    tmp = temp_path(root)
     try:
         generate_world(tmp, seed, **asdict(cfg))
         try:
