@@ -20,7 +20,7 @@ import time
 from collections.abc import Sequence
 
 from fgr2r.atomic import write_json
-from fgr2r.errors import DataError, run_command
+from fgr2r.errors import ArgumentParser, DataError, run_command
 from fgr2r.paths import data_root
 from fgr2r.text.aligner import (
     SubPathAligner,
@@ -60,7 +60,7 @@ def align_file(in_path: str | os.PathLike, out_path: str | os.PathLike, root: st
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; the exit code."""
-    ap = argparse.ArgumentParser(prog="python -m fgr2r.align", description=__doc__.split("\n\n")[0],
+    ap = ArgumentParser(prog="python -m fgr2r.align", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("input", nargs="?", help="FGR2R-format JSON without chunk_view")
     ap.add_argument("-o", "--output", help="where to write the items with chunk_view")

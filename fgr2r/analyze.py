@@ -13,12 +13,11 @@ See :mod:`fgr2r.eval.analysis`.
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from pathlib import Path
 
-from fgr2r.errors import DataError, run_command
+from fgr2r.errors import ArgumentParser, DataError, count, run_command
 from fgr2r.eval import analysis as an
 
 SHIFT_KEYS = ("tp", "tn", "fp", "fn")
@@ -118,7 +117,7 @@ COMMANDS = {"shifts": cmd_shifts, "trace": cmd_trace, "clusters": cmd_clusters}
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fgr2r.analyze", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.analyze", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         p = sub.add_parser(name)
@@ -129,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         if name != "shifts":
             p.add_argument("--data-dir", default=None, help="data root (default: the run's)")
         if name == "clusters":
-            p.add_argument("--clusters", type=int, default=100)
+            p.add_argument("--clusters", type=count(1), default=100)
             p.add_argument("--no-cache", action="store_true", help="do not read or write the BLEU matrix cache")
             p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)

@@ -8,14 +8,13 @@ script took only the first three; R2R items have three, val_seen path 757 has fo
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from collections.abc import Sequence
 
 from fgr2r.atomic import write_json
 from fgr2r.data.episodes import read_items
-from fgr2r.errors import DataError, run_command
+from fgr2r.errors import ArgumentParser, DataError, run_command
 from fgr2r.text.chunker import chunk
 
 BATCH = 256  # instructions per parser call (the progress bar's step)
@@ -72,7 +71,7 @@ def _parser(args):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m fgr2r.chunk", description=__doc__.splitlines()[0].strip("`"))
+    ap = ArgumentParser(prog="python -m fgr2r.chunk", description=__doc__.splitlines()[0].strip("`"))
     ap.add_argument("input", help="R2R-format JSON file (a list of items with 'instructions')")
     ap.add_argument("-o", "--output", required=True, help="FGR2R-format JSON file to write")
     ap.add_argument("--parser", choices=("spacy", "stanza", "conllu"), default=None,

@@ -11,7 +11,6 @@ already written by ``python -m fgr2r.chunk`` (``--hyp``), matched by ``path_id``
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -19,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from fgr2r.data.episodes import parse_new_instructions, read_items, split_file
-from fgr2r.errors import DataError, run_command
+from fgr2r.errors import ArgumentParser, DataError, run_command
 from fgr2r.text.agreement import Agreement, Released, agreement, load_released
 from fgr2r.text.chunker import chunk
 
@@ -66,7 +65,7 @@ def evaluate(split: str, data_dir: str | None = None, parser=None, hyp_file: str
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m fgr2r.chunk_agreement", description=__doc__.splitlines()[2])
+    ap = ArgumentParser(prog="python -m fgr2r.chunk_agreement", description=__doc__.splitlines()[2])
     ap.add_argument("--split", action="append", choices=("val_seen", "val_unseen"),
                     help="split(s) to compare (repeatable; default: both)")
     ap.add_argument("--data-dir", default=None, help="data root (default: $FGR2R_DATA or data/)")

@@ -4,20 +4,19 @@ and, with ``-o``, a picture."""
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from fgr2r.atomic import save_figure
-from fgr2r.errors import run_command
+from fgr2r.errors import ArgumentParser, count, run_command
 from fgr2r.eval.curves import METRICS, curves_table, learning_curve, plot_curves
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fgr2r.curves", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.curves", description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run directories")
     parser.add_argument("--split", default="val_unseen")
     parser.add_argument("--metric", default="sr", choices=METRICS)
-    parser.add_argument("--last", type=int, default=1000,
+    parser.add_argument("--last", type=count(1), default=1000,
                         help="report each run's gain over its last N iterations (default 1000)")
     parser.add_argument("-o", "--output", default=None, help="write the picture here (.png, .pdf, .svg)")
     args = parser.parse_args(argv)

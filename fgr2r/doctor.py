@@ -11,13 +11,12 @@ whatever is there).
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from fgr2r.errors import run_command
+from fgr2r.errors import ArgumentParser, run_command
 from fgr2r.paths import cache_dir, data_root
 
 R2R_SPLITS = ("train", "val_seen", "val_unseen", "test")
@@ -130,7 +129,7 @@ def report(root: Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fgr2r.doctor", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.doctor", description=__doc__.splitlines()[0])
     parser.add_argument("--data-dir", default=None, help="data root (default: $FGR2R_DATA or ./data)")
     args = parser.parse_args(argv)
     return run_command(lambda: print(report(data_root(args.data_dir))))

@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from fgr2r.atomic import atomic_path, write_text
-from fgr2r.errors import run_command
+from fgr2r.errors import ArgumentParser, count, number, run_command
 from fgr2r.paths import DATA_ENV, data_root, file_sha256
 
 MANIFEST_PATH = Path(__file__).resolve().parent / "data" / "manifest.json"
@@ -558,7 +558,7 @@ def pin(manifest_path: str | os.PathLike, source_dir: str | os.PathLike) -> int:
 # --------------------------------------------------------------------------- CLI
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="python -m fgr2r.download",
         description="Download connectivity graphs, R2R, FGR2R, REVERIE objects (and optionally "
                     "the ResNet-152 features) from their official locations, sha256-checked.")
@@ -571,9 +571,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="just these groups, file names or patterns (e.g. R2R, 'objects/17D*')")
     parser.add_argument("--list", action="store_true", help="show what would be fetched, and stop")
     parser.add_argument("--mirror", help=f"fetch from URL/<name> instead (default: ${MIRROR_ENV})")
-    parser.add_argument("--workers", type=int, default=16,
+    parser.add_argument("--workers", type=count(1), default=16,
                         help="parallel requests for the per-viewpoint object files")
-    parser.add_argument("--timeout", type=float, default=60.0, help="socket timeout, seconds")
+    parser.add_argument("--timeout", type=number(above=0), default=60.0, help="socket timeout, seconds")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--keep-archives", action="store_true",
                         help="keep the feature zip after extracting it")

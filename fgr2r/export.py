@@ -5,16 +5,15 @@ checkpoint; it records the source, the iteration, the selection it won and the r
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections.abc import Sequence
 
-from fgr2r.errors import run_command
+from fgr2r.errors import ArgumentParser, run_command
 from fgr2r.train.checkpoint import export_checkpoint
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fgr2r.export", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.export", description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint", help="a checkpoint written by training (e.g. checkpoints/best_val_unseen_sr.pt)")
     parser.add_argument("-o", "--output", required=True, help="where to write the exported model")
     args = parser.parse_args(argv)

@@ -21,7 +21,7 @@ import sys
 from typing import Callable, Sequence
 
 from fgr2r.data.features import convert_tsv, open_store
-from fgr2r.errors import run_command
+from fgr2r.errors import ArgumentParser, run_command
 
 
 def _run_convert_tsv(args: argparse.Namespace) -> int:
@@ -74,7 +74,7 @@ _COMMANDS: tuple[Callable, ...] = (_add_convert_tsv, _add_build_objects, _add_in
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m fgr2r.features",
+    parser = ArgumentParser(prog="python -m fgr2r.features",
                                      description="Build and inspect fgr2r feature stores.")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in _COMMANDS:

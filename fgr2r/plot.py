@@ -9,7 +9,6 @@ its floor plan (``fgr2r.viz.trajectory``). Batch modes: ``--best N`` / ``--worst
 
 from __future__ import annotations
 
-import argparse
 import random
 import sys
 from collections.abc import Mapping
@@ -18,7 +17,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError, run_command
+from fgr2r.errors import ArgumentParser, DataError, count, run_command
 from fgr2r.eval.analysis import load_evaluation, load_split_episodes
 from fgr2r.eval.score import score
 from fgr2r.viz.trajectory import plot_episode
@@ -35,17 +34,17 @@ def rank_episodes(per_episode: Mapping[str, Mapping[str, float]], by: str = "ndt
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fgr2r.plot", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.plot", description=__doc__.splitlines()[0])
     parser.add_argument("run_dir")
     parser.add_argument("--split", default="val_unseen")
     parser.add_argument("--eval", "--eval-dir", dest="eval", default=None,
                         help="evaluation folder under RUN_DIR/eval (default: the best checkpoint's, else the latest)")
     parser.add_argument("--instr-id", nargs="*", default=[])
-    parser.add_argument("--best", type=int, default=0)
-    parser.add_argument("--worst", type=int, default=0)
+    parser.add_argument("--best", type=count(0), default=0)
+    parser.add_argument("--worst", type=count(0), default=0)
     parser.add_argument("--by", choices=sorted(HIGHER_IS_BETTER), default="ndtw", help="ranking of --best/--worst")
-    parser.add_argument("--random", type=int, default=0)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--random", type=count(0), default=0)
+    parser.add_argument("--seed", type=count(0), default=0)
     parser.add_argument("--data-dir", default=None, help="data root (default: the run's)")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)

@@ -3,19 +3,18 @@ table of evaluated runs (mean ± std over seeds) beside the paper's Table 1 SR."
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from fgr2r.atomic import write_text
-from fgr2r.errors import run_command
+from fgr2r.errors import ArgumentParser, count, run_command
 from fgr2r.eval.results import results_table
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fgr2r.results", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.results", description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run directories")
     parser.add_argument("--split", default="val_unseen")
-    parser.add_argument("--max-iteration", type=int, default=None,
+    parser.add_argument("--max-iteration", type=count(0), default=None,
                         help="ignore evaluations after this iteration (compare runs at one budget)")
     parser.add_argument("-o", "--output", default=None)
     args = parser.parse_args(argv)

@@ -8,13 +8,12 @@ writes it) or the file given by ``--r4r-file``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 
 from fgr2r.data.episodes import load_r2r, read_items, split_file
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import run_command
+from fgr2r.errors import ArgumentParser, run_command
 from fgr2r.eval.metrics import METRIC_KEYS
 from fgr2r.eval.score import score_file
 
@@ -29,7 +28,7 @@ def format_table(summary: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fgr2r.score", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.score", description=__doc__.splitlines()[0])
     parser.add_argument("trajectories", help="leaderboard-format JSON: [{instr_id, trajectory}, ...]")
     parser.add_argument("--split", required=True, help="val_seen, val_unseen, train (not test: no paths)")
     parser.add_argument("--data-dir", default=None, help="data root (default: $FGR2R_DATA or data/)")

@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from fgr2r.atomic import write_text
-from fgr2r.errors import run_command
+from fgr2r.errors import ArgumentParser, count, number, run_command
 from fgr2r.paths import file_sha256
 
 
@@ -48,13 +48,13 @@ def _add_sample_paths(sub) -> None:
                                    "from --seed.")
     p.add_argument("-o", "--out", required=True, help="output JSON (R2R format without instructions)")
     p.add_argument("--data-root", default=None, help="data root (default: $FGR2R_DATA or ./data)")
-    p.add_argument("--num-paths", type=int, default=None, help="how many (default: every eligible pair)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--min-viewpoints", type=int, default=4)
-    p.add_argument("--max-viewpoints", type=int, default=7)
-    p.add_argument("--min-distance", type=float, default=5.0, help="[m]")
-    p.add_argument("--max-distance", type=float, default=20.0, help="[m]")
-    p.add_argument("--first-path-id", type=int, default=1_000_000, help="path_id of the first path")
+    p.add_argument("--num-paths", type=count(1), default=None, help="how many (default: every eligible pair)")
+    p.add_argument("--seed", type=count(0), default=0)
+    p.add_argument("--min-viewpoints", type=count(2), default=4)
+    p.add_argument("--max-viewpoints", type=count(2), default=7)
+    p.add_argument("--min-distance", type=number(minimum=0), default=5.0, help="[m]")
+    p.add_argument("--max-distance", type=number(minimum=0), default=20.0, help="[m]")
+    p.add_argument("--first-path-id", type=count(0), default=1_000_000, help="path_id of the first path")
     p.set_defaults(run=_run_sample_paths)
 
 
@@ -124,7 +124,7 @@ def _add_common(p) -> None:
     p.add_argument("--speaker", required=True, help="speaker checkpoint (last.pt or best_val_unseen_bleu.pt)")
     p.add_argument("--data-root", default=None, help="data root (default: the training run's)")
     p.add_argument("--device", default="auto", help="auto (cuda when available) | cpu | cuda | cuda:N")
-    p.add_argument("--batch-size", type=int, default=64, help="paths decoded at once")
+    p.add_argument("--batch-size", type=count(1), default=64, help="paths decoded at once")
     p.add_argument("--progress", action="store_true", help="a progress bar")
 
 
@@ -150,7 +150,7 @@ def _add_bleu(sub) -> None:
     p = sub.add_parser("bleu", help="BLEU-4 of the greedy instructions on a split")
     _add_common(p)
     p.add_argument("--split", default="val_unseen", help="an R2R split with paths (train, val_seen, val_unseen)")
-    p.add_argument("--max-paths", type=int, default=None, help="only the first N paths")
+    p.add_argument("--max-paths", type=count(1), default=None, help="only the first N paths")
     p.set_defaults(run=_run_bleu)
 
 
@@ -158,7 +158,7 @@ _COMMANDS = (_add_sample_paths, _add_train, _add_generate, _add_bleu)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m fgr2r.speak", description=__doc__.split("\n\n")[0])
+    parser = ArgumentParser(prog="python -m fgr2r.speak", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for add in _COMMANDS:
         add(sub)

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import fields
 
 from fgr2r.data.synthetic import WorldSizes, generate_world, synthetic_data_root
-from fgr2r.errors import run_command
+from fgr2r.errors import ArgumentParser, count, run_command
 
 _OPTIONS = {  # command-line flag -> WorldSizes field
     "--train-houses": "num_train_houses",
@@ -30,15 +30,15 @@ _OPTIONS = {  # command-line flag -> WorldSizes field
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m fgr2r.synthetic",
+    p = ArgumentParser(prog="python -m fgr2r.synthetic",
                                 description="Write a synthetic fgr2r data root in the real file formats.")
     p.add_argument("--out", default=None,
                    help="directory to write (default: the cache, $FGR2R_CACHE or ~/.cache/fgr2r, under synthetic/)")
-    p.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
+    p.add_argument("--seed", type=count(0), default=0, help="world seed (default 0)")
     defaults = WorldSizes()
     help_of = {f.name: f.name.replace("_", " ") for f in fields(WorldSizes)}
     for flag, name in _OPTIONS.items():
-        p.add_argument(flag, type=int, default=getattr(defaults, name), dest=name,
+        p.add_argument(flag, type=count(1), default=getattr(defaults, name), dest=name,
                        help=f"{help_of[name]} (default {getattr(defaults, name)})")
     p.add_argument("--force", action="store_true", help="write over a non-empty --out")
     p.add_argument("--quiet", action="store_true", help="print only the data root")

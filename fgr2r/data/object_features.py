@@ -73,7 +73,7 @@ import numpy as np
 from fgr2r.atomic import write_json
 from fgr2r.data.features import allocate_features
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError, read_json, run_command
+from fgr2r.errors import ArgumentParser, DataError, count, read_json, run_command
 from fgr2r.paths import data_root
 
 NUM_VIEWS = 36
@@ -434,9 +434,9 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="R2R split (train, val_seen, ...) or split JSON file whose scans build the "
                         "vocabulary (default: train)")
     p.add_argument("--scans", nargs="+", default=None, help="scans to build (default: all)")
-    p.add_argument("--min-count", type=int, default=DEFAULT_MIN_COUNT,
+    p.add_argument("--min-count", type=count(1), default=DEFAULT_MIN_COUNT,
                    help=f"keep names with at least this many entries (default {DEFAULT_MIN_COUNT})")
-    p.add_argument("--num-buckets", type=int, default=DEFAULT_NUM_BUCKETS,
+    p.add_argument("--num-buckets", type=count(1), default=DEFAULT_NUM_BUCKETS,
                    help=f"hash buckets for other names (default {DEFAULT_NUM_BUCKETS})")
     p.add_argument("--allow-missing", action="store_true",
                    help="zero object block for scans without an objects file")
@@ -462,7 +462,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``build-objects --data-dir DIR --out DIR [--vocab-scans-from SPLIT]``; exit code."""
-    parser = add_arguments(argparse.ArgumentParser(
+    parser = add_arguments(ArgumentParser(
         prog="build-objects",
         description="Build object + geometry view features (36 x D per viewpoint) as a memmap store."))
     args = parser.parse_args(argv)

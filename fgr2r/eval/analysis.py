@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import json
 import math
 import os
 import re
@@ -40,6 +39,7 @@ from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError, read_json
 from fgr2r.eval.evaluate import ShiftStats
 from fgr2r.eval.metrics import ndtw
+from fgr2r.train.logger import read_metrics
 
 BLEU_EPSILON = 0.1  # nltk SmoothingFunction().method1's default epsilon
 BLEU_ORDER = 4
@@ -74,8 +74,7 @@ def recorded_best_iteration(run_dir: Path) -> int | None:
         cfg = OmegaConf.load(run_dir / "config.yaml")
         key = f"{cfg.select.split}/{cfg.select.metric}"
         lower = cfg.select.metric in ("ne", "pl")
-        lines = (run_dir / "metrics.jsonl").read_text().splitlines()
-        rows = [json.loads(line) for line in lines if key in line]
+        rows = read_metrics(run_dir / "metrics.jsonl")
     except (OSError, ValueError, KeyError, AttributeError):  # no config, no history, no select: the latest
         return None
     rows = [r for r in rows if key in r]

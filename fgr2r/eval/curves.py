@@ -10,7 +10,6 @@ the later line wins.
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from fgr2r.errors import DataError
+from fgr2r.train.logger import read_metrics
 
 METRICS = ("pl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "cls")
 PERCENT = frozenset(METRICS) - {"pl", "ne"}  # rates, shown as percentages
@@ -63,16 +63,12 @@ def learning_curve(run: str | Path, split: str = "val_unseen", metric: str = "sr
     cfg = OmegaConf.load(run / "config.yaml")
     key = f"{split}/{metric}"
     by_iteration: dict[int, float] = {}
-    with open(run / "metrics.jsonl", encoding="utf-8") as f:
-        for line_no, line in enumerate(f, 1):
-            if key not in line:
-                continue
-            try:
-                row = json.loads(line)
-                by_iteration[int(row["iteration"])] = float(row[key])  # a rerun iteration: the later wins
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-                raise DataError(f"line {line_no} is not a metrics record ({type(exc).__name__}: {exc})",
-                                file=str(run / "metrics.jsonl")) from None
+    for row in read_metrics(run / "metrics.jsonl"):
+        if key not in row:
+            continue
+        if not isinstance(row[key], (int, float)) or isinstance(row[key], bool):
+            raise DataError(f"iteration {row['iteration']}: {key} is not a number", file=str(run / "metrics.jsonl"))
+        by_iteration[row["iteration"]] = float(row[key])  # a rerun iteration: the later wins
     if not by_iteration:
         raise DataError(f"no evaluation logged for {key}", file=str(run / "metrics.jsonl"))
     its = np.array(sorted(by_iteration), dtype=np.int64)

@@ -10,7 +10,6 @@ a run trained longer contributes its best evaluation up to that iteration.
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from pathlib import Path
 from typing import Sequence
@@ -19,6 +18,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from fgr2r.errors import DataError, read_json
+from fgr2r.train.logger import read_metrics
 
 # Hong et al. 2020, Table 1, R2R val unseen SR (%), ResNet-152 features: (without, with) the module.
 PAPER_SR = {"seq2seq": (21.8, 22.9), "speaker_follower": (29.8, 34.7), "selfmonitor": (40.7, 42.4),
@@ -33,7 +33,7 @@ def best_evaluation(run: Path, max_iteration: int | None = None) -> dict:
             raise DataError("not a training run directory (missing file)", file=str(run / name))
     cfg = OmegaConf.load(run / "config.yaml")
     key = f"{cfg.select.split}/{cfg.select.metric}"
-    rows = [json.loads(line) for line in open(run / "metrics.jsonl") if key in line]
+    rows = [r for r in read_metrics(run / "metrics.jsonl") if key in r]
     if max_iteration is not None:
         rows = [r for r in rows if r["iteration"] <= max_iteration]
     if not rows:

@@ -15,6 +15,7 @@ import torch
 
 from fgr2r.atomic import atomic_path
 from fgr2r.errors import DataError
+from fgr2r.train.logger import read_metrics
 
 FORMAT = 1
 
@@ -135,11 +136,7 @@ def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     evaluation: dict[str, Any] = {}
     metrics_file = run_dir / "metrics.jsonl"
     if metrics_file.is_file() and iteration is not None:
-        for number, line in enumerate(metrics_file.read_text().splitlines(), 1):
-            try:
-                row = json.loads(line) if line.strip() else {}
-            except json.JSONDecodeError:
-                raise DataError(f"line {number} is not JSON", file=str(metrics_file)) from None
+        for row in read_metrics(metrics_file):
             if row.get("iteration") == iteration and any("/" in k and not k.startswith(("train/", "perf/")) for k in row):
                 evaluation = {k: v for k, v in row.items() if k != "iteration"}
     run_info = run_dir / "run.json"

@@ -55,3 +55,36 @@ class NullLogger:
 
     def close(self) -> None:
         pass
+
+
+def read_metrics(path: str | os.PathLike) -> list[dict]:
+    """The rows of a ``metrics.jsonl``, in order: every reader of the format uses this one check.
+
+    Each line is one JSON object with an integer ``iteration``; a line that is not is one
+    :class:`~fgr2r.errors.DataError` naming the line. The one exception is a last line without
+    its newline that does not parse: the row a killed run was writing, left out.
+    """
+    from fgr2r.errors import DataError, os_error
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise (os_error(exc, path) if isinstance(exc, OSError) else
+               DataError(f"not UTF-8 text ({exc.reason})", file=str(path))) from None
+    lines = text.split("\n")
+    rows = []
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except (json.JSONDecodeError, RecursionError):
+            if number == len(lines):  # no newline after it: cut off mid-write
+                break
+            raise DataError(f"line {number} is not JSON", file=str(path)) from None
+        if not isinstance(row, dict) or not isinstance(row.get("iteration"), int) or isinstance(row["iteration"], bool):
+            raise DataError(f"line {number} is not a metrics record (an object with an integer iteration)",
+                            file=str(path))
+        rows.append(row)
+    return rows
