@@ -13,9 +13,10 @@ import time
 from collections.abc import Sequence
 
 from fgr2r.atomic import write_json
-from fgr2r.data.episodes import read_items
+from fgr2r.data.episodes import item_instructions, read_items
 from fgr2r.errors import ArgumentParser, DataError, run_command
 from fgr2r.text.chunker import chunk
+from fgr2r.text.parsers import MAX_TEXT_CHARS
 
 BATCH = 256  # instructions per parser call (the progress bar's step)
 
@@ -24,16 +25,11 @@ def instruction_texts(items: list, file: str) -> list[tuple[int, str, int, str]]
     """(item index, item name, position, text) of every instruction, with a clear error on bad input."""
     out = []
     for k, item in enumerate(items):
-        name = str(item.get("path_id", k)) if isinstance(item, dict) else str(k)
-        if not isinstance(item, dict) or "instructions" not in item:
-            raise DataError("missing key", file=file, item=name, field="instructions")
-        texts = item["instructions"]
-        if not isinstance(texts, list):
-            raise DataError(f"expected a list, got {type(texts).__name__}", file=file, item=name,
-                            field="instructions")
+        name, texts = item_instructions(item, file, k)
         for j, text in enumerate(texts):
-            if not isinstance(text, str) or not text.strip():
-                raise DataError(f"instruction {j} is empty", file=file, item=name, field="instructions")
+            if len(text) > MAX_TEXT_CHARS:
+                raise DataError(f"instruction {j} has {len(text)} characters; the chunker takes at most "
+                                f"{MAX_TEXT_CHARS}", file=file, item=name, field="instructions")
             out.append((k, name, j, text))
     return out
 

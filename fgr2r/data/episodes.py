@@ -27,6 +27,7 @@ from typing import Sequence
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError, read_json
 from fgr2r.paths import data_root
+from fgr2r.text.chunker import has_word
 
 SPLITS = ("train", "val_seen", "val_unseen", "test")
 SubPath = tuple[int, int]
@@ -93,6 +94,17 @@ def _field(item: dict, field: str, kind, file: str, k: int):
     return value
 
 
+def item_instructions(item, file: str, k: int) -> tuple[str, list[str]]:
+    """(item name, its instruction texts) of an R2R-format item; every reader of instructions
+    uses this check: ``instructions`` is a list of non-empty strings."""
+    instructions = _field(item, "instructions", list, file, k)
+    name = str(item.get("path_id", k))
+    for j, text in enumerate(instructions):
+        if not isinstance(text, str) or not text.strip():
+            raise DataError(f"instruction {j} is empty", file=file, item=name, field="instructions")
+    return name, instructions
+
+
 def _check_path(path: Sequence[str], scan: str, graph: NavGraph, file: str, item: str) -> None:
     if not graph.has_scan(scan):
         raise DataError(f"unknown scan '{scan}'", file=file, item=item, field="scan")
@@ -125,7 +137,7 @@ def parse_items(items: list[dict], file: str, graph: NavGraph | None = None,
         seen.add(path_id)
         path = _field(item, "path", list, file, k)
         heading = _field(item, "heading", (int, float), file, k)
-        instructions = _field(item, "instructions", list, file, k)
+        _, instructions = item_instructions(item, file, k)
         if not path:
             raise DataError("empty path", file=file, item=str(path_id), field="path")
         if graph is not None:
@@ -133,8 +145,6 @@ def parse_items(items: list[dict], file: str, graph: NavGraph | None = None,
         if instructions_per_item is not None:
             instructions = instructions[:instructions_per_item]
         for j, text in enumerate(instructions):
-            if not isinstance(text, str) or not text.strip():
-                raise DataError(f"instruction {j} is empty", file=file, item=str(path_id), field="instructions")
             episodes.append(Episode(
                 instr_id=f"{path_id}_{j}", path_id=path_id, scan=scan, path=tuple(path),
                 heading=float(heading), instruction=text, distance=item.get("distance"),
@@ -145,7 +155,9 @@ def parse_items(items: list[dict], file: str, graph: NavGraph | None = None,
 def parse_new_instructions(value, file: str, item: str) -> list[list[list[str]]]:
     """The released ``new_instructions`` string -> per instruction, sub-instructions of words.
 
-    It is a Python literal, so ``ast.literal_eval`` (never ``eval``)."""
+    It is a Python literal, so ``ast.literal_eval`` (never ``eval``). Every reader of the format
+    (training, the aligner, the agreement report) goes through this check: an instruction
+    without sub-instructions, an empty sub-instruction or one of punctuation alone is refused."""
     if isinstance(value, str):
         try:
             value = ast.literal_eval(value)
@@ -157,6 +169,14 @@ def parse_new_instructions(value, file: str, item: str) -> list[list[list[str]]]
     if not ok:
         raise DataError("expected a list (per instruction) of lists (sub-instructions) of words",
                         file=file, item=item, field="new_instructions")
+    for k, subs in enumerate(value):
+        if not subs:
+            raise DataError(f"instruction {k} has no sub-instructions", file=file, item=item, field="new_instructions")
+        for j, words in enumerate(subs):
+            if not has_word(words):
+                what = "is empty" if not words else f"has no word, only {' '.join(words)!r}"[:120]
+                raise DataError(f"instruction {k}: sub-instruction {j} {what}", file=file, item=item,
+                                field="new_instructions")
     return value
 
 
@@ -208,9 +228,6 @@ def attach_fine_grained(episodes: list[Episode], items: list[dict], file: str) -
             out.append(ep)  # fewer annotations than instructions: see the module docstring
             continue
         words = tuple(tuple(w) for w in subs[k])
-        if not words or any(not w for w in words):
-            raise DataError(f"instruction {k} has an empty sub-instruction", file=file, item=name,
-                            field="new_instructions")
         sub_paths = None
         if views is not None:
             sub_paths = check_sub_paths(views[k], len(ep.path), file, f"{name} instruction {k}")

@@ -151,19 +151,15 @@ def load_released(path) -> list[Released]:
     An item may have fewer chunked instructions than instructions (val_seen path 757): the
     instruction k is paired with ``new_instructions[k]``, and the rest are left out.
     """
-    from fgr2r.data.episodes import parse_new_instructions, read_items
+    from fgr2r.data.episodes import item_instructions, parse_new_instructions, read_items
     from fgr2r.errors import DataError
 
     file = str(path)
     out = []
     for k, item in enumerate(read_items(path)):
-        name = str(item.get("path_id", k)) if isinstance(item, dict) else str(k)
-        for field in ("instructions", "new_instructions"):
-            if not isinstance(item, dict) or field not in item:
-                raise DataError("missing key", file=file, item=name, field=field)
-        texts = item["instructions"]
-        if not isinstance(texts, list) or not all(isinstance(t, str) for t in texts):
-            raise DataError("expected a list of strings", file=file, item=name, field="instructions")
+        name, texts = item_instructions(item, file, k)
+        if "new_instructions" not in item:
+            raise DataError("missing key", file=file, item=name, field="new_instructions")
         chunks = parse_new_instructions(item["new_instructions"], file, name)
         for j, (text, c) in enumerate(zip(texts, chunks)):
             out.append(Released(f"{name}_{j}", text, c))

@@ -28,7 +28,9 @@ The rules, one sentence at a time:
   next one.
 * **Sentence end.** The leftover words form a chunk if there are at least two, otherwise they join
   the previous chunk.
-* **Words.** ``punct`` words are dropped; a word is written as its lemma, except the words
+* **Words.** ``punct`` words are dropped; a chunk whose words are all punctuation anyway (no
+  letter or digit: ``--``, ``...`` that a parser tags otherwise) is no chunk: it joins the
+  previous one, and an instruction of punctuation alone has no chunks; a word is written as its lemma, except the words
   ``left`` and ``your``, which keep their text; everything is lower-cased (as the released
   ``data/`` files are).
 
@@ -105,6 +107,9 @@ class _Chunks:
         return bool(self.chunks) and self.chunks[-1][-1] in JOINERS
 
     def emit(self, words: Chunk) -> None:
+        if not has_word(self.carry + words):  # punctuation the parser did not tag punct is no chunk
+            self.join_previous(words)
+            return
         self.chunks.append(self.carry + words)
         self.carry = []
 
@@ -115,9 +120,14 @@ class _Chunks:
             self.carry.extend(words)
 
     def finish(self) -> list[Chunk]:
-        if self.carry:
+        if has_word(self.carry):
             self.emit([])
-        return self.chunks
+        return self.chunks  # [] when the instruction has no word, only punctuation
+
+
+def has_word(tokens: Sequence[str]) -> bool:
+    """Whether some token has a letter or a digit (a sub-instruction needs one)."""
+    return any(any(c.isalnum() for c in t) for t in tokens)
 
 
 def _is_lone_action(deprels: list[str], n_words: int, short_only: bool) -> bool:

@@ -40,6 +40,20 @@ class ParserUnavailableError(RuntimeError):
     """A parser backend cannot run here: its package or its model is missing."""
 
 
+# The longest text a live parser is given. R2R's longest instruction has 938 characters; spaCy
+# refuses more than 1,000,000 and both parsers' memory grows with the length.
+MAX_TEXT_CHARS = 20_000
+
+
+def check_lengths(texts: Sequence[str]) -> None:
+    """Refuse a text longer than :data:`MAX_TEXT_CHARS` (one :class:`DataError`, not the
+    parser's own traceback)."""
+    for i, text in enumerate(texts):
+        if len(text) > MAX_TEXT_CHARS:
+            raise DataError(f"text {i} has {len(text)} characters; the chunker takes at most {MAX_TEXT_CHARS} "
+                            "(an instruction, not a document)", field="instructions")
+
+
 class Parser(Protocol):
     name: str
 
@@ -112,6 +126,7 @@ class StanzaParser:
     def parse(self, texts: Sequence[str]) -> list[Parsed]:
         import stanza
 
+        check_lengths(texts)
         docs = self._nlp([stanza.Document([], text=t) for t in texts])
         return [[_words_of_stanza_sentence(s) for s in doc.sentences] for doc in docs]
 
@@ -253,6 +268,7 @@ class SpacyParser:
         adapter is ~10x faster."""
         from fgr2r.text.spacy_ud import doc_tokens
 
+        check_lengths(texts)
         clean = [normalise_text(t) for t in texts]
         if self.token_cache is None:
             docs = self._nlp.pipe(clean, batch_size=self.batch_size)
