@@ -14,12 +14,11 @@ import sys
 from collections.abc import Mapping
 from pathlib import Path
 
-from omegaconf import OmegaConf
-
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import ArgumentParser, DataError, count, run_command
 from fgr2r.eval.analysis import load_evaluation, load_split_episodes
 from fgr2r.eval.score import score
+from fgr2r.train.config import read_run_config
 from fgr2r.viz.trajectory import plot_episode
 
 HIGHER_IS_BETTER = {"ndtw": True, "ne": False}
@@ -58,7 +57,7 @@ def _plot(args) -> None:
         raise DataError("no such run directory", file=str(run))
     if not (run / "config.yaml").exists():
         raise DataError("not a run directory (no config.yaml)", file=str(run / "config.yaml"))
-    cfg = OmegaConf.load(run / "config.yaml")
+    cfg = read_run_config(run / "config.yaml", ("data.root",))
     ev = load_evaluation(run, args.split, args.eval)
     root = args.data_dir or cfg.data.root
     graph = NavGraph.load(root)

@@ -243,7 +243,7 @@ def _store_dir(tmp_path, rows) -> Path:
 @pytest.mark.parametrize("damage, message", [
     (lambda d: (d / "keys.json").unlink(), "keys.json: missing"),
     (lambda d: (d / "features.npy").unlink(), "features.npy: missing"),
-    (lambda d: (d / "keys.json").write_text("{not json"), "not valid JSON"),
+    (lambda d: (d / "keys.json").write_text("{not json"), "malformed JSON"),
     (lambda d: (d / "keys.json").write_text(json.dumps({"keys": ["a"], "dim": DIM})),
      "does not match"),
     (lambda d: (d / "keys.json").write_text(json.dumps({"keys": ["a"] * 5, "dim": DIM + 1})),

@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Iterable, Iterator, Sequence
 import numpy as np
 
 from fgr2r.atomic import remove_stale_temps, temp_path
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, read_json
 
 if TYPE_CHECKING:  # torch is only needed by FeatureTable; the converter CLI stays light
     import torch
@@ -256,12 +256,7 @@ class MemmapFeatureStore(FeatureStore):
 
 def _read_keys_json(file: Path) -> dict:
     """``keys.json`` validated: ``keys`` a list of strings, ``dim`` a positive int."""
-    try:
-        meta = json.loads(file.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise DataError("missing (the store directory is incomplete)", file=str(file)) from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"not valid JSON ({exc})", file=str(file)) from None
+    meta = read_json(file, missing="missing (the store directory is incomplete)")
     if not isinstance(meta, dict):
         raise DataError("expected a JSON object with 'keys' and 'dim'", file=str(file))
     keys = meta.get("keys")

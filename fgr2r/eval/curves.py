@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from omegaconf import OmegaConf
 
 from fgr2r.errors import DataError
+from fgr2r.train.config import read_run_config
 from fgr2r.train.logger import read_metrics
 
 METRICS = ("pl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "cls")
@@ -60,7 +60,7 @@ def learning_curve(run: str | Path, split: str = "val_unseen", metric: str = "sr
     for name in ("config.yaml", "metrics.jsonl"):
         if not (run / name).is_file():
             raise DataError("not a training run directory (missing file)", file=str(run / name))
-    cfg = OmegaConf.load(run / "config.yaml")
+    cfg = read_run_config(run / "config.yaml", ("agent.name", "subinstr", "features.kind", "seed"))
     key = f"{split}/{metric}"
     by_iteration: dict[int, float] = {}
     for row in read_metrics(run / "metrics.jsonl"):

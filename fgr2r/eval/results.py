@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from omegaconf import OmegaConf
 
 from fgr2r.errors import DataError, read_json
+from fgr2r.train.config import read_run_config
 from fgr2r.train.logger import read_metrics
 
 # Hong et al. 2020, Table 1, R2R val unseen SR (%), ResNet-152 features: (without, with) the module.
@@ -31,7 +31,8 @@ def best_evaluation(run: Path, max_iteration: int | None = None) -> dict:
     for name in ("config.yaml", "metrics.jsonl"):
         if not (run / name).is_file():
             raise DataError("not a training run directory (missing file)", file=str(run / name))
-    cfg = OmegaConf.load(run / "config.yaml")
+    cfg = read_run_config(run / "config.yaml", ("select.split", "select.metric", "agent.name", "subinstr",
+                                                "features.kind", "seed"))
     key = f"{cfg.select.split}/{cfg.select.metric}"
     rows = [r for r in read_metrics(run / "metrics.jsonl") if key in r]
     if max_iteration is not None:

@@ -8,19 +8,17 @@ The vocabulary holds the train-split words with count >= 5, most frequent first
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import string
 from collections import Counter
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
 
 from fgr2r.atomic import write_json
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, read_json
 
 PAD, UNK, EOS, BOS = "<PAD>", "<UNK>", "<EOS>", "<BOS>"
 _SPLIT = re.compile(r"(\W+)")
@@ -80,13 +78,11 @@ class Vocab:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Vocab":
+        data = read_json(path, missing="no vocabulary file")
         try:
-            data = json.loads(Path(path).read_text())
             return cls(list(data["words"]), tuple(data["specials"]))
-        except FileNotFoundError:
-            raise DataError("no vocabulary file", file=str(path)) from None
-        except (json.JSONDecodeError, KeyError, TypeError) as exc:
-            raise DataError(f"malformed vocabulary ({exc})", file=str(path)) from None
+        except (KeyError, TypeError) as exc:
+            raise DataError(f"malformed vocabulary ({type(exc).__name__}: {exc})", file=str(path)) from None
 
 
 @dataclass(frozen=True)

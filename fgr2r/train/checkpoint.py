@@ -62,11 +62,11 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
         raise DataError("is empty (0 bytes), not a checkpoint", file=str(path))
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError:
-        # torch's own message here suggests the unsafe load; fgr2r never writes such objects
-        raise DataError("holds Python objects beyond tensors and plain types, so it is not an fgr2r "
-                        "checkpoint; only safe loads (weights_only=True) are done", file=str(path)) from None
     except Exception as exc:  # torch raises many types for a damaged file
+        # torch's own message can suggest the unsafe load (weights_only=False): never shown
+        if isinstance(exc, pickle.UnpicklingError) and "global" in str(exc).lower():
+            raise DataError("holds Python objects beyond tensors and plain types, so it is not an fgr2r "
+                            "checkpoint; only safe loads (weights_only=True) are done", file=str(path)) from None
         raise DataError(f"not a readable checkpoint: truncated or not a torch file ({type(exc).__name__})",
                         file=str(path)) from None
     for key in ("format", "model", "config"):

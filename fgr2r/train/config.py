@@ -8,7 +8,6 @@ reads a config before this step, and nothing writes one after it.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -17,7 +16,7 @@ from typing import Any, Callable, Sequence
 
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, os_error, read_json
 from fgr2r.paths import data_root, file_sha256
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "conf"
@@ -287,6 +286,29 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
     return finish_derivation(cfg)
 
 
+def read_run_config(path: str | os.PathLike, keys: Sequence[str] = ()) -> DictConfig:
+    """A run's ``config.yaml`` for the tools that read finished runs (results, curves, plots): a
+    missing or malformed file, or one without one of the dotted ``keys`` the reader needs, is one
+    :class:`DataError` naming it."""
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError("not a training run directory (no config.yaml)", file=str(path))
+    try:
+        cfg = OmegaConf.load(path)
+    except (yaml.YAMLError, UnicodeDecodeError, ValueError) as exc:
+        raise DataError(f"not a readable YAML config ({type(exc).__name__})", file=str(path)) from None
+    except OSError as exc:
+        raise os_error(exc, path) from None
+    if not isinstance(cfg, DictConfig):
+        raise DataError("expected a mapping of settings", file=str(path))
+    for key in keys:
+        if OmegaConf.select(cfg, key, default=_ABSENT) is _ABSENT:
+            raise DataError("missing key", file=str(path), field=key)
+    return cfg
+
+
 def pinned_train_subinstr(run_dir: Path) -> str | None:
     """The training sub-instruction file a run in ``run_dir`` trained on (its run.json), so that a
     resumed run keeps its data when the chunker, the aligner or the released files have changed
@@ -294,10 +316,9 @@ def pinned_train_subinstr(run_dir: Path) -> str | None:
     meta_path = run_dir / "run.json"
     if not meta_path.exists():
         return None
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"is not valid JSON ({exc})", file=str(meta_path)) from None
+    meta = read_json(meta_path)
+    if not isinstance(meta, dict):
+        raise DataError("expected a JSON object", file=str(meta_path))
     file = meta.get("train_subinstr_file")
     if file is None:
         return None
