@@ -2,6 +2,7 @@
 spaCy -> UD adapter on spaCy-style token records, and the spaCy backend itself."""
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -380,7 +381,7 @@ def test_spacy_token_cache_is_reused_and_dropped_when_its_key_changes(tmp_path, 
     first = get_parser("spacy", token_cache=cache)
     texts = ["Walk down the hall and turn left.", "Stop at the sink."]
     parsed = first.parse(texts)
-    assert cache.exists()
+    assert json.loads(cache.read_text(encoding="utf-8"))["key"] == first.cache_key()  # JSON, not pickle
     again = get_parser("spacy", token_cache=cache)
     monkeypatch.setattr(again._nlp, "pipe", lambda *a, **k: pytest.fail("parsed again"))
     assert again.parse(texts) == parsed  # read from the cache, no parse
