@@ -18,6 +18,7 @@ from pathlib import Path
 
 from common import REPO, emit, real_data_root
 
+from fgr2r.atomic import write_text
 from fgr2r.text.agreement import load_released
 from fgr2r.text.chunker import word_token
 from fgr2r.text.parsers import SpacyParser, normalise_text
@@ -67,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     table = derive(real_data_root(args.data_dir), args.min_count)
     body = HEADER.format(min_count=args.min_count) + "".join(f"    {k!r}: {v!r},\n" for k, v in table.items()) + "}\n"
     if args.write:
-        (REPO / "fgr2r" / "text" / "lemma_table.py").write_text(body)
+        write_text(REPO / "fgr2r" / "text" / "lemma_table.py", body)
     else:
         sys.stdout.write(body)
     emit({"benchmark": "chunker_lemmas", "entries": len(table), "min_count": args.min_count})

@@ -65,6 +65,7 @@ def expected_bytes(n: int, dim: int) -> tuple[int, int]:
 
 def ensure_data(work_dir: Path, n: int, dim: int, seed: int) -> tuple[Path, Path]:
     """The cached store directory and TSV for (n, dim, seed), written if absent."""
+    from fgr2r.atomic import atomic_path
     from fgr2r.data.features import DataError, MemmapFeatureStore, viewpoint_key, write_memmap_store
 
     work_dir.mkdir(parents=True, exist_ok=True)
@@ -92,8 +93,7 @@ def ensure_data(work_dir: Path, n: int, dim: int, seed: int) -> tuple[Path, Path
         print(f"writing TSV {tsv} (~{tsv_bytes / 1024**3:.2f} GiB) ...", flush=True)
         t0 = time.perf_counter()
         store = MemmapFeatureStore(store_dir)
-        partial = tsv.with_suffix(".tsv.partial")  # renamed when complete: existence = valid
-        with open(partial, "wb") as fh:
+        with atomic_path(tsv) as partial, open(partial, "wb") as fh:  # renamed when complete: existence = valid
             for (scan, vp), row in zip(ids, store.array):
                 # The official writer is csv.DictWriter(delimiter='\t'): no quoting, CRLF.
                 fh.write(b"\t".join([scan.encode(), vp.encode(), b"640", b"480", b"60",
@@ -101,7 +101,6 @@ def ensure_data(work_dir: Path, n: int, dim: int, seed: int) -> tuple[Path, Path
                 fh.write(b"\r\n")
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(partial, tsv)
         print(f"  {time.perf_counter() - t0:.1f} s", flush=True)
     return store_dir, tsv
 

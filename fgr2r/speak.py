@@ -13,7 +13,7 @@ Commands:
   the split's human ones.
 
 Bad input (a missing or malformed file, an unknown scan or viewpoint, a corrupt checkpoint, an
-invalid override) is one line on stderr naming the file and field, exit code 1.
+invalid override) is one line on stderr naming the file and field, exit code 2.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ import hydra
 from omegaconf import DictConfig
 
 from fgr2r.errors import run_command
-from fgr2r.train.config import EVAL_RULES, check_config, check_overrides
+from fgr2r.train.config import EVAL_RULES, check_config, hydra_entry
 
 
 @hydra.main(config_path="pkg://fgr2r.conf", config_name="eval", version_base="1.3")
@@ -46,7 +46,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    # a bad override is one line and exit 2 before Hydra (which prints several, exit 1) sees it
-    if code := check_overrides(sys.argv[1:], "eval", EVAL_RULES):
-        sys.exit(code)
-    main()
+    hydra_entry(main, "eval", EVAL_RULES)

@@ -22,6 +22,8 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
                     device: str = "auto", log: Callable = print, max_episodes: int | None = None) -> Experiment:
     """The experiment of a checkpoint, weights loaded, ready to evaluate ``splits`` (whole, or
     their first ``max_episodes``)."""
+    if max_episodes is not None and (not isinstance(max_episodes, int) or max_episodes < 1):
+        raise DataError(f"got {max_episodes}; expected an integer >= 1, or None for all", field="max_episodes")
     ckpt = load_checkpoint(ckpt_path, "cpu")
     words = ckpt.get("vocab")
     if not (isinstance(words, list) and words and all(isinstance(w, str) for w in words)):

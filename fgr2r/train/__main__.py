@@ -10,7 +10,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, open_dict
 
 from fgr2r.errors import run_command
-from fgr2r.train.config import TRAIN_RULES, check_overrides
+from fgr2r.train.config import TRAIN_RULES, hydra_entry
 
 
 @hydra.main(config_path="pkg://fgr2r.conf", config_name="train", version_base="1.3")
@@ -31,7 +31,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    # a bad override is one line and exit 2 before Hydra (which prints several, exit 1) sees it
-    if code := check_overrides(sys.argv[1:], "train", TRAIN_RULES):
-        sys.exit(code)
-    main()
+    hydra_entry(main, "train", TRAIN_RULES)

@@ -155,13 +155,26 @@ def _leaves(tree, key: str = ""):
 def check_overrides(overrides: Sequence[str], config_name: str, rules: dict[str, Rule]) -> int:
     """For a Hydra entry point, before ``@hydra.main`` runs: compose ``overrides`` and check them;
     bad ones are one line on stderr and the return value 2 (0 when fine). Sweeps (``-m``,
-    ``a=1,2``) and Hydra's own flags are left to Hydra."""
+    ``a=1,2``), Hydra's own flags (``--cfg``, ``--config-name``) and its ``hydra.*`` settings are left
+    to Hydra; the derivation checks the values again in any case."""
     from fgr2r.errors import run_command
 
-    plain = [o for o in overrides if not o.startswith("-") and not o.startswith(("hydra.", "hydra/", "~hydra"))]
-    if len(plain) != len(overrides) or any(_is_sweep(o) for o in plain):
+    if any(o.startswith("-") for o in overrides):
+        return 0
+    plain = [o for o in overrides if not o.lstrip("+~").startswith(("hydra.", "hydra/"))]
+    if any(_is_sweep(o) for o in plain):
         return 0
     return run_command(lambda: check_config(compose(plain, config_name), rules))
+
+
+def hydra_entry(main: Callable[[], None], config_name: str, rules: dict[str, Rule]) -> None:
+    """Run a ``@hydra.main`` function from ``python -m``: a bad override is one line and exit 2
+    first (Hydra itself would print several lines and exit 1)."""
+    import sys
+
+    if code := check_overrides(sys.argv[1:], config_name, rules):
+        sys.exit(code)
+    main()
 
 
 def _is_sweep(override: str) -> bool:
