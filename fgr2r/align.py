@@ -19,7 +19,7 @@ import sys
 import time
 from collections.abc import Sequence
 
-from fgr2r.atomic import write_json
+from fgr2r.atomic import checked_target, write_json
 from fgr2r.errors import ArgumentParser, DataError, run_command
 from fgr2r.paths import data_root
 from fgr2r.text.aligner import (
@@ -84,6 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                         log=lambda m: print(m, file=sys.stderr))
             print(f"generated train file: {path} ({time.perf_counter() - t0:.1f}s)")
             return
+        checked_target(args.output)  # a bad -o fails now, not after the alignment
         n = align_file(args.input, args.output, args.data_dir, args.decode)
         print(f"aligned {n} instructions -> {args.output} ({time.perf_counter() - t0:.1f}s)")
 

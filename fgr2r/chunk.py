@@ -12,7 +12,7 @@ import sys
 import time
 from collections.abc import Sequence
 
-from fgr2r.atomic import write_json
+from fgr2r.atomic import checked_target, write_json
 from fgr2r.data.episodes import item_instructions, read_items
 from fgr2r.errors import ArgumentParser, DataError, run_command
 from fgr2r.text.chunker import chunk
@@ -80,6 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from fgr2r.text.parsers import ParserUnavailableError
 
     def run() -> None:
+        checked_target(args.output)  # a bad -o fails now, not after the chunking
         items = read_items(args.input)
         instruction_texts(items, args.input)  # fail on bad input before loading a parser
         parser = _parser(args)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import sys
 
+from fgr2r.atomic import checked_target
 from fgr2r.data.episodes import parse_items, read_items, split_file
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.r4r import R4R_DISTANCE_THRESHOLD, generate_r4r, write_r4r
@@ -25,6 +26,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def run() -> None:
         src = split_file("r2r", args.split, args.data_dir)
+        out = checked_target(args.output or split_file("r4r", args.split, args.data_dir))  # fail before the work
         items = read_items(src)
         scans = sorted({item["scan"] for item in items if isinstance(item, dict) and "scan" in item})
         graph = NavGraph.load(args.data_dir, scans)
@@ -35,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
                             "built from train, val_seen or val_unseen", file=str(src),
                             item=str(partial.get("path_id")), field="path")
         joined = generate_r4r(items, graph, args.distance_threshold)
-        out = write_r4r(joined, args.output or split_file("r4r", args.split, args.data_dir))
+        write_r4r(joined, out)
         print(f"wrote {len(joined)} R4R paths ({9 * len(joined)} instructions) from {len(items)} R2R paths to {out}")
 
     return run_command(run)

@@ -24,7 +24,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from fgr2r.atomic import write_text
+from fgr2r.atomic import checked_target, write_text
 from fgr2r.errors import ArgumentParser, count, number, run_command
 from fgr2r.paths import file_sha256
 
@@ -33,6 +33,7 @@ def _run_sample_paths(args: argparse.Namespace) -> int:
     from fgr2r.data.sample_paths import PathShape, sample_paths, write_paths
     from fgr2r.paths import data_root
 
+    checked_target(args.out)  # a bad -o fails now, not after the sampling
     shape = PathShape(args.min_viewpoints, args.max_viewpoints, args.min_distance, args.max_distance)
     items = sample_paths(data_root(args.data_root), args.num_paths, seed=args.seed, shape=shape,
                          first_path_id=args.first_path_id)
@@ -86,6 +87,8 @@ def _load(args):
 def _run_generate(args: argparse.Namespace) -> int:
     from fgr2r.data.sample_paths import read_paths, write_paths
     from fgr2r.train.speaker import SpeakerPath, generate_for
+
+    checked_target(args.out)  # a bad -o fails now, not after the decoding
 
     loaded, _, graph, env, features = _load(args)
     items = read_paths(args.paths, graph)

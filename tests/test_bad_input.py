@@ -402,3 +402,20 @@ def test_a_chunk_of_punctuation_alone_is_no_sub_instruction():
     assert chunk([dashes]) == []
     walk = [Word("Walk", "walk", "root", 0), Word("forward", "forward", "advmod", 1), Word("now", "now", "advmod", 1)]
     assert chunk([walk, dashes]) == [["walk", "forward", "now", "--", "..."]]
+
+
+# ---------------------------------------------------------------------------------- outputs
+@pytest.mark.parametrize("output, expected", [("folder", "is a directory"), ("plain/x.json", "plain is a file"),
+                                              ("/dev/null", "is not a regular file")])
+def test_a_bad_output_path_fails_before_the_work(output, expected, tmp_path, capsys):
+    """No parser is loaded and no progress bar is drawn: the one line is all."""
+    from fgr2r import chunk
+
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "plain").write_text("x")
+    src = tmp_path / "r2r.json"
+    src.write_text(json.dumps([{"path_id": 3, "instructions": ["Go to the door."]}]))
+    out = output if output.startswith("/") else str(tmp_path / output)
+    code = chunk.main([str(src), "-o", out, "--parser", "stanza", "--stanza-dir", str(tmp_path / "none")])
+    assert_one_line(code, capsys.readouterr().err, expected)
+    assert Path("/dev/null").is_char_device()
