@@ -2,12 +2,13 @@
 forms), so that the final path holds either the old content or the complete new content.
 
 The new content goes to a temporary file in the target's directory (same filesystem, so the
-rename is atomic), named ``.<name>.<pid>-<random>.partial<suffix>`` (the target's suffix last,
+rename is atomic), named ``.<name>.<host>.<pid>-<random>.partial<suffix>`` (the target's suffix last,
 so writers that pick a format from it, ``np.save`` or ``savefig``, see the right one). It is
 renamed over the target only when the writer finished; on any failure (an exception, a full
 disk, Ctrl-C) it is removed. A process killed with SIGKILL cannot remove its temporary file:
 the next write to the same target, and the next training start in a run directory
-(:func:`remove_stale_temps`), delete the ones whose process is gone.
+(:func:`remove_stale_temps`), delete the ones whose process is gone (only this machine's: on a
+shared filesystem another machine's process ids mean nothing here).
 
 A target that exists and is not a regular file (a directory, a device such as ``/dev/null``, a
 FIFO, a symlink to one of those) is refused: a rename would replace it. A symlink to a regular
@@ -21,6 +22,7 @@ import os
 import re
 import secrets
 import shutil
+import socket
 import stat
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -28,9 +30,10 @@ from pathlib import Path
 
 from fgr2r.errors import DataError, os_error
 
-# .<name>.<pid>-<6 hex>.partial<suffix>; the legacy forms are what earlier versions left behind:
+HOST = re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname()) or "host"
+# .<name>.<host>.<pid>-<6 hex>.partial<suffix>; the legacy forms are what earlier versions left behind:
 # <stem>.tmp<pid> (checkpoints), .<name>.<pid>.tmp, <stem>.<pid>.tmp.npz, .<name>.tmp-<pid>-<hex>
-_TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)-[0-9a-f]{6}\.partial(\.[^.]*)?$")
+_TEMP = re.compile(r"^\.(?P<name>.+)\.(?P<host>[A-Za-z0-9-]+)\.(?P<pid>\d+)-[0-9a-f]{6}\.partial(\.[^.]*)?$")
 _LEGACY = (re.compile(r"^(?P<name>.+)\.tmp(?P<pid>\d+)$"),
            re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.tmp(\.json)?$"),
            re.compile(r"^(?P<name>.+)\.(?P<pid>\d+)\.tmp\.npz$"),
@@ -39,7 +42,7 @@ _LEGACY = (re.compile(r"^(?P<name>.+)\.tmp(?P<pid>\d+)$"),
 
 def temp_path(target: Path) -> Path:
     """A fresh temporary name beside ``target`` (see the module docstring)."""
-    return target.parent / f".{target.name}.{os.getpid()}-{secrets.token_hex(3)}.partial{target.suffix}"
+    return target.parent / f".{target.name}.{HOST}.{os.getpid()}-{secrets.token_hex(3)}.partial{target.suffix}"
 
 
 def checked_target(path: str | os.PathLike) -> Path:
@@ -139,7 +142,7 @@ def remove_stale_temps(directory: str | os.PathLike, name: str | None = None, re
     for entry in entries:
         match = _TEMP.match(entry.name) or next((m for p in _LEGACY if (m := p.match(entry.name))), None)
         if match is not None and (name is None or match["name"] in (name, Path(name).stem)) \
-                and not _pid_alive(int(match["pid"])):
+                and match.groupdict().get("host", HOST) == HOST and not _pid_alive(int(match["pid"])):
             _remove(Path(entry.path))
             removed.append(Path(entry.path))
         elif recursive and entry.is_dir(follow_symlinks=False):

@@ -128,14 +128,16 @@ def test_a_symlink_to_a_file_is_written_through(tmp_path):
 
 def test_a_killed_writers_temporary_is_removed_by_the_next_write(tmp_path):
     out = tmp_path / "a.json"
-    stale = tmp_path / f".a.json.{dead_pid()}-abcdef.partial.json"
+    stale = tmp_path / f".a.json.{atomic.HOST}.{dead_pid()}-abcdef.partial.json"
     stale.write_text("half")
-    mine = tmp_path / f".a.json.{os.getpid()}-abcdef.partial.json"  # a live writer's: kept
+    mine = tmp_path / f".a.json.{atomic.HOST}.{os.getpid()}-abcdef.partial.json"  # a live writer's: kept
     mine.write_text("writing")
-    other = tmp_path / f".b.json.{dead_pid()}-abcdef.partial.json"  # another target's: not this write's
+    other = tmp_path / f".b.json.{atomic.HOST}.{dead_pid()}-abcdef.partial.json"  # another target's: not this write's
     other.write_text("half")
+    elsewhere = tmp_path / f".a.json.another-machine.{dead_pid()}-abcdef.partial.json"  # its pid means nothing here
+    elsewhere.write_text("writing")
     atomic.write_json(out, [1])
-    assert not stale.exists() and mine.exists() and other.exists()
+    assert not stale.exists() and mine.exists() and other.exists() and elsewhere.exists()
 
 
 def test_a_training_start_removes_what_killed_runs_left(tmp_path):
@@ -144,8 +146,8 @@ def test_a_training_start_removes_what_killed_runs_left(tmp_path):
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
     (run / "eval" / "iter000010").mkdir(parents=True)
-    stale = [run / "checkpoints" / f"last.tmp{pid}", run / "checkpoints" / f".last.pt.{pid}-0a0b0c.partial.pt",
-             run / "eval" / "iter000010" / f".metrics_val_seen.json.{pid}-123456.partial.json"]
+    stale = [run / "checkpoints" / f"last.tmp{pid}", run / "checkpoints" / f".last.pt.{atomic.HOST}.{pid}-0a0b0c.partial.pt",
+             run / "eval" / "iter000010" / f".metrics_val_seen.json.{atomic.HOST}.{pid}-123456.partial.json"]
     for f in stale:
         f.write_bytes(b"x" * 10)
     kept = [run / "checkpoints" / "last.pt", run / "metrics.jsonl"]
