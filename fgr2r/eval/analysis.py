@@ -39,6 +39,7 @@ from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError, read_json
 from fgr2r.eval.evaluate import ShiftStats
 from fgr2r.eval.metrics import ndtw
+from fgr2r.train.config import read_run_config
 from fgr2r.train.logger import read_metrics
 
 BLEU_EPSILON = 0.1  # nltk SmoothingFunction().method1's default epsilon
@@ -69,9 +70,7 @@ def recorded_best_iteration(run_dir: Path) -> int | None:
     """The iteration whose evaluation was best by the run's ``select.split`` / ``select.metric``
     (as the trainer selects: the first best), from ``metrics.jsonl``; None when unknown."""
     try:
-        from omegaconf import OmegaConf
-
-        cfg = OmegaConf.load(run_dir / "config.yaml")
+        cfg = read_run_config(run_dir / "config.yaml", ("select.split", "select.metric"))
         key = f"{cfg.select.split}/{cfg.select.metric}"
         lower = cfg.select.metric in ("ne", "pl")
         rows = read_metrics(run_dir / "metrics.jsonl")
