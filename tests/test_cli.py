@@ -36,3 +36,13 @@ def test_interrupt_gives_130_and_the_given_message(capsys):
 def test_the_actions_own_code_is_returned_and_none_is_success():
     assert run_command(lambda: None) == 0
     assert run_command(lambda: 3) == 3
+
+
+def test_an_os_error_is_one_line_naming_the_file(capsys):
+    """A full disk or a read-only folder is the machine refusing, not a bug: one line, code 2."""
+    import errno
+
+    assert run_command(_raise(OSError(errno.ENOSPC, "No space left on device", "out/x.json"))) == 2
+    assert capsys.readouterr().err == "error: out/x.json: No space left on device\n"
+    assert run_command(_raise(IsADirectoryError(errno.EISDIR, "Is a directory", "data"))) == 2
+    assert capsys.readouterr().err == "error: data: is a directory, not a file\n"
