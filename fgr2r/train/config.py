@@ -126,8 +126,8 @@ def check_config(cfg: DictConfig, rules: dict[str, Rule]) -> None:
     ``batch_size=0``, ``seed=abc``, ``device=tpu``) and any NaN or infinite number anywhere, as
     one :class:`DataError` naming the key; the commands' derivations all call this first."""
     for key, (check, expected) in rules.items():
-        value = OmegaConf.select(cfg, key, default=_ABSENT, throw_on_missing=False)
-        if value is _ABSENT or OmegaConf.is_missing(cfg, key):
+        value = OmegaConf.select(cfg, key, default=_ABSENT, throw_on_missing=False)  # absent or ???: skipped
+        if value is _ABSENT:
             continue
         if not check(value):
             raise DataError(f"got {_show(value)}; expected {expected}", field=key)
