@@ -14,14 +14,13 @@ the file, the item and the field.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 
-from fgr2r.errors import DataError, run_command
+from fgr2r.atomic import checked_target, write_json
+from fgr2r.errors import ArgumentParser, DataError, run_command
 from fgr2r.paths import data_root
 from fgr2r.text.aligner import (
     SubPathAligner,
@@ -55,17 +54,13 @@ def align_file(in_path: str | os.PathLike, out_path: str | os.PathLike, root: st
     graph = NavGraph.load(root, scans)
     aligner = SubPathAligner.from_data_root(root, graph, decode=decode)
     out = aligner.align_items(items, str(in_path))
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(f".{out_path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(out))
-    os.replace(tmp, out_path)
+    write_json(out_path, out)
     return sum(len(item["chunk_view"]) for item in out)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; the exit code."""
-    ap = argparse.ArgumentParser(prog="python -m fgr2r.align", description=__doc__.split("\n\n")[0],
+    ap = ArgumentParser(prog="python -m fgr2r.align", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("input", nargs="?", help="FGR2R-format JSON without chunk_view")
     ap.add_argument("-o", "--output", help="where to write the items with chunk_view")
@@ -89,6 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                         log=lambda m: print(m, file=sys.stderr))
             print(f"generated train file: {path} ({time.perf_counter() - t0:.1f}s)")
             return
+        checked_target(args.output)  # a bad -o fails now, not after the alignment
         n = align_file(args.input, args.output, args.data_dir, args.decode)
         print(f"aligned {n} instructions -> {args.output} ({time.perf_counter() - t0:.1f}s)")
 

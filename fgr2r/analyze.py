@@ -19,12 +19,11 @@ See :mod:`fgr2r.eval.analysis`.
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from pathlib import Path
 
-from fgr2r.errors import DataError, run_command
+from fgr2r.errors import ArgumentParser, DataError, count, run_command
 from fgr2r.eval import analysis as an
 
 SHIFT_KEYS = ("tp", "tn", "fp", "fn")
@@ -36,9 +35,9 @@ def _data_root(args, ev: an.Evaluation) -> str:
     cfg_file = ev.run_dir / "config.yaml"
     if not cfg_file.exists():
         raise DataError("no config.yaml to find the data root (pass --data-dir)", file=str(cfg_file))
-    from omegaconf import OmegaConf
+    from fgr2r.train.config import read_run_config
 
-    return str(OmegaConf.load(cfg_file).data.root)
+    return str(read_run_config(cfg_file, ("data.root",)).data.root)
 
 
 def _traces(args, ev: an.Evaluation) -> list[an.SubTrace]:
@@ -163,7 +162,7 @@ COMMANDS = {"shifts": cmd_shifts, "pointer": cmd_pointer, "trace": cmd_trace, "c
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fgr2r.analyze", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.analyze", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         p = sub.add_parser(name)
@@ -173,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--out", default=None, help="where results go (default: next to the evaluation)")
         p.add_argument("--data-dir", default=None, help="data root (default: the run's)")
         if name == "clusters":
-            p.add_argument("--clusters", type=int, default=100)
+            p.add_argument("--clusters", type=count(1), default=100)
             p.add_argument("--no-cache", action="store_true", help="do not read or write the BLEU matrix cache")
             p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)

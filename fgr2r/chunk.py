@@ -8,16 +8,15 @@ script took only the first three; R2R items have three, val_seen path 757 has fo
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 
-from fgr2r.data.episodes import read_items
-from fgr2r.errors import DataError, run_command
+from fgr2r.atomic import checked_target, write_json
+from fgr2r.data.episodes import item_instructions, read_items
+from fgr2r.errors import ArgumentParser, DataError, run_command
 from fgr2r.text.chunker import chunk
+from fgr2r.text.parsers import MAX_TEXT_CHARS
 
 BATCH = 256  # instructions per parser call (the progress bar's step)
 
@@ -26,16 +25,11 @@ def instruction_texts(items: list, file: str) -> list[tuple[int, str, int, str]]
     """(item index, item name, position, text) of every instruction, with a clear error on bad input."""
     out = []
     for k, item in enumerate(items):
-        name = str(item.get("path_id", k)) if isinstance(item, dict) else str(k)
-        if not isinstance(item, dict) or "instructions" not in item:
-            raise DataError("missing key", file=file, item=name, field="instructions")
-        texts = item["instructions"]
-        if not isinstance(texts, list):
-            raise DataError(f"expected a list, got {type(texts).__name__}", file=file, item=name,
-                            field="instructions")
+        name, texts = item_instructions(item, file, k)
         for j, text in enumerate(texts):
-            if not isinstance(text, str) or not text.strip():
-                raise DataError(f"instruction {j} is empty", file=file, item=name, field="instructions")
+            if len(text) > MAX_TEXT_CHARS:
+                raise DataError(f"instruction {j} has {len(text)} characters; the chunker takes at most "
+                                f"{MAX_TEXT_CHARS}", file=file, item=name, field="instructions")
             out.append((k, name, j, text))
     return out
 
@@ -73,7 +67,7 @@ def _parser(args):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m fgr2r.chunk", description=__doc__.splitlines()[0].strip("`"))
+    ap = ArgumentParser(prog="python -m fgr2r.chunk", description=__doc__.splitlines()[0].strip("`"))
     ap.add_argument("input", help="R2R-format JSON file (a list of items with 'instructions')")
     ap.add_argument("-o", "--output", required=True, help="FGR2R-format JSON file to write")
     ap.add_argument("--parser", choices=("spacy", "stanza", "conllu"), default=None,
@@ -86,15 +80,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     from fgr2r.text.parsers import ParserUnavailableError
 
     def run() -> None:
+        checked_target(args.output)  # a bad -o fails now, not after the chunking
         items = read_items(args.input)
         instruction_texts(items, args.input)  # fail on bad input before loading a parser
         parser = _parser(args)
         t0 = time.perf_counter()
         out = chunk_items(items, parser, args.input, progress=not args.quiet)
         seconds = time.perf_counter() - t0
-        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-        with open(args.output, "w") as f:
-            json.dump(out, f, ensure_ascii=False, indent=4)
+        write_json(args.output, out, ensure_ascii=False, indent=4)
         n = sum(len(item["instructions"]) for item in out)
         print(f"wrote {len(out)} items ({n} instructions) to {args.output}: "
               f"{n / max(seconds, 1e-9):.0f} instructions/s with the {parser.name} parser")

@@ -39,7 +39,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fgr2r.errors import run_command
+from fgr2r.atomic import atomic_path, write_text
+from fgr2r.errors import ArgumentParser, count, number, run_command
 from fgr2r.paths import DATA_ENV, data_root, file_sha256
 
 MANIFEST_PATH = Path(__file__).resolve().parent / "data" / "manifest.json"
@@ -424,9 +425,8 @@ def _fetch_merged(entry: Entry, root: Path, opts: Options) -> None:
         except ValueError as exc:
             raise DownloadError(f"{url} (for {entry.name}) is not a viewpoint BBox file: "
                                 f"{exc}") from None
-        tmp = target.with_suffix(".tmp")
-        tmp.write_bytes(raw)
-        os.replace(tmp, target)  # atomic: a half-written file never looks done
+        with atomic_path(target) as tmp:  # a half-written file never looks done
+            tmp.write_bytes(raw)
 
     bar = _bar(len(viewpoints), entry.name, "vp", opts)
     pool = concurrent.futures.ThreadPoolExecutor(max(1, opts.workers))
@@ -551,14 +551,14 @@ def pin(manifest_path: str | os.PathLike, source_dir: str | os.PathLike) -> int:
                 row.update(sha256=sha, size=size)
                 row.pop("note", None)
                 changed += 1
-    path.write_text(json.dumps(manifest, indent=1) + "\n")
+    write_text(path, json.dumps(manifest, indent=1) + "\n")
     return changed
 
 
 # --------------------------------------------------------------------------- CLI
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="python -m fgr2r.download",
         description="Download connectivity graphs, R2R, FGR2R, REVERIE objects (and optionally "
                     "the ResNet-152 features) from their official locations, sha256-checked.")
@@ -571,9 +571,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="just these groups, file names or patterns (e.g. R2R, 'objects/17D*')")
     parser.add_argument("--list", action="store_true", help="show what would be fetched, and stop")
     parser.add_argument("--mirror", help=f"fetch from URL/<name> instead (default: ${MIRROR_ENV})")
-    parser.add_argument("--workers", type=int, default=16,
+    parser.add_argument("--workers", type=count(1), default=16,
                         help="parallel requests for the per-viewpoint object files")
-    parser.add_argument("--timeout", type=float, default=60.0, help="socket timeout, seconds")
+    parser.add_argument("--timeout", type=number(above=0), default=60.0, help="socket timeout, seconds")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--keep-archives", action="store_true",
                         help="keep the feature zip after extracting it")

@@ -7,19 +7,19 @@ where the same command regenerates the table without the runs."""
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-from fgr2r.errors import run_command
+from fgr2r.atomic import write_text
+from fgr2r.errors import ArgumentParser, count, run_command
 from fgr2r.eval.results import keep_run_records, results_table
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m fgr2r.results", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.results", description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", help="run directories")
     parser.add_argument("--split", default="val_unseen")
-    parser.add_argument("--max-iteration", type=int, default=None,
+    parser.add_argument("--max-iteration", type=count(0), default=None,
                         help="ignore evaluations after this iteration (compare runs at one budget)")
     parser.add_argument("-o", "--output", default=None)
     parser.add_argument("--keep-into", default=None, metavar="DIR",
@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"kept {len(files)} records of {r} in {Path(args.keep_into) / Path(r).resolve().name}")
         table = results_table(args.runs, args.split, args.max_iteration)
         if args.output:
-            Path(args.output).write_text(table + "\n")
+            write_text(args.output, table + "\n")
         print(table)
 
     return run_command(run)

@@ -59,7 +59,6 @@ inside the store directory) and :func:`main`, the ``build-objects`` command.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -71,9 +70,10 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from fgr2r.atomic import write_json
 from fgr2r.data.features import allocate_features
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError, read_json, run_command
+from fgr2r.errors import ArgumentParser, DataError, count, read_json, run_command
 from fgr2r.paths import data_root
 
 NUM_VIEWS = 36
@@ -420,9 +420,7 @@ def save_object_store(out_dir: str | os.PathLike, graph: NavGraph, objects_dir: 
               f"[{nv + num_buckets}:{d}] ({', '.join(GEOMETRY_CHANNELS)}); vocabulary and "
               f"channel names in {VOCAB_FILE}; objects from {objects_dir}")
     store = write_memmap_store(out_dir, keys, array, d, source=source, overwrite=overwrite)
-    tmp = Path(out_dir) / f".{VOCAB_FILE}.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps(meta, indent=1), encoding="utf-8")
-    os.replace(tmp, Path(out_dir) / VOCAB_FILE)
+    write_json(Path(out_dir) / VOCAB_FILE, meta, indent=1)
     return store
 
 
@@ -436,9 +434,9 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="R2R split (train, val_seen, ...) or split JSON file whose scans build the "
                         "vocabulary (default: train)")
     p.add_argument("--scans", nargs="+", default=None, help="scans to build (default: all)")
-    p.add_argument("--min-count", type=int, default=DEFAULT_MIN_COUNT,
+    p.add_argument("--min-count", type=count(1), default=DEFAULT_MIN_COUNT,
                    help=f"keep names with at least this many entries (default {DEFAULT_MIN_COUNT})")
-    p.add_argument("--num-buckets", type=int, default=DEFAULT_NUM_BUCKETS,
+    p.add_argument("--num-buckets", type=count(1), default=DEFAULT_NUM_BUCKETS,
                    help=f"hash buckets for other names (default {DEFAULT_NUM_BUCKETS})")
     p.add_argument("--allow-missing", action="store_true",
                    help="zero object block for scans without an objects file")
@@ -464,7 +462,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``build-objects --data-dir DIR --out DIR [--vocab-scans-from SPLIT]``; exit code."""
-    parser = add_arguments(argparse.ArgumentParser(
+    parser = add_arguments(ArgumentParser(
         prog="build-objects",
         description="Build object + geometry view features (36 x D per viewpoint) as a memmap store."))
     args = parser.parse_args(argv)

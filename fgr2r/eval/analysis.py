@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import json
 import math
 import os
 import re
@@ -34,11 +33,14 @@ from pathlib import Path
 
 import numpy as np
 
+from fgr2r import atomic
 from fgr2r.data.episodes import Episode
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError, read_json
 from fgr2r.eval.evaluate import ShiftStats
 from fgr2r.eval.metrics import ndtw
+from fgr2r.train.config import read_run_config
+from fgr2r.train.logger import read_metrics
 
 BLEU_EPSILON = 0.1  # nltk SmoothingFunction().method1's default epsilon
 BLEU_ORDER = 4
@@ -68,13 +70,10 @@ def recorded_best_iteration(run_dir: Path) -> int | None:
     """The iteration whose evaluation was best by the run's ``select.split`` / ``select.metric``
     (as the trainer selects: the first best), from ``metrics.jsonl``; None when unknown."""
     try:
-        from omegaconf import OmegaConf
-
-        cfg = OmegaConf.load(run_dir / "config.yaml")
+        cfg = read_run_config(run_dir / "config.yaml", ("select.split", "select.metric"))
         key = f"{cfg.select.split}/{cfg.select.metric}"
         lower = cfg.select.metric in ("ne", "pl")
-        lines = (run_dir / "metrics.jsonl").read_text().splitlines()
-        rows = [json.loads(line) for line in lines if key in line]
+        rows = read_metrics(run_dir / "metrics.jsonl")
     except (OSError, ValueError, KeyError, AttributeError):  # no config, no history, no select: the latest
         return None
     rows = [r for r in rows if key in r]
@@ -354,10 +353,8 @@ def cached_bleu_similarity(sentences: Sequence[Sequence[str]], cache_dir: str | 
         except (OSError, ValueError):  # a half-written or foreign file: recompute it
             pass
     sim = bleu_similarity(sentences, progress=progress)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp.npy")
-    np.save(tmp, sim)
-    os.replace(tmp, path)
+    with atomic.atomic_path(path) as tmp:
+        np.save(tmp, sim)
     return sim
 
 
@@ -445,11 +442,7 @@ def cluster_sub_instructions(rows: Sequence[SubTrace], n_clusters: int = 100, ca
 
 # ------------------------------------------------------------------------------ writing
 def write_json(path: Path, obj) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=_json_default, allow_nan=True))
-    os.replace(tmp, path)
-    return path
+    return atomic.write_json(path, obj, indent=1, default=_json_default, allow_nan=True)
 
 
 def _json_default(obj):
@@ -461,14 +454,11 @@ def _json_default(obj):
 
 
 def write_csv(path: Path, rows: Sequence[Mapping], columns: Sequence[str]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic.atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(columns))
         w.writeheader()
         for row in rows:
             w.writerow({k: row[k] for k in columns})
-    os.replace(tmp, path)
     return path
 
 

@@ -10,17 +10,16 @@ a run trained longer contributes its best evaluation up to that iteration.
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
 from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from omegaconf import OmegaConf
 
+from fgr2r.atomic import write_text
 from fgr2r.errors import DataError, read_json
+from fgr2r.train.config import read_run_config
+from fgr2r.train.logger import read_metrics
 
 # Hong et al. 2020, Table 1, R2R val unseen SR (%), ResNet-152 features: (without, with) the module.
 PAPER_SR = {"seq2seq": (21.8, 22.9), "speaker_follower": (29.8, 34.7), "selfmonitor": (40.7, 42.4),
@@ -33,9 +32,10 @@ def best_evaluation(run: Path, max_iteration: int | None = None) -> dict:
     for name in ("config.yaml", "metrics.jsonl"):
         if not (run / name).is_file():
             raise DataError("not a training run directory (missing file)", file=str(run / name))
-    cfg = OmegaConf.load(run / "config.yaml")
+    cfg = read_run_config(run / "config.yaml", ("select.split", "select.metric", "agent.name", "subinstr",
+                                                "features.kind", "seed"))
     key = f"{cfg.select.split}/{cfg.select.metric}"
-    rows = [json.loads(line) for line in open(run / "metrics.jsonl") if key in line]
+    rows = [r for r in read_metrics(run / "metrics.jsonl") if key in r]
     if max_iteration is not None:
         rows = [r for r in rows if r["iteration"] <= max_iteration]
     if not rows:
@@ -83,7 +83,7 @@ RECORD_GLOBS = ("eval/*/metrics_*.json", "eval/*/shifts_*.json", "eval/*/pointer
 def keep_run_records(run: str | Path, dest: str | Path) -> list[Path]:
     """Copy a run's records (``RECORD_FILES``, ``RECORD_GLOBS``) into ``dest``, keeping their
     relative paths, so that :func:`results_table` gives the same rows from ``dest``. Each file is
-    written next to its target and renamed into place. -> the files written."""
+    written safely (:mod:`fgr2r.atomic`). -> the files written."""
     run, dest = Path(run), Path(dest)
     best_evaluation(run)  # refuses what is not an evaluated training run
     if dest.resolve() == run.resolve():
@@ -94,8 +94,5 @@ def keep_run_records(run: str | Path, dest: str | Path) -> list[Path]:
     for name in names:
         target = dest / name
         target.parent.mkdir(parents=True, exist_ok=True)
-        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-        shutil.copyfile(run / name, tmp)
-        os.replace(tmp, target)
-        written.append(target)
+        written.append(write_text(target, (run / name).read_text()))
     return written

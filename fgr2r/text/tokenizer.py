@@ -8,18 +8,17 @@ The vocabulary holds the train-split words with count >= 5, most frequent first
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import string
 from collections import Counter
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
 
-from fgr2r.errors import DataError
+from fgr2r.atomic import write_json
+from fgr2r.errors import DataError, read_json
 
 PAD, UNK, EOS, BOS = "<PAD>", "<UNK>", "<EOS>", "<BOS>"
 _SPLIT = re.compile(r"(\W+)")
@@ -75,17 +74,15 @@ class Vocab:
         return self._index[special]
 
     def save(self, path: str | os.PathLike) -> None:
-        Path(path).write_text(json.dumps({"words": self.words, "specials": list(self.specials)}))
+        write_json(path, {"words": self.words, "specials": list(self.specials)})
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Vocab":
+        data = read_json(path, missing="no vocabulary file")
         try:
-            data = json.loads(Path(path).read_text())
             return cls(list(data["words"]), tuple(data["specials"]))
-        except FileNotFoundError:
-            raise DataError("no vocabulary file", file=str(path)) from None
-        except (json.JSONDecodeError, KeyError, TypeError) as exc:
-            raise DataError(f"malformed vocabulary ({exc})", file=str(path)) from None
+        except (KeyError, TypeError) as exc:
+            raise DataError(f"malformed vocabulary ({type(exc).__name__}: {exc})", file=str(path)) from None
 
 
 @dataclass(frozen=True)

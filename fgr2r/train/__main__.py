@@ -10,6 +10,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, open_dict
 
 from fgr2r.errors import run_command
+from fgr2r.train.config import TRAIN_RULES, hydra_entry
 
 
 @hydra.main(config_path="pkg://fgr2r.conf", config_name="train", version_base="1.3")
@@ -30,4 +31,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    hydra_entry(main, "train", TRAIN_RULES)
