@@ -51,3 +51,13 @@ def file_sha256(path: str | os.PathLike) -> str:
         while block := f.read(1 << 20):
             digest.update(block)
     return digest.hexdigest()
+
+
+def shown_path(path: str | os.PathLike) -> str:
+    """``path`` as a command prints it: relative to the working directory when inside it (what
+    a user types next), else absolute."""
+    path = Path(path).resolve()
+    try:
+        return str(path.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)

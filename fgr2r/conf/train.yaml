@@ -6,11 +6,13 @@ defaults:
   - data: default
   - features: objects
   - _self_
+  - override hydra/job_logging: stdout  # Hydra writes nothing: the run folder is the run's alone
 
 subinstr: false            # plug the sub-instruction module (attention + shifting) into the backbone
 seed: 1                    # python, numpy and torch generators are all seeded from it
 device: auto               # auto (cuda when available, else cpu) | cpu | cuda | cuda:N
-threads: null              # torch CPU threads (null: torch's default)
+threads: null              # torch CPU threads; null: the cores this process may use (at most 8),
+                           # fewer when the load average says other processes use them (fgr2r.perf)
 keep_freed_memory: true    # glibc keeps freed buffers: fresh model inputs do not page-fault (fgr2r.perf)
 iterations: null           # training updates; null: the agent's official count on real data,
                            # data.synthetic_iterations on the synthetic world
@@ -25,8 +27,11 @@ select:                    # checkpoint selection (the official codes select on 
   split: val_unseen
   metric: sr
 log_every: 50              # iterations between loss logs
-resume: false              # continue the run in run_dir from its last checkpoint
-run_dir: null              # null: Hydra's output directory (runs/<agent>/<subinstr>-seed<seed>)
+resume: false              # true: continue run_dir's run, or the latest run of this agent, module, seed,
+                           # features and data root, from its last checkpoint (an error when there is none);
+                           # auto: the same when there is one, else a new run; false: a new run
+run_dir: null              # null: a new folder runs/<world>/<agent>-subinstr_<bool>-seed<N>-<time stamp>
+                           # (fgr2r.train.runs); a named folder must not hold another run's records
 tensorboard: true
 tb_pictures: 4             # episodes of select.split drawn to TensorBoard after each evaluation (0: none)
 progress: true             # tqdm bars
@@ -43,11 +48,12 @@ subinstr_module:
   loss_weight: 1.0         # shift BCE weight beside the action loss
   dropout: 0.5
 
-hydra:
+hydra:                     # Hydra writes no folder of its own: each run names its folder (run_dir)
   run:
-    dir: runs/${agent.name}/subinstr_${subinstr}-seed${seed}
+    dir: .
   sweep:
-    dir: runs/multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${agent.name}-subinstr_${subinstr}-seed${seed}
+    dir: runs/multirun/${now:%Y-%m-%d_%H-%M-%S}  # holds multirun.yaml, the sweep's overrides
+    subdir: .
+  output_subdir: null
   job:
     chdir: false

@@ -7,7 +7,7 @@ import sys
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig
 
 from fgr2r.errors import run_command
 
@@ -17,9 +17,6 @@ def main(cfg: DictConfig) -> None:
     from fgr2r.train.trainer import train
 
     hc = HydraConfig.get()
-    with open_dict(cfg):
-        if cfg.run_dir is None:
-            cfg.run_dir = hc.runtime.output_dir
 
     def run() -> None:
         train(cfg, overrides=list(hc.overrides.task))

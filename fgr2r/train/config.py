@@ -17,6 +17,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from fgr2r.errors import DataError
 from fgr2r.paths import data_root, file_sha256
+from fgr2r.train.runs import choose_run_dir
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "conf"
 
@@ -124,9 +125,7 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
             cfg.batch_size = int(cfg.agent.batch_size if source == "real" else cfg.data.synthetic_batch_size)
         if cfg.eval_every is None:
             cfg.eval_every = int(cfg.agent.eval_every) if source == "real" else max(1, cfg.iterations // 4)
-        if cfg.run_dir is None:
-            cfg.run_dir = str(Path("runs") / cfg.agent.name / f"subinstr_{cfg.subinstr}-seed{cfg.seed}")
-        cfg.run_dir = str(Path(cfg.run_dir).resolve())
+        cfg.run_dir, cfg.resume = choose_run_dir(cfg, log)  # fgr2r.train.runs: names, resume=true|auto
         if cfg.resume and cfg.subinstr and cfg.data.train_subinstr == "auto":
             pinned = pinned_train_subinstr(Path(cfg.run_dir))
             if pinned is not None:

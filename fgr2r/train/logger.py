@@ -9,9 +9,11 @@ from pathlib import Path
 
 
 class RunLogger:
-    """``scalars(step, {"train/loss/action": x, ...})`` goes to ``metrics.jsonl`` and TensorBoard."""
+    """``scalars(step, {"train/loss/action": x, ...})`` goes to ``metrics.jsonl`` and TensorBoard.
+    ``purge_step`` (a resumed run: its checkpoint's iteration + 1) hides TensorBoard's events
+    from that step on that an earlier, killed process wrote."""
 
-    def __init__(self, run_dir: str | os.PathLike, tensorboard: bool = True):
+    def __init__(self, run_dir: str | os.PathLike, tensorboard: bool = True, purge_step: int | None = None):
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self._history = open(self.run_dir / "metrics.jsonl", "a")
@@ -19,7 +21,7 @@ class RunLogger:
         if tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
-            self._tb = SummaryWriter(str(self.run_dir / "tensorboard"))
+            self._tb = SummaryWriter(str(self.run_dir / "tensorboard"), purge_step=purge_step)
 
     def scalars(self, step: int, values: dict[str, float]) -> None:
         self._history.write(json.dumps({"iteration": step, **values}) + "\n")

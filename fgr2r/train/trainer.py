@@ -21,7 +21,7 @@ from fgr2r.agents.batch import collate
 from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import EvalResult, evaluate
 from fgr2r.eval.metrics import METRIC_KEYS
-from fgr2r.paths import file_sha256
+from fgr2r.paths import file_sha256, shown_path
 from fgr2r.perf import keep_freed_memory
 from fgr2r.train import distributed
 from fgr2r.train.callbacks_viz import tensorboard_pictures
@@ -35,6 +35,7 @@ from fgr2r.train.config import derive, fused_adam
 from fgr2r.train.experiment import Experiment, build_experiment
 from fgr2r.train.logger import NullLogger, RunLogger
 from fgr2r.train.recipes import get_recipe
+from fgr2r.train.runs import LAST, claim_run_dir, truncate_history
 
 
 class EpisodeSampler:
@@ -113,6 +114,8 @@ class Trainer:
         self.log = log if self.is_main else (lambda *a, **k: None)
         self.cfg = cfg
         self.run_dir = Path(cfg.run_dir)
+        # before the experiment is built: a second writer or a foreign folder is refused at once
+        self._lock = claim_run_dir(self.run_dir, bool(cfg.resume)) if self.is_main else None
         if cfg.deterministic:
             torch.use_deterministic_algorithms(True)
         if cfg.threads is not None:
@@ -133,13 +136,29 @@ class Trainer:
         self.pretrain_sampler = EpisodeSampler(len(self.pretrain_pool), self.np_rng) if self.pretrain_pool else None
         self.recipe = get_recipe(str(cfg.agent.get("recipe", "imitation")), self)
         self.state = TrainState()
-        self.logger = RunLogger(self.run_dir, cfg.tensorboard) if self.is_main else NullLogger()
+        self.logger = NullLogger()  # the main rank's RunLogger opens with the run folder
         # pictures read the evaluation files evaluate_and_select has just written
         self.callbacks: list[Callable] = [log_losses, evaluate_and_select, tensorboard_pictures]
         if self.is_main:
-            self._write_run_files(overrides or [])
-        if cfg.resume and (self.run_dir / "checkpoints" / "last.pt").exists():
-            self.restore(self.run_dir / "checkpoints" / "last.pt")
+            self._open_run_dir(overrides or [])
+        elif cfg.resume:
+            self.restore(self.run_dir / LAST)
+
+    # ------------------------------------------------------------------------------ the run folder
+    def _open_run_dir(self, overrides: list[str]) -> None:
+        """In the locked folder (:func:`claim_run_dir`): a resumed run restores its last
+        checkpoint and drops the history logged after it (fgr2r.train.runs); then the run files
+        and the logger. The lock is held until :meth:`run` ends."""
+        try:
+            if self.cfg.resume:
+                self.restore(self.run_dir / LAST)
+                truncate_history(self.run_dir / "metrics.jsonl", self.state.iteration)
+            self._write_run_files(overrides)
+            self.logger = RunLogger(self.run_dir, self.cfg.tensorboard,
+                                    purge_step=self.state.iteration + 1 if self.cfg.resume else None)
+        except BaseException:
+            self._lock.release()
+            raise
 
     # ------------------------------------------------------------------------------ run files
     def _write_run_files(self, overrides: list[str]) -> None:
@@ -219,11 +238,15 @@ class Trainer:
                 bar.set_postfix({k: f"{v:.3f}" for k, v in losses.items()})
         if bar is not None:
             bar.close()
-        self.checkpoint("last")
+        last = self.checkpoint("last")
         self.logger.close()
+        if self._lock is not None:
+            self._lock.release()
         distributed.teardown()
+        best = self.run_dir / "checkpoints" / f"best_{cfg.select.split}_{cfg.select.metric}.pt"
         return {"iterations": self.state.iteration, "best": self.state.best, "final": self.state.last_eval,
-                "run_dir": str(self.run_dir)}
+                "run_dir": str(self.run_dir), "last_checkpoint": str(last) if last else None,
+                "best_checkpoint": str(best) if self.is_main and best.is_file() else None}
 
     def evaluate(self, split: str) -> EvalResult:
         return evaluate(self.exp.agent, self.env, self.exp.eval_items[split], self.exp.features, split,
@@ -284,4 +307,20 @@ def format_metrics(label, evals: dict[str, dict]) -> str:
 def train(cfg: DictConfig, overrides: list[str] | None = None, log: Callable = print) -> dict:
     """Train from a composed config (derived and frozen here); returns the run's summary."""
     cfg = derive(cfg, log)
-    return Trainer(cfg, overrides, log).run()
+    trainer = Trainer(cfg, overrides, log)
+    summary = trainer.run()
+    trainer.log(format_outputs(summary, cfg))
+    return summary
+
+
+def format_outputs(summary: dict, cfg: DictConfig) -> str:
+    """The lines that end a training run: where it wrote (the run folder, the best and the last
+    checkpoint), so the next command can be typed without searching."""
+    lines = [f"run folder: {shown_path(summary['run_dir'])}"]
+    if summary.get("best_checkpoint"):
+        key = f"{cfg.select.split}/{cfg.select.metric}"
+        lines.append(f"best checkpoint ({cfg.select.split} {cfg.select.metric.upper()} {summary['best'][key]:.3f} "
+                     f"at iteration {summary['best']['iteration']}): {shown_path(summary['best_checkpoint'])}")
+    if summary.get("last_checkpoint"):
+        lines.append(f"last checkpoint (iteration {summary['iterations']}): {shown_path(summary['last_checkpoint'])}")
+    return "\n".join(lines)
