@@ -17,6 +17,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from fgr2r.errors import DataError
 from fgr2r.paths import data_root, file_sha256
+from fgr2r.perf import choose_threads
 from fgr2r.train.runs import choose_run_dir
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "conf"
@@ -126,6 +127,8 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
         if cfg.eval_every is None:
             cfg.eval_every = int(cfg.agent.eval_every) if source == "real" else max(1, cfg.iterations // 4)
         cfg.run_dir, cfg.resume = choose_run_dir(cfg, log)  # fgr2r.train.runs: names, resume=true|auto
+        if cfg.threads is None:  # the free cores (fgr2r.perf), so that training does not collapse under load
+            cfg.threads = choose_threads(log, int(os.environ.get("LOCAL_WORLD_SIZE", 1)))
         if cfg.resume and cfg.subinstr and cfg.data.train_subinstr == "auto":
             pinned = pinned_train_subinstr(Path(cfg.run_dir))
             if pinned is not None:
