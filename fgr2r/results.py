@@ -22,9 +22,10 @@ def main(argv: list[str] | None = None) -> int:
 
     def run() -> None:
         table = results_table(args.runs, args.split, args.max_iteration)
+        print(table)
         if args.output:
             Path(args.output).write_text(table + "\n")
-        print(table)
+            print(f"wrote {args.output}")
 
     return run_command(run)
 

@@ -61,8 +61,14 @@ def _run_train(args: argparse.Namespace) -> int:
     from fgr2r.train.config import compose
     from fgr2r.train.speaker import train_speaker
 
+    from fgr2r.paths import shown_path
+
     summary = train_speaker(compose(args.overrides, config_name="speaker"), overrides=args.overrides)
     print(json.dumps(summary, indent=2))
+    run = Path(summary["run_dir"])
+    print(f"run folder: {shown_path(run)}")
+    for ckpt in sorted((run / "checkpoints").glob("*.pt")):
+        print(f"checkpoint: {shown_path(ckpt)}")
     return 0
 
 

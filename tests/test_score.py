@@ -96,3 +96,37 @@ def test_cli_scores_ground_truth_on_val_unseen_as_the_official_evaluator(real_ro
     assert out["pl"] == pytest.approx(9.504576408359146, rel=1e-12)
     assert out["spl"] == pytest.approx(0.9984364637644498, rel=1e-12)
     assert out["n"] == 2349
+
+
+def _run_folder(world, folder):
+    """A training run's folder as far as scoring reads it: config.yaml (its data root), run.json
+    and one evaluation of val_seen at iteration 1."""
+    root, _, _, vps = world
+    evaluation = folder / "eval" / "iter000001"
+    evaluation.mkdir(parents=True)
+    (folder / "config.yaml").write_text(f"data:\n  root: {root}\nselect:\n  split: val_seen\n  metric: sr\n")
+    (folder / "run.json").write_text("{}")
+    (folder / "metrics.jsonl").write_text('{"iteration": 1, "val_seen/sr": 0.5}\n')
+    (evaluation / "trajectories_val_seen.json").write_text(json.dumps(
+        [{"instr_id": "3_0", "trajectory": _traj(vps[:3])}, {"instr_id": "3_1", "trajectory": _traj(vps[:2])}]))
+    (evaluation / "steps_val_seen.json").write_text("{}")
+    return folder
+
+
+def test_a_run_folder_is_scored_on_the_run_s_own_data_root(world, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("FGR2R_DATA", str(tmp_path / "no-data-here"))
+    run = _run_folder(world, tmp_path / "run")
+    assert score_cli.main([str(run), "--split", "val_seen", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    # 3_0 stops at c (success, NE 0), 3_1 at b (NE 2 m < 3 m: success too); PL 4 and 2 m
+    assert out["n"] == 2 and out["sr"] == 1.0 and out["ne"] == pytest.approx(1.0) and out["pl"] == pytest.approx(3.0)
+    file = run / "eval" / "iter000001" / "trajectories_val_seen.json"
+    assert score_cli.main([str(file), "--split", "val_seen", "--json"]) == 0  # a run's file: the same root
+    captured = capsys.readouterr()
+    assert json.loads(captured.out.strip()) == out and f"data: {world[0]} (the run's" in captured.err
+
+
+def test_a_folder_that_is_not_a_run_is_one_clear_error(tmp_path, capsys):
+    assert score_cli.main([str(tmp_path), "--split", "val_seen"]) == 2
+    assert capsys.readouterr().err.strip() == f"error: {tmp_path}: not a run folder (no config.yaml and run.json) " \
+                                              "nor a trajectory file"

@@ -18,7 +18,8 @@ from fgr2r.errors import run_command
 @hydra.main(config_path="pkg://fgr2r.conf", config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     from fgr2r.eval.pragmatic import PragmaticOptions
-    from fgr2r.eval.run import evaluate_checkpoint
+    from fgr2r.eval.run import evaluate_checkpoint, evaluation_dir
+    from fgr2r.paths import shown_path
     from fgr2r.train.trainer import format_metrics
 
     splits = [cfg.split] if cfg.split else list(cfg.splits)
@@ -35,6 +36,9 @@ def main(cfg: DictConfig) -> None:
         for s, r in results.items():
             if not r.metrics:
                 print(f"{s}: wrote a submission of {len(r.trajectories)} trajectories")
+        out = evaluation_dir(cfg.ckpt, cfg.out_dir, cfg.oracle_shift, cfg.shift_threshold, pragmatic)
+        written = sorted(p.name for p in out.iterdir() if any(p.name.endswith(f"_{s}.json") for s in splits))
+        print(f"wrote {shown_path(out)}: {', '.join(written)}")
 
     code = run_command(run, ValueError)  # bad input or an invalid combination: one line, exit 2
     if code:

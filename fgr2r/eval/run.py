@@ -36,6 +36,19 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
     return exp
 
 
+def evaluation_dir(ckpt_path: str | Path, out_dir: str | Path | None = None, oracle_shift: bool = False,
+                   shift_threshold: float | None = None, pragmatic: PragmaticOptions | None = None) -> Path:
+    """Where :func:`evaluate_checkpoint` writes: ``out_dir``, else ``<run>/eval/<checkpoint name>``
+    with the settings that change the rollout in the name."""
+    ckpt_path = Path(ckpt_path)
+    if out_dir is not None:
+        return Path(out_dir)
+    name = ckpt_path.stem + ("_oracle_shift" if oracle_shift else "") + \
+        (f"_threshold{shift_threshold:g}" if shift_threshold is not None else "") + \
+        (pragmatic.folder_suffix() if pragmatic is not None else "")
+    return ckpt_path.parent.parent / "eval" / name
+
+
 def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root: str | None = None,
                         device: str = "auto", out_dir: str | Path | None = None, batch_size: int = 64,
                         feedback: str = "argmax", progress: bool = False, log: Callable = print,
@@ -59,10 +72,7 @@ def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root:
         import dataclasses
 
         exp.agent.subinstr.cfg = dataclasses.replace(exp.agent.subinstr.cfg, threshold=float(shift_threshold))
-    name = ckpt_path.stem + ("_oracle_shift" if oracle_shift else "") + \
-        (f"_threshold{shift_threshold:g}" if shift_threshold is not None else "") + \
-        (pragmatic.folder_suffix() if pragmatic is not None else "")
-    out = Path(out_dir) if out_dir is not None else ckpt_path.parent.parent / "eval" / name
+    out = evaluation_dir(ckpt_path, out_dir, oracle_shift, shift_threshold, pragmatic)
     env = exp.make_env()
     speaker = pragmatic.load(exp) if pragmatic is not None else None
     results = {}
