@@ -86,7 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         t0 = time.perf_counter()
         if args.make_train:
             path = make_generated_train(args.data_dir, parser=args.parser, overwrite=args.force,
-                                        log=lambda m: print(m, file=sys.stderr))
+                                        log=lambda m: print(m, file=sys.stderr), progress=True)
             print(f"generated train file: {path} ({time.perf_counter() - t0:.1f}s)")
             return
         n = align_file(args.input, args.output, args.data_dir, args.decode)

@@ -213,3 +213,42 @@ def test_agreement_with_human_val_seen_sub_paths(real_root, real_graph):
                           for e in episodes], [e.sub_paths for e in episodes])
     assert got["exact"] >= VAL_SEEN_EXACT_FLOOR
     assert got["exact"] > base["exact"] + 0.1 and got["mae"] < base["mae"]
+
+
+def test_with_a_progress_bar_the_chunker_runs_in_batches_and_gives_the_same_items(world):
+    from fgr2r.text.aligner import CHUNK_BATCH, chunk_and_align
+
+    _, vps, aligner = world
+    items = [{k: v for k, v in it.items() if k != "new_instructions"} for it in _items(vps)]
+    items = [{**items[k % len(items)], "path_id": k} for k in range(CHUNK_BATCH)]  # > CHUNK_BATCH instructions
+    calls = []
+
+    def chunks(texts):
+        calls.append(len(texts))
+        return _fake_chunks(texts)
+
+    with_bar = chunk_and_align(items, "train.json", chunks, aligner, progress=True)
+    n = sum(len(it["instructions"]) for it in items)
+    assert calls == [CHUNK_BATCH] * (n // CHUNK_BATCH) + ([n % CHUNK_BATCH] if n % CHUNK_BATCH else [])
+    assert with_bar == chunk_and_align(items, "train.json", _fake_chunks, aligner)
+
+
+def test_generating_train_sub_instructions_without_the_parser_is_one_line_with_both_ways_out(world, monkeypatch):
+    from fgr2r.text import parsers
+    from fgr2r.train.experiment import generate_train_subinstr
+
+    root, vps, _ = world
+    (root / "R2R").mkdir()
+    (root / "R2R" / "R2R_train.json").write_text(json.dumps(_items(vps)))
+
+    def no_spacy(name, **options):
+        raise parsers.ParserUnavailableError(f"the spaCy backend needs spaCy: {parsers._spacy_install_hint()}")
+
+    monkeypatch.setattr(parsers, "get_parser", no_spacy)
+    released = root / "FGR2R" / "FGR2R_train.json"
+    with pytest.raises(DataError) as err:
+        generate_train_subinstr(root, released, lambda *a: None, progress=False)
+    message = str(err.value)
+    assert message.startswith(f"{released}: is not here, and generating the training sub-instructions needs")
+    assert "pip install 'fgr2r[spacy]'" in message and f"python -m fgr2r.download --only FGR2R --data-dir {root}" in message
+    assert "\n" not in message

@@ -554,13 +554,14 @@ class SubPathAligner:
         return [self.align(ep.sub_instructions, ep.scan, ep.path, ep.heading, item=ep.instr_id)
                 for ep in episodes]
 
-    def align_items(self, items: list[dict], file: str | None = None) -> list[dict]:
+    def align_items(self, items: list[dict], file: str | None = None, progress: bool = False) -> list[dict]:
         """FGR2R-format items (``scan``, ``path``, ``new_instructions``; ``heading`` optional) ->
-        copies with ``chunk_view`` (per instruction, 1-based ``[start, end]`` pairs)."""
+        copies with ``chunk_view`` (per instruction, 1-based ``[start, end]`` pairs); ``progress``:
+        a tqdm bar over the items."""
         from fgr2r.data.episodes import parse_new_instructions, to_chunk_view
 
         out = []
-        for k, item in enumerate(items):
+        for k, item in enumerate(_bar(items, progress, "aligning", "path")):
             name = str(item.get("path_id", k)) if isinstance(item, dict) else str(k)
             if not isinstance(item, dict):
                 raise DataError("expected an object", file=file, item=name)
@@ -851,12 +852,26 @@ def _fallback_words(text: str) -> list[str]:
     return [w for w in "".join(c if c.isalnum() else " " for c in text.lower()).split()]
 
 
+def _bar(iterable, progress: bool, desc: str, unit: str):
+    """``iterable`` behind a tqdm bar (on stderr) when ``progress``."""
+    if not progress:
+        return iterable
+    from tqdm import tqdm
+
+    return tqdm(iterable, desc=desc, unit=unit, dynamic_ncols=True)
+
+
+CHUNK_BATCH = 512  # instructions per chunk_fn call when a progress bar is shown
+
+
 def chunk_and_align(items: list[dict], file: str, chunk_fn: Callable[[list[str]], list],
-                    aligner: SubPathAligner, log: Callable[[str], None] | None = None) -> list[dict]:
+                    aligner: SubPathAligner, log: Callable[[str], None] | None = None,
+                    progress: bool = False) -> list[dict]:
     """R2R-format ``items`` -> FGR2R-format copies: ``new_instructions`` from ``chunk_fn(texts)``
     (per text, its sub-instructions of lower-cased words) and ``chunk_view`` from ``aligner``.
     An instruction the chunker leaves without words becomes one sub-instruction of its
-    lower-cased words; an empty instruction is a :class:`DataError` naming ``file``."""
+    lower-cased words; an empty instruction is a :class:`DataError` naming ``file``.
+    ``progress``: tqdm bars over the instructions (chunked in batches) and the paths."""
     texts, owners = [], []
     for k, item in enumerate(items):
         if not isinstance(item, dict) or not isinstance(item.get("instructions"), list):
@@ -866,7 +881,12 @@ def chunk_and_align(items: list[dict], file: str, chunk_fn: Callable[[list[str]]
                 raise DataError("empty instruction", file=file, item=str(item.get("path_id", k)), field="instructions")
             texts.append(text)
             owners.append(k)
-    chunks = chunk_fn(texts)
+    if progress:  # the same calls' results, in batches, so that the bar moves
+        starts = range(0, len(texts), CHUNK_BATCH)
+        chunks = [c for i in _bar(starts, True, f"chunking {len(texts)} instructions", "batch")
+                  for c in chunk_fn(texts[i:i + CHUNK_BATCH])]
+    else:
+        chunks = chunk_fn(texts)
     if len(chunks) != len(texts):
         raise DataError(f"the chunk function returned {len(chunks)} results for {len(texts)} instructions", file=file)
     per_item: list[list] = [[] for _ in items]
@@ -876,19 +896,20 @@ def chunk_and_align(items: list[dict], file: str, chunk_fn: Callable[[list[str]]
     fine = [{**item, "new_instructions": str(subs)} for item, subs in zip(items, per_item)]
     if log:
         log(f"aligning {len(texts)} instructions of {file}")
-    return aligner.align_items(fine, file)
+    return aligner.align_items(fine, file, progress)
 
 
 def make_generated_train(root: str | os.PathLike | None = None,
                          chunk_fn: Callable[[list[str]], list[list[list[str]]]] | None = None,
                          out_path: str | os.PathLike | None = None, *, parser: str = DEFAULT_PARSER,
                          aligner: SubPathAligner | None = None, overwrite: bool = False,
-                         log: Callable[[str], None] | None = None, src: str | os.PathLike | None = None) -> Path:
+                         log: Callable[[str], None] | None = None, src: str | os.PathLike | None = None,
+                         progress: bool = False) -> Path:
     """Write the generated FGR2R train file: the items of ``src`` (default ``R2R_train.json``)
     through :func:`chunk_and_align` (``chunk_fn`` default: the chunker,
     :func:`fgr2r.text.chunker.chunk_instructions` with ``parser``; this aligner). Default
     ``out_path``: :func:`generated_train_path` in the cache, reused when present (unless
-    ``overwrite``). Returns the path."""
+    ``overwrite``). ``progress``: tqdm bars. Returns the path."""
     from fgr2r.data.episodes import read_items
 
     root = data_root(root)
@@ -899,10 +920,12 @@ def make_generated_train(root: str | os.PathLike | None = None,
         return out
     if chunk_fn is None:
         from fgr2r.text.chunker import chunk_instructions
+        from fgr2r.text.parsers import get_parser
 
-        chunk_fn = lambda texts: chunk_instructions(texts, parser)
+        backend = get_parser(parser)  # loaded once, for every batch
+        chunk_fn = lambda texts: chunk_instructions(texts, backend)
     src = Path(src) if src is not None else root / "R2R" / "R2R_train.json"
-    fg_items = chunk_and_align(read_items(src), str(src), chunk_fn, aligner, log)
+    fg_items = chunk_and_align(read_items(src), str(src), chunk_fn, aligner, log, progress)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(fg_items))
