@@ -4,7 +4,8 @@ Reads an evaluation of the run (``RUN_DIR/eval/<name>``: ``--eval NAME``, else t
 checkpoint's, else the latest; as ``python -m fgr2r.analyze``) and draws each chosen episode on
 its floor plan (``fgr2r.viz.trajectory``). Batch modes: ``--best N`` / ``--worst N`` (by nDTW, or
 ``--by ne``: navigation error, lower is better) and ``--random N`` (``--seed``). PNGs go to
-``RUN_DIR/plots`` or ``--out``.
+``RUN_DIR/plots`` or ``--out``; each picture's title and printed line give the episode's nDTW and
+NE, and with ``--best/--worst`` its rank by the ranking score.
 """
 
 from __future__ import annotations
@@ -34,6 +35,12 @@ def rank_episodes(per_episode: Mapping[str, Mapping[str, float]], by: str = "ndt
     return sorted(per_episode, key=lambda i: (sign * per_episode[i][by], i))
 
 
+def episode_scores(metrics: Mapping[str, float], by: str = "ndtw") -> str:
+    """``nDTW 0.412, NE 5.30 m`` with the ranking score ``by`` first."""
+    shown = {"ndtw": f"nDTW {metrics['ndtw']:.3f}", "ne": f"NE {metrics['ne']:.2f} m"}
+    return ", ".join([shown[by]] + [v for k, v in shown.items() if k != by])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m fgr2r.plot", description=__doc__.splitlines()[0])
     parser.add_argument("run_dir")
@@ -53,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _plot(args) -> None:
-    """The chosen episodes' pictures, one PNG each; their paths printed."""
+    """The chosen episodes' pictures, one PNG each; their paths and scores printed."""
     run = Path(args.run_dir)
     if not run.is_dir():
         raise DataError("no such run directory", file=str(run))
@@ -65,10 +72,11 @@ def _plot(args) -> None:
     graph = NavGraph.load(root)
     by_id = {e.instr_id: e for e in load_split_episodes(args.split, root, graph) if e.instr_id in ev.trajectories}
     chosen = list(args.instr_id)
-    if args.best or args.worst:
-        per = score(graph, list(by_id.values()), ev.trajectories).per_episode
-        ranked = rank_episodes(per, args.by)
-        chosen += ranked[: args.best] + ranked[::-1][: args.worst]
+    per = score(graph, list(by_id.values()), ev.trajectories).per_episode
+    ranked = rank_episodes(per, args.by)
+    notes = {iid: f"best {k + 1} of {len(ranked)} by {args.by}" for k, iid in enumerate(ranked[: args.best])}
+    notes.update({iid: f"worst {k + 1} of {len(ranked)} by {args.by}" for k, iid in enumerate(ranked[::-1][: args.worst])})
+    chosen += ranked[: args.best] + ranked[::-1][: args.worst]
     if args.random:
         chosen += random.Random(args.seed).sample(sorted(by_id), min(args.random, len(by_id)))
     if not chosen:
@@ -79,12 +87,14 @@ def _plot(args) -> None:
             raise DataError(f"not in the evaluation of {args.split}", file=str(ev.folder), item=iid,
                             field="instr_id")
         path = out / f"{args.split}_{iid}.png"
+        scores = episode_scores(per[iid], args.by)
+        rank = f", {notes[iid]}" if iid in notes else ""
         fig = plot_episode(graph, by_id[iid], ev.trajectories[iid], ev.steps.get(iid), path,
-                           title=f"{iid}  {cfg.agent.name} subinstr={cfg.subinstr}  ({ev.folder.name})")
+                           title=f"{iid}  {cfg.agent.name} subinstr={cfg.subinstr}  {scores}{rank}  ({ev.folder.name})")
         import matplotlib.pyplot as plt
 
         plt.close(fig)
-        print(path)
+        print(f"{path}  {scores}{rank}")
 
 
 if __name__ == "__main__":

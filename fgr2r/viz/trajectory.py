@@ -89,13 +89,12 @@ def plot_episode(graph: NavGraph, episode: Episode, trajectory: Sequence[str] | 
             xy = graph.positions[shifts, :2]
             ax.scatter(xy[:, 0], xy[:, 1], marker="D", s=70, facecolor="white", edgecolor="black", zorder=6)
     start, goal = graph.positions[path[0], :2], graph.positions[path[-1], :2]
-    ax.scatter(*start, marker="s", s=120, color="tab:green", edgecolor="black", zorder=7, label="start")
-    ax.scatter(*goal, marker="*", s=260, color="tab:red", edgecolor="black", zorder=7, label="goal")
-    ax.scatter([], [], marker="D", facecolor="white", edgecolor="black", label="predicted shift")
+    ax.scatter(*start, marker="s", s=120, color="tab:green", edgecolor="black", zorder=7)
+    ax.scatter(*goal, marker="*", s=260, color="tab:red", edgecolor="black", zorder=7)
     # frame the episode: the viewpoints it visits, with a margin of a few metres
     frame = graph.positions[list(visited), :2]
     lo, hi = frame.min(0) - 4.0, frame.max(0) + 4.0
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(handles=_legend_handles(cmap), loc="upper right", fontsize=8)
     ax.set_title(title or f"{episode.instr_id} ({episode.scan})", fontsize=10)
     ax.set_xticks([])
     ax.set_yticks([])
@@ -105,6 +104,25 @@ def plot_episode(graph: NavGraph, episode: Episode, trajectory: Sequence[str] | 
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out)
     return fig
+
+
+LEGEND = ("reference path: the human sub-paths, one colour each", "agent's path: each move in the colour of "
+          "the sub-instruction it read", "predicted shift: the agent moved on to the next sub-instruction",
+          "start", "goal")
+
+
+def _legend_handles(cmap) -> list:
+    """Stand-ins for the legend (:data:`LEGEND`): the pale reference, the agent's arrows, the
+    shift diamonds, start and goal."""
+    from matplotlib.lines import Line2D
+
+    reference, agent, shift, start, goal = LEGEND
+    return [Line2D([], [], color=cmap(0), lw=7, alpha=0.35, solid_capstyle="round", label=reference),
+            Line2D([], [], color=cmap(0), lw=2, marker=">", markersize=6, label=agent),
+            Line2D([], [], ls="", marker="D", markersize=7, markerfacecolor="white", markeredgecolor="black",
+                   label=shift),
+            Line2D([], [], ls="", marker="s", markersize=9, color="tab:green", markeredgecolor="black", label=start),
+            Line2D([], [], ls="", marker="*", markersize=13, color="tab:red", markeredgecolor="black", label=goal)]
 
 
 def _frame(fig, ax, lo: np.ndarray, hi: np.ndarray) -> None:
