@@ -2,7 +2,8 @@
 # Train every agent with and without the sub-instruction module over three seeds on the real
 # data, then write the with/without table (python -m fgr2r.results).
 #   DATA=../shared/data ITERATIONS=20000 bash scripts/run_table.sh
-# Each run goes in the background with its log in its run directory; runs resume if restarted.
+# Each run goes in the background with its log in its run directory; runs resume if restarted
+# (resume=auto: from the folder's checkpoint when there is one, else a new run).
 set -euo pipefail
 DATA=${DATA:-data}
 ITERATIONS=${ITERATIONS:-}
@@ -14,7 +15,7 @@ for agent in ${AGENTS:-selfmonitor seq2seq speaker_follower envdrop}; do
       dir="$OUT/$agent-subinstr_$subinstr-seed$seed"
       mkdir -p "$dir"
       nohup python -m fgr2r.train agent="$agent" subinstr="$subinstr" seed="$seed" \
-        data.root="$DATA" threads="$THREADS" progress=false resume=true run_dir="$dir" \
+        data.root="$DATA" threads="$THREADS" progress=false resume=auto run_dir="$dir" \
         ${ITERATIONS:+iterations=$ITERATIONS} > "$dir/train.log" 2>&1 &
       if [ "${PARALLEL:-2}" -le "$(jobs -rp | wc -l)" ]; then wait -n; fi
     done

@@ -12,6 +12,7 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
+from fgr2r.conf.help import wants_help
 from fgr2r.errors import run_command
 
 
@@ -45,4 +46,9 @@ def main(cfg: DictConfig) -> None:
         sys.exit(code)
 
 if __name__ == "__main__":
+    if wants_help(sys.argv[1:]):  # the documented options, not Hydra's banner (fgr2r.conf.help)
+        from fgr2r.conf.help import eval_help
+
+        print(eval_help())
+        sys.exit(0)
     main()

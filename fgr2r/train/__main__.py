@@ -9,6 +9,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+from fgr2r.conf.help import wants_help
 from fgr2r.errors import run_command
 
 
@@ -27,4 +28,9 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    if wants_help(sys.argv[1:]):  # the documented options, not Hydra's banner (fgr2r.conf.help)
+        from fgr2r.conf.help import train_help
+
+        print(train_help(sys.argv[1:]))
+        sys.exit(0)
     main()
