@@ -92,9 +92,14 @@ def test_resume_true_without_a_checkpoint_is_a_clear_error_and_auto_starts_a_new
 def test_a_new_run_is_refused_in_a_folder_with_another_run_s_records(tmp_path):
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "metrics.jsonl").write_text('{"iteration": 1}\n')
-    with pytest.raises(DataError, match="run: holds another run's records \\(metrics.jsonl\\); continue it with resume=true"):
+    with pytest.raises(DataError, match="run: holds another run's records \\(metrics.jsonl\\) but no checkpoint "
+                                        "to continue .*remove the folder"):
         claim_run_dir(tmp_path / "run", resume=False)
     claim_run_dir(tmp_path / "run", resume=True).release()  # resuming it is what the records are for
+    (tmp_path / "run" / "checkpoints").mkdir()
+    (tmp_path / "run" / "checkpoints" / "last.pt").write_bytes(b"")
+    with pytest.raises(DataError, match="\\(metrics.jsonl, checkpoints\\); continue it with resume=true run_dir="):
+        claim_run_dir(tmp_path / "run", resume=False)
 
 
 def test_a_second_writer_is_refused_while_the_first_holds_the_folder(tmp_path):

@@ -4,8 +4,9 @@ curve flattened?).
 
 A run directory (written by training) holds ``config.yaml`` (agent, module, features, seed) and
 ``metrics.jsonl`` (one JSON object per log line; evaluation lines carry ``<split>/<metric>``
-keys). A resumed run may log an iteration twice (the part after its last checkpoint is rerun);
-the later line wins.
+keys). A resumed run drops what its killed process logged after the last checkpoint
+(fgr2r.train.runs); in a run resumed by an older version an iteration may appear twice, and the
+later line wins.
 """
 
 from __future__ import annotations

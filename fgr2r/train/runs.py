@@ -143,9 +143,13 @@ def refuse_foreign_records(run_dir: Path) -> None:
     """A new run does not start where another run has written (its checkpoints, history,
     evaluations would mix with this one's)."""
     there = [name for name in RECORDS if (run_dir / name).exists()]
-    if there:
+    if there and (run_dir / LAST).is_file():
         raise DataError(f"holds another run's records ({', '.join(there)}); continue it with resume=true "
                         f"run_dir={run_dir}, or leave run_dir out for a new folder", file=str(run_dir))
+    if there:
+        raise DataError(f"holds another run's records ({', '.join(there)}) but no checkpoint to continue (a run "
+                        "stopped before its first one?); remove the folder to start again there, or leave "
+                        "run_dir out for a new folder", file=str(run_dir))
 
 
 def truncate_history(path: Path, iteration: int) -> int:
