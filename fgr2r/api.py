@@ -7,14 +7,14 @@
 >>> result = api.evaluate(exp, "val_unseen")       # metrics, trajectories, shift records
 >>> result.metrics["sr"], result.shift["f1"]
 >>> results = api.evaluate_checkpoint(summary["best_checkpoint"], ["val_unseen"])
->>> speaker = api.load_pragmatic_speaker("runs/speaker/seed1/checkpoints/best_val_unseen_bleu.pt", exp.vocab, exp.features)
+>>> speaker = api.load_pragmatic_speaker("SPEAKER_RUN/checkpoints/best_val_unseen_bleu.pt", exp.vocab, exp.features)
 >>> prag = api.evaluate_pragmatic(exp.agent, exp.make_env(), exp.eval_items["val_unseen"], exp.features,
 ...                               "val_unseen", speaker, api.PragmaticConfig(beam=40, weight=0.95))
 >>> prag.result.metrics["sr"], prag.candidates["4332_0"][prag.chosen["4332_0"]]    # pragmatic inference
 >>> ev = api.load_evaluation(summary["run_dir"], "val_unseen")                         # saved files
 >>> api.shift_confusion(ev.steps)                  # Table 3's row
 >>> fig = api.plot_episode(exp.graph, episode, trajectory, steps)                    # Figure 3
->>> speaker = api.load_speaker("runs/speaker/seed1/checkpoints/best_val_unseen_bleu.pt").speaker
+>>> speaker = api.load_speaker("SPEAKER_RUN/checkpoints/best_val_unseen_bleu.pt").speaker
 >>> api.export_checkpoint(summary["best_checkpoint"], "model.pt")                       # weights + config, to share
 """
 

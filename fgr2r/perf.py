@@ -37,7 +37,7 @@ def default_threads(cores: int, load: float, cap: int = THREAD_CAP) -> int:
     load average is ``load`` (runnable processes): the cores the others leave free, rounded, at
     least 1, at most ``cap``. torch's own default (every core) collapses under load: each
     parallel region waits for its slowest thread, and a thread that shares its core with another
-    process is slow (BENCHMARKS.md: 2.4x slower per update beside one busy process on 2 cores)."""
+    process is slow (benchmarks/threads_under_load.py measures it)."""
     return max(1, min(cap, cores, int(cores - load + 0.5)))
 
 

@@ -28,7 +28,7 @@ select_split: val_unseen   # best_<split>_bleu.pt is kept on this split's BLEU-4
 max_eval_paths: null       # evaluate the first N paths of each split (debugging); null: all
 vocab_min_count: 5         # the vocabulary: R2R train words with at least this count (official 5)
 log_every: 50              # iterations between loss logs
-run_dir: null              # null: runs/speaker/seed<seed>
+run_dir: null              # null: a new folder runs/<world>/speaker-seed<seed>-<time stamp> (fgr2r.train.runs)
 tensorboard: true
 progress: true             # tqdm bars
 

@@ -45,10 +45,11 @@ def run_prefix(cfg: DictConfig) -> str:
     return f"{cfg.agent.name}-subinstr_{str(bool(cfg.subinstr)).lower()}-seed{cfg.seed}"
 
 
-def new_run_dir(cfg: DictConfig, now: datetime, runs_root: Path = RUNS_ROOT) -> Path:
-    """A folder name no run has yet: the time stamp, with ``-2``, ``-3`` ... for runs started
-    in the same second."""
-    base = runs_root / data_world(cfg.data.root, cfg.data.source) / f"{run_prefix(cfg)}-{now:%Y%m%d-%H%M%S}"
+def new_run_dir(cfg: DictConfig, now: datetime, runs_root: Path = RUNS_ROOT, prefix: str | None = None) -> Path:
+    """A folder name no run has yet, ``<world>/<prefix>-<time stamp>`` (default prefix:
+    :func:`run_prefix`), with ``-2``, ``-3`` ... for runs started in the same second."""
+    prefix = run_prefix(cfg) if prefix is None else prefix
+    base = runs_root / data_world(cfg.data.root, cfg.data.source) / f"{prefix}-{now:%Y%m%d-%H%M%S}"
     folder, k = base, 1
     while folder.exists():
         k += 1

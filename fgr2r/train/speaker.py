@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import random
 import time
+from datetime import datetime
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
@@ -40,6 +41,7 @@ from fgr2r.train.checkpoint import load_checkpoint, save_checkpoint
 from fgr2r.train.config import finish_derivation, fused_adam, resolve_device, start_derivation
 from fgr2r.train.experiment import load_features
 from fgr2r.train.logger import RunLogger
+from fgr2r.train.runs import claim_run_dir, new_run_dir
 from fgr2r.train.trainer import EpisodeSampler, describe_run
 
 CHECKPOINT_KIND = "speaker"
@@ -62,8 +64,8 @@ def derive_speaker(cfg: DictConfig, log: Callable = print) -> DictConfig:
             cfg.optimizer.lr = float(schedule.lr)
         if cfg.eval_every is None:
             cfg.eval_every = int(schedule.eval_every) if schedule.eval_every is not None else max(1, cfg.iterations // 4)
-        if cfg.run_dir is None:
-            cfg.run_dir = str(Path("runs") / "speaker" / f"seed{cfg.seed}")
+        if cfg.run_dir is None:  # a new folder per run, as the follower's (fgr2r.train.runs)
+            cfg.run_dir = str(new_run_dir(cfg, datetime.now(), prefix=f"speaker-seed{cfg.seed}"))
         cfg.run_dir = str(Path(cfg.run_dir).resolve())
         if cfg.select_split not in cfg.eval_splits:
             raise ValueError(f"select_split={cfg.select_split} is not among eval_splits={list(cfg.eval_splits)}")
@@ -211,6 +213,7 @@ class SpeakerTrainer:
     def __init__(self, cfg: DictConfig, overrides: Sequence[str] = (), log: Callable = print):
         self.cfg, self.log = cfg, log
         self.run_dir = Path(cfg.run_dir)
+        self._lock = claim_run_dir(self.run_dir, resume=False)  # one writer; never over another run's records
         if cfg.threads is not None:
             torch.set_num_threads(int(cfg.threads))
         random.seed(cfg.seed)
@@ -286,6 +289,7 @@ class SpeakerTrainer:
             bar.close()
         self.checkpoint("last")
         self.logger.close()
+        self._lock.release()
         return {"iterations": self.iteration, "best": dict(self.best), "final": dict(self.last_eval),
                 "run_dir": str(self.run_dir)}
 
