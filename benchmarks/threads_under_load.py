@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -38,6 +39,7 @@ def main() -> None:
     parser.add_argument("--block", type=int, default=5, help="updates per block")
     args = parser.parse_args()
     cores = usable_cores()
+    signal.signal(signal.SIGTERM, lambda *a: sys.exit(143))  # a kill still stops the spinners (finally)
     spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.busy)]
     try:
         time.sleep(2.0)
