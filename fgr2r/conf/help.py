@@ -106,34 +106,34 @@ def train_help(argv: Sequence[str] = ()) -> str:
     agent_file = CONF / "agent" / f"{agent}.yaml"
     if not agent_file.is_file():
         agent, agent_file = "selfmonitor", CONF / "agent" / "selfmonitor.yaml"
-    return "\n".join([
+    return _page(
         "usage: python -m fgr2r.train [KEY=VALUE ...]    (Hydra overrides; -m KEY=A,B,... for a sweep)",
-        "",
-        "Trains a follower (with or without the sub-instruction module), evaluates it every eval_every",
-        "iterations, keeps the best and the last checkpoint, and ends by printing the run folder and",
+        "Trains a follower (with or without the sub-instruction module), evaluates it every eval_every\n"
+        "iterations, keeps the best and the last checkpoint, and ends by printing the run folder and\n"
         "the checkpoints' paths. Without the R2R data it trains on the synthetic world.",
-        "",
-        "examples:", _indent(TRAIN_EXAMPLES), "",
-        "options (fgr2r/conf/train.yaml):", _indent(documented_options(CONF / "train.yaml")), "",
-        "data (fgr2r/conf/data/default.yaml):", _indent(documented_options(CONF / "data" / "default.yaml", "data.")), "",
-        "agents (agent=NAME; each key of the agent's file is agent.KEY=...):", _group("agent"), "",
-        "features:", _group("features"), "",
-        f"options of agent={agent} (fgr2r/conf/agent/{agent}.yaml; `agent=NAME --help` shows another's):",
-        _indent(documented_options(agent_file, "agent.")), "",
-        "Hydra's own options: --hydra-help",
-    ])
+        TRAIN_EXAMPLES,
+        [("options (fgr2r/conf/train.yaml):", _indent(documented_options(CONF / "train.yaml"))),
+         ("data (fgr2r/conf/data/default.yaml):", _indent(documented_options(CONF / "data" / "default.yaml", "data."))),
+         ("agents (agent=NAME; each key of the agent's file is agent.KEY=...):", _group("agent")),
+         ("features:", _group("features")),
+         (f"options of agent={agent} (fgr2r/conf/agent/{agent}.yaml; `agent=NAME --help` shows another's):",
+          _indent(documented_options(agent_file, "agent.")))])
 
 
 def eval_help() -> str:
     """``python -m fgr2r.eval --help``."""
-    return "\n".join([
+    return _page(
         "usage: python -m fgr2r.eval ckpt=PATH [KEY=VALUE ...]    (Hydra overrides)",
-        "",
-        "Evaluates a checkpoint written by training and writes, per split, trajectories_<split>.json",
-        "(leaderboard format), metrics_<split>.json and steps_<split>.json; prints the metrics and",
+        "Evaluates a checkpoint written by training and writes, per split, trajectories_<split>.json\n"
+        "(leaderboard format), metrics_<split>.json and steps_<split>.json; prints the metrics and\n"
         "then the folder it wrote. RUN_DIR is the run folder training printed.",
-        "",
-        "examples:", _indent(EVAL_EXAMPLES), "",
-        "options (fgr2r/conf/eval.yaml):", _indent(documented_options(CONF / "eval.yaml")), "",
-        "Hydra's own options: --hydra-help",
-    ])
+        EVAL_EXAMPLES,
+        [("options (fgr2r/conf/eval.yaml):", _indent(documented_options(CONF / "eval.yaml")))])
+
+
+def _page(usage: str, about: str, examples: Sequence[str], sections: Sequence[tuple[str, str]]) -> str:
+    """A help page: usage, what the command does, examples, then each (heading, body) section."""
+    parts = [usage, "", about, "", "examples:", _indent(examples), ""]
+    for heading, body in sections:
+        parts += [heading, body, ""]
+    return "\n".join([*parts, "Hydra's own options: --hydra-help"])
