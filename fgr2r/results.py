@@ -32,9 +32,10 @@ def main(argv: list[str] | None = None) -> int:
                 files = keep_run_records(r, Path(args.keep_into) / Path(r).resolve().name)
                 print(f"kept {len(files)} records of {r} in {Path(args.keep_into) / Path(r).resolve().name}")
         table = results_table(args.runs, args.split, args.max_iteration)
+        print(table)
         if args.output:
             write_text(args.output, table + "\n")
-        print(table)
+            print(f"wrote {args.output}")
 
     return run_command(run)
 

@@ -12,6 +12,7 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
+from fgr2r.conf.help import wants_help
 from fgr2r.errors import run_command
 from fgr2r.train.config import EVAL_RULES, check_config, hydra_entry
 
@@ -19,7 +20,8 @@ from fgr2r.train.config import EVAL_RULES, check_config, hydra_entry
 @hydra.main(config_path="pkg://fgr2r.conf", config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     from fgr2r.eval.pragmatic import PragmaticOptions
-    from fgr2r.eval.run import evaluate_checkpoint
+    from fgr2r.eval.run import evaluate_checkpoint, evaluation_dir
+    from fgr2r.paths import shown_path
     from fgr2r.train.trainer import format_metrics
 
     def run() -> None:
@@ -42,6 +44,11 @@ def main(cfg: DictConfig) -> None:
         for s, r in results.items():
             if not r.metrics:
                 print(f"{s}: wrote a submission of {len(r.trajectories)} trajectories")
+        out = evaluation_dir(cfg.ckpt, cfg.out_dir, cfg.oracle_shift, cfg.shift_threshold, pragmatic,
+                             {"calibration": cfg.calibration, "min_steps": cfg.min_steps}, cfg.eval_subinstr_dir,
+                             cfg.merge_single_viewpoint)
+        written = sorted(p.name for p in out.iterdir() if any(p.name.endswith(f"_{s}.json") for s in splits))
+        print(f"wrote {shown_path(out)}: {', '.join(written)}")
 
     code = run_command(run, ValueError)  # bad input or an invalid combination: one line, exit 2
     if code:
@@ -49,4 +56,9 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    if wants_help(sys.argv[1:]):  # the documented options, not Hydra's banner (fgr2r.conf.help)
+        from fgr2r.conf.help import eval_help
+
+        print(eval_help())
+        sys.exit(0)
     hydra_entry(main, "eval", EVAL_RULES)

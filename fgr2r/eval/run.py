@@ -54,6 +54,25 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
     return exp
 
 
+def evaluation_dir(ckpt_path: str | Path, out_dir: str | Path | None = None, oracle_shift: bool = False,
+                   shift_threshold: float | None = None, pragmatic: PragmaticOptions | None = None,
+                   module_options: dict | None = None, eval_subinstr_dir: str | None = None,
+                   merge_single_viewpoint: bool = False) -> Path:
+    """Where :func:`evaluate_checkpoint` writes: ``out_dir``, else ``<run>/eval/<checkpoint name>``
+    with the settings that change the rollout in the name."""
+    ckpt_path = Path(ckpt_path)
+    if out_dir is not None:
+        return Path(out_dir)
+    options = {k: v for k, v in (module_options or {}).items() if v is not None and k != "threshold"}
+    name = ckpt_path.stem + ("_oracle_shift" if oracle_shift else "") + \
+        (f"_threshold{shift_threshold:g}" if shift_threshold is not None else "") + \
+        "".join(f"_{k}-{v}" for k, v in sorted(options.items())) + \
+        (f"_subinstr-{Path(eval_subinstr_dir).name}" if eval_subinstr_dir else "") + \
+        ("_merged" if merge_single_viewpoint else "") + \
+        (pragmatic.folder_suffix() if pragmatic is not None else "")
+    return ckpt_path.parent.parent / "eval" / name
+
+
 def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root: str | None = None,
                         device: str = "auto", out_dir: str | Path | None = None, batch_size: int = 64,
                         feedback: str = "argmax", progress: bool = False, log: Callable = print,
@@ -86,13 +105,8 @@ def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root:
         import dataclasses
 
         exp.agent.subinstr.cfg = dataclasses.replace(exp.agent.subinstr.cfg, **module_options)
-    name = ckpt_path.stem + ("_oracle_shift" if oracle_shift else "") + \
-        "".join(f"_{'threshold' if k == 'threshold' else k + '-'}{v:g}" if isinstance(v, float)
-                else f"_{k}-{v}" for k, v in sorted(module_options.items())) + \
-        (f"_subinstr-{Path(eval_subinstr_dir).name}" if eval_subinstr_dir else "") + \
-        ("_merged" if merge_single_viewpoint else "") + \
-        (pragmatic.folder_suffix() if pragmatic is not None else "")
-    out = Path(out_dir) if out_dir is not None else ckpt_path.parent.parent / "eval" / name
+    out = evaluation_dir(ckpt_path, out_dir, oracle_shift, shift_threshold, pragmatic, module_options,
+                         eval_subinstr_dir, merge_single_viewpoint)
     env = exp.make_env()
     speaker = pragmatic.load(exp) if pragmatic is not None else None
     results = {}

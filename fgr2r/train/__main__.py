@@ -7,8 +7,9 @@ import sys
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, open_dict
+from omegaconf import DictConfig
 
+from fgr2r.conf.help import wants_help
 from fgr2r.errors import run_command
 from fgr2r.train.config import TRAIN_RULES, hydra_entry
 
@@ -18,9 +19,6 @@ def main(cfg: DictConfig) -> None:
     from fgr2r.train.trainer import train
 
     hc = HydraConfig.get()
-    with open_dict(cfg):
-        if cfg.run_dir is None:
-            cfg.run_dir = hc.runtime.output_dir
 
     def run() -> None:
         train(cfg, overrides=list(hc.overrides.task))
@@ -31,4 +29,9 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    if wants_help(sys.argv[1:]):  # the documented options, not Hydra's banner (fgr2r.conf.help)
+        from fgr2r.conf.help import train_help
+
+        print(train_help(sys.argv[1:]))
+        sys.exit(0)
     hydra_entry(main, "train", TRAIN_RULES)

@@ -18,6 +18,8 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from fgr2r.errors import DataError, os_error, read_json
 from fgr2r.paths import data_root, file_sha256
+from fgr2r.perf import choose_threads
+from fgr2r.train.runs import choose_run_dir
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "conf"
 
@@ -74,8 +76,12 @@ POSITIVE: Rule = (lambda v: _is_real(v) and v > 0, "a finite number > 0")
 NONNEG: Rule = (lambda v: _is_real(v) and v >= 0, "a finite number >= 0")
 FRACTION: Rule = (lambda v: _is_real(v) and 0 <= v <= 1, "a number in [0, 1]")
 DROPOUT: Rule = (lambda v: _is_real(v) and 0 <= v < 1, "a number in [0, 1)")
+TEXT: Rule = (lambda v: isinstance(v, str) and v != "", "a non-empty path")
 DEVICE: Rule = (lambda v: isinstance(v, str) and re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", v) is not None,
                 "auto, cpu, cuda, cuda:N or mps")
+
+
+RESUME: Rule = (lambda v: isinstance(v, bool) or (isinstance(v, str) and v.lower() == "auto"), "true, false or auto")
 
 
 def nullable(rule: Rule) -> Rule:
@@ -95,7 +101,7 @@ _RUN = {"seed": COUNT0, "device": DEVICE, "threads": nullable(COUNT), "iteration
         "data.synthetic_seed": COUNT0, "data.synthetic_iterations": COUNT, "data.synthetic_batch_size": COUNT,
         "data.synthetic_lr": nullable(POSITIVE)}
 TRAIN_RULES: dict[str, Rule] = {
-    **_RUN, "subinstr": BOOL, "resume": BOOL, "deterministic": BOOL, "keep_freed_memory": BOOL,
+    **_RUN, "subinstr": BOOL, "resume": RESUME, "deterministic": BOOL, "keep_freed_memory": BOOL,
     "tb_pictures": COUNT0, "augment.pretrain_iterations": COUNT0,
     "agent.batch_size": COUNT, "agent.iterations": COUNT, "agent.eval_every": COUNT,
     "agent.optimizer.lr": POSITIVE, "agent.optimizer.weight_decay": NONNEG,
@@ -104,7 +110,12 @@ TRAIN_RULES: dict[str, Rule] = {
     "subinstr_module.hidden": COUNT, "subinstr_module.count_embedding": COUNT,
     "subinstr_module.radius": NONNEG, "subinstr_module.max_shift_per_step": COUNT,
     "subinstr_module.reread_on_backtrack": BOOL, "subinstr_module.loss_weight": NONNEG,
-    "subinstr_module.dropout": DROPOUT}
+    "subinstr_module.dropout": DROPOUT,
+    "subinstr_module.span": one_of("current", "current_eos", "current_next", "adjacent"),
+    "subinstr_module.shift_sampling": FRACTION, "subinstr_module.calibration": one_of("none", "prior"),
+    "subinstr_module.min_steps": COUNT, "agent.shift_weight": one_of("separate", "imitation"),
+    "agent.a2c_pointer": one_of("predicted", "teacher"), "data.eval_subinstr_dir": nullable(TEXT),
+    "data.merge_eval_single_viewpoint": BOOL}
 SPEAKER_RULES: dict[str, Rule] = {
     **_RUN, **{f"{s}.{k}": COUNT for s in ("official", "synthetic") for k in ("iterations", "batch_size")},
     "official.eval_every": COUNT, "synthetic.eval_every": nullable(COUNT), "official.lr": POSITIVE,
@@ -115,6 +126,8 @@ SPEAKER_RULES: dict[str, Rule] = {
 EVAL_RULES: dict[str, Rule] = {
     "device": DEVICE, "batch_size": COUNT, "max_episodes": nullable(COUNT), "feedback": one_of("argmax", "sample"),
     "oracle_shift": BOOL, "shift_threshold": nullable(FRACTION), "progress": BOOL,
+    "calibration": nullable(one_of("none", "prior")), "min_steps": nullable(COUNT),
+    "eval_subinstr_dir": nullable(TEXT), "merge_single_viewpoint": BOOL,
     "pragmatic.enabled": BOOL, "pragmatic.beam": COUNT, "pragmatic.weight": FRACTION,
     "pragmatic.search": one_of("state_factored", "beam"), "pragmatic.batch_size": COUNT,
     "pragmatic.speaker_batch_size": COUNT, "pragmatic.physical_traversal": BOOL, "pragmatic.save_candidates": BOOL}
@@ -283,9 +296,9 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
             cfg.batch_size = int(cfg.agent.batch_size if source == "real" else cfg.data.synthetic_batch_size)
         if cfg.eval_every is None:
             cfg.eval_every = int(cfg.agent.eval_every) if source == "real" else max(1, cfg.iterations // 4)
-        if cfg.run_dir is None:
-            cfg.run_dir = str(Path("runs") / cfg.agent.name / f"subinstr_{cfg.subinstr}-seed{cfg.seed}")
-        cfg.run_dir = str(Path(cfg.run_dir).resolve())
+        cfg.run_dir, cfg.resume = choose_run_dir(cfg, log)  # fgr2r.train.runs: names, resume=true|auto
+        if cfg.threads is None:  # the free cores (fgr2r.perf), so that training does not collapse under load
+            cfg.threads = choose_threads(log, int(os.environ.get("LOCAL_WORLD_SIZE", 1)))
         if cfg.resume and cfg.subinstr and cfg.data.train_subinstr == "auto":
             pinned = pinned_train_subinstr(Path(cfg.run_dir))
             if pinned is not None:
