@@ -66,8 +66,9 @@ class Episode:
 
 
 def split_file(dataset: str, split: str, root: str | os.PathLike | None = None) -> Path:
-    """Where a split lives: ``R2R/R2R_<split>.json``, ``FGR2R/FGR2R_<split>.json``, ``R4R/R4R_<split>.json``."""
-    names = {"r2r": "R2R", "fgr2r": "FGR2R", "r4r": "R4R"}
+    """Where a split lives: ``R2R/R2R_<split>.json``, ``FGR2R/FGR2R_<split>.json``, ``R4R/R4R_<split>.json``,
+    ``FGR4R/FGR4R_<split>.json`` (:func:`fgr2r.data.fgr4r.fgr4r_file` names the other rule's)."""
+    names = {"r2r": "R2R", "fgr2r": "FGR2R", "r4r": "R4R", "fgr4r": "FGR4R"}
     if dataset not in names:
         raise ValueError(f"unknown dataset '{dataset}'; known: {', '.join(names)}")
     return data_root(root) / names[dataset] / f"{names[dataset]}_{split}.json"
@@ -273,11 +274,14 @@ def merge_single_viewpoint_sub_paths(ep: Episode) -> Episode:
 
 def load_episodes(dataset: str, split: str, root: str | os.PathLike | None = None,
                   graph: NavGraph | None = None, **kwargs) -> list[Episode]:
-    """Dispatch on ``dataset`` in ``r2r | fgr2r | r4r``."""
+    """Dispatch on ``dataset`` in ``r2r | fgr2r | r4r | fgr4r`` (FGR4R reads like FGR2R; ``file``
+    picks the proposed rule's file)."""
     if dataset == "r2r":
         return load_r2r(split, root, graph, **kwargs)
     if dataset == "fgr2r":
         return load_fgr2r(split, root, graph, **kwargs)
     if dataset == "r4r":
         return load_r2r(split, root, graph, file=kwargs.pop("file", None) or split_file("r4r", split, root))
-    raise ValueError(f"unknown dataset '{dataset}'; known: r2r, fgr2r, r4r")
+    if dataset == "fgr4r":
+        return load_fgr2r(split, root, graph, file=kwargs.pop("file", None) or split_file("fgr4r", split, root), **kwargs)
+    raise ValueError(f"unknown dataset '{dataset}'; known: r2r, fgr2r, r4r, fgr4r")
