@@ -1,10 +1,11 @@
-# python -m fgr2r.train agent=selfmonitor subinstr=true [features=objects|resnet152|random] [seed=N] ...
+# python -m fgr2r.train agent=selfmonitor subinstr=true [dataset=r2r|r4r] [features=objects|resnet152|random] [seed=N] ...
 # Every key is documented; units in brackets. The config is derived once (fgr2r.train.config) and
 # then frozen.
 defaults:
   - agent: selfmonitor
   - data: default
   - features: objects
+  - dataset: r2r            # r2r | r4r (R4R; FGR4R with subinstr=true)
   - _self_
 
 subinstr: false            # plug the sub-instruction module (attention + shifting) into the backbone

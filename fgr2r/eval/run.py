@@ -27,6 +27,8 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
         cfg.device = resolve_device(device)
         cfg.eval_splits = list(splits)
         cfg.data.max_eval_episodes = max_episodes
+        if OmegaConf.select(cfg, "dataset.eval_subset", default=None) is not None:
+            cfg.dataset.eval_subset = None  # R4R's training-time subset: a checkpoint is evaluated on the whole split
         if data_root is not None:
             cfg.data.root = str(data_root)
     OmegaConf.set_readonly(cfg, True)

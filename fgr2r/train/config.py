@@ -17,6 +17,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from fgr2r.errors import DataError
 from fgr2r.paths import data_root, file_sha256
+from fgr2r.train.datasets import derive_dataset
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "conf"
 
@@ -108,6 +109,7 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
         return cfg
     source = cfg.data.source
     with open_dict(cfg):
+        derive_dataset(cfg, log)
         augment = OmegaConf.select(cfg, "augment.file", default=None)
         if augment is not None:
             cfg.augment.file = str(Path(augment).resolve())

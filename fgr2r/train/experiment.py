@@ -22,6 +22,7 @@ from fgr2r.paths import cache_dir
 from fgr2r.sim.lowlevel import LowLevelEnv
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab
+from fgr2r.train.datasets import dataset_name, eval_subset, load_r4r_episodes
 
 
 @dataclass
@@ -82,6 +83,9 @@ def load_train_episodes(cfg: DictConfig, graph: NavGraph, log: Callable = print,
                         file: Path | None = None) -> list[Episode]:
     """R2R train (``data.train_split``), with the module from ``file`` (default:
     :func:`train_subinstr_file`) with single-viewpoint sub-instructions merged (the paper's rule)."""
+    if dataset_name(cfg) == "r4r":
+        file = train_subinstr_file(cfg, log) if file is None and cfg.subinstr else file
+        return load_r4r_episodes(cfg, cfg.data.train_split, graph, file, train=True, log=log)
     if not cfg.subinstr:
         return load_r2r(cfg.data.train_split, cfg.data.root, graph)
     file = train_subinstr_file(cfg, log) if file is None else file
@@ -89,13 +93,16 @@ def load_train_episodes(cfg: DictConfig, graph: NavGraph, log: Callable = print,
                       require_fine_grained=True)
 
 
-def load_eval_episodes(cfg: DictConfig, split: str, graph: NavGraph) -> list[Episode]:
+def load_eval_episodes(cfg: DictConfig, split: str, graph: NavGraph, log: Callable = print) -> list[Episode]:
     root = Path(cfg.data.root)
-    if cfg.subinstr:
+    if dataset_name(cfg) == "r4r":  # all nine instructions per path; a fixed subset while training
+        episodes = eval_subset(load_r4r_episodes(cfg, split, graph, log=log), cfg.dataset.eval_subset,
+                               int(cfg.dataset.eval_subset_seed))
+    elif cfg.subinstr:
         episodes = load_fgr2r(split, root, graph, require_fine_grained=True)
     else:
         episodes = load_r2r(split, root, graph)
-    if cfg.data.official_ids:
+    if cfg.data.official_ids and dataset_name(cfg) == "r2r":
         episodes = [e for e in episodes if int(e.instr_id.rsplit("_", 1)[1]) < 3]
     if cfg.data.max_eval_episodes is not None:
         episodes = episodes[: cfg.data.max_eval_episodes]
@@ -145,7 +152,7 @@ def build_experiment(cfg: DictConfig, vocab: Vocab | None = None, log: Callable 
     train_episodes = load_train_episodes(cfg, graph, log, sub_file) if need_train else []
     # R2R train gives the vocabulary and the object-vocabulary scans; without the module the
     # training episodes already are R2R train, so it is not read a second time
-    reuse = train_episodes and not cfg.subinstr
+    reuse = train_episodes and not cfg.subinstr and dataset_name(cfg) == "r2r"
     r2r_train = train_episodes if reuse else load_r2r(cfg.data.train_split, cfg.data.root)
     if cfg.data.max_train_episodes is not None:
         train_episodes = train_episodes[: cfg.data.max_train_episodes]
@@ -170,7 +177,7 @@ def build_experiment(cfg: DictConfig, vocab: Vocab | None = None, log: Callable 
         augment_items = encode_episodes(augmented, graph, vocab, backbone.scheme, cfg.subinstr)
     eval_items = {}
     for split in cfg.eval_splits:
-        episodes = load_eval_episodes(cfg, split, graph)
+        episodes = load_eval_episodes(cfg, split, graph, log)
         if not episodes:
             raise DataError(f"no episodes to evaluate in split {split}")
         eval_items[split] = encode_episodes(episodes, graph, vocab, backbone.scheme, cfg.subinstr)

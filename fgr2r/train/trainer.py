@@ -222,8 +222,11 @@ class Trainer:
         self.checkpoint("last")
         self.logger.close()
         distributed.teardown()
-        return {"iterations": self.state.iteration, "best": self.state.best, "final": self.state.last_eval,
-                "run_dir": str(self.run_dir)}
+        summary = {"iterations": self.state.iteration, "best": self.state.best, "final": self.state.last_eval,
+                   "run_dir": str(self.run_dir)}
+        if self.is_main:
+            summary.update(full_evaluation(self))
+        return summary
 
     def evaluate(self, split: str) -> EvalResult:
         return evaluate(self.exp.agent, self.env, self.exp.eval_items[split], self.exp.features, split,
@@ -266,6 +269,24 @@ def evaluate_and_select(trainer: Trainer, losses: dict[str, float]) -> None:
         trainer.state.best["iteration"] = it
         trainer.checkpoint(f"best_{cfg.select.split}_{cfg.select.metric}")
     trainer.checkpoint("last")
+
+
+def full_evaluation(trainer: Trainer) -> dict:
+    """R4R evaluated on a subset while training (``dataset.eval_subset``): with
+    ``dataset.final_full_eval``, the best checkpoint on the whole evaluation splits, written to
+    ``eval/full_<checkpoint>/`` -> ``{"full": {split: metrics}}`` (nothing otherwise)."""
+    cfg = trainer.cfg
+    if OmegaConf.select(cfg, "dataset.eval_subset", default=None) is None or not cfg.dataset.final_full_eval:
+        return {}
+    from fgr2r.eval.run import evaluate_checkpoint
+
+    ckpt = trainer.run_dir / "checkpoints" / f"best_{cfg.select.split}_{cfg.select.metric}.pt"
+    results = evaluate_checkpoint(ckpt, list(cfg.eval_splits), cfg.data.root, cfg.device,
+                                  trainer.run_dir / "eval" / f"full_{ckpt.stem}", max(cfg.batch_size, 64),
+                                  cfg.agent.eval_feedback, cfg.progress, trainer.log)
+    full = {split: {**r.metrics, **({"shift": r.shift} if r.shift else {})} for split, r in results.items()}
+    trainer.log(format_metrics(f"{ckpt.name} on the whole splits", full))
+    return {"full": full}
 
 
 def format_metrics(label, evals: dict[str, dict]) -> str:

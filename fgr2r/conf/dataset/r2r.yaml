@@ -1,0 +1,2 @@
+# R2R (with subinstr=true: FGR2R), the paper's main setting.
+name: r2r

@@ -1,0 +1,93 @@
+"""The ``dataset`` config group: R2R (FGR2R with the module) or R4R (FGR4R with the module).
+
+``dataset=r4r`` trains on R4R train joined from the R2R train split (with ``subinstr=true``:
+FGR4R joined from the training sub-instruction file, released or generated, by
+``dataset.rule``) and evaluates on R4R joined from the validation splits (FGR4R from the
+released FGR2R ones). A split under the data root (``R4R/R4R_<split>.json``,
+``FGR4R/FGR4R_<split>[_proposed].json``) is read when present; otherwise it is generated once
+into the cache (:func:`fgr2r.data.fgr4r.cached_r4r_file`). Without the module the rule does not
+matter: the episodes are R4R's.
+
+R4R val_unseen has 45,234 instructions: during training each evaluation split is a fixed,
+seeded subset (:func:`eval_subset`, ``dataset.eval_subset`` instructions), and after training the
+best checkpoint is evaluated on the whole splits (``dataset.final_full_eval``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from fgr2r.data.episodes import Episode, load_fgr2r, load_r2r, split_file
+from fgr2r.data.graph import NavGraph
+
+
+def dataset_name(cfg: DictConfig) -> str:
+    """``r2r`` or ``r4r`` (configs written before the group existed are R2R)."""
+    return str(OmegaConf.select(cfg, "dataset.name", default="r2r"))
+
+
+def derive_dataset(cfg: DictConfig, log: Callable = print) -> None:
+    """The dataset's part of the one derivation step (``cfg`` open): R4R's instruction positions
+    and decoding steps replace the agent's R2R ones."""
+    name = dataset_name(cfg)
+    if name not in ("r2r", "r4r"):
+        raise ValueError(f"dataset={name}; known: r2r, r4r")
+    if name != "r4r":
+        return
+    ds = cfg.dataset
+    if ds.rule not in ("paper", "proposed"):
+        raise ValueError(f"dataset.rule={ds.rule}; known: paper, proposed")
+    if ds.speaker is not None:
+        if ds.rule != "proposed":
+            raise ValueError("dataset.speaker writes the proposed rule's connector sub-instructions: set "
+                             "dataset.rule=proposed")
+        ds.speaker = str(Path(ds.speaker).resolve())
+    params = cfg.agent.params
+    steps = int(ds.max_steps) if ds.max_steps is not None else 2 * int(params.max_steps)
+    log(f"R4R: agent.params.max_length {params.max_length} -> {ds.max_length}, max_steps {params.max_steps} -> "
+        f"{steps} (dataset.max_length, dataset.max_steps)")
+    params.max_length, params.max_steps = int(ds.max_length), steps
+
+
+def r4r_split(cfg: DictConfig, split: str, graph: NavGraph, fgr2r_source: str | Path | None = None,
+              log: Callable = print) -> Path:
+    """The R4R file of ``split`` (FGR4R with the module; ``fgr2r_source`` overrides the FGR2R
+    file it is joined from)."""
+    from fgr2r.data.fgr4r import cached_r4r_file, fgr4r_file
+
+    root, ds = Path(cfg.data.root), cfg.dataset
+    if not cfg.subinstr:
+        present = split_file("r4r", split, root)
+        source = split_file("r2r", split, root)
+    else:
+        present = fgr4r_file(split, ds.rule, root)
+        source = fgr2r_source if fgr2r_source is not None else split_file("fgr2r", split, root)
+    if present.exists() and (fgr2r_source is None or not cfg.subinstr):
+        return present
+    return cached_r4r_file(source, split, fine_grained=bool(cfg.subinstr), rule=str(ds.rule), speaker=ds.speaker,
+                           distance_threshold=float(ds.distance_threshold), graph=graph, root=root, log=log)
+
+
+def load_r4r_episodes(cfg: DictConfig, split: str, graph: NavGraph, fgr2r_source: str | Path | None = None,
+                      train: bool = False, log: Callable = print) -> list[Episode]:
+    """R4R (FGR4R) episodes of ``split``; training merges single-viewpoint sub-paths (the
+    paper's rule, as on R2R)."""
+    file = r4r_split(cfg, split, graph, fgr2r_source, log)
+    if not cfg.subinstr:
+        return load_r2r(split, cfg.data.root, graph, file=file)
+    return load_fgr2r(split, cfg.data.root, graph, file=file, merge_single_viewpoint=train, require_fine_grained=True)
+
+
+def eval_subset(episodes: Sequence[Episode], k: int | None, seed: int = 0) -> list[Episode]:
+    """The fixed evaluation subset: the ``k`` episodes whose ``sha1(f"{seed}:{instr_id}")`` are
+    smallest, in their original order (all when ``k`` is None or covers them). It depends only on
+    the instr_ids, so R4R and FGR4R of a split (the same ids) give the same subset."""
+    if k is None or k >= len(episodes):
+        return list(episodes)
+    digest = [hashlib.sha1(f"{seed}:{e.instr_id}".encode()).hexdigest() for e in episodes]
+    keep = set(sorted(range(len(episodes)), key=digest.__getitem__)[:k])
+    return [e for i, e in enumerate(episodes) if i in keep]
