@@ -194,13 +194,16 @@ def attach_fine_grained(episodes: list[Episode], items: list[dict], file: str) -
     """Add sub-instructions (``new_instructions``) and sub-paths (``chunk_view``, absent on the
     test split) from the FGR2R ``items`` to their ``episodes``."""
     by_path: dict[int, dict] = {item["path_id"]: item for item in items}
+    parsed: dict[int, list] = {}  # once per item, not per instruction (an R4R item has nine)
     out = []
     for ep in episodes:
         item = by_path[ep.path_id]
         name = str(ep.path_id)
         if "new_instructions" not in item:
             raise DataError("missing key", file=file, item=name, field="new_instructions")
-        subs = parse_new_instructions(item["new_instructions"], file, name)
+        if ep.path_id not in parsed:
+            parsed[ep.path_id] = parse_new_instructions(item["new_instructions"], file, name)
+        subs = parsed[ep.path_id]
         views = item.get("chunk_view")
         if views is not None and not isinstance(views, list):
             raise DataError("expected a list per instruction", file=file, item=name, field="chunk_view")

@@ -196,15 +196,16 @@ def join_sub_instructions(first_words: Sequence[Sequence[str]], first_paths: Seq
     return JoinedSubs(tuple(words), tuple(paths), dropped)
 
 
-def joined_text(first_text: str, first_words: Sequence[Sequence[str]], second_text: str,
-                dropped_stop: bool, connector: ConnectorText | None) -> str:
-    """The proposed rule's instruction: the first's text (without the span of its final
-    sub-instruction when that was dropped: its tokens before it, space-separated, which the R2R
-    tokeniser splits back the same), the connector's text, the second's text."""
-    if dropped_stop:
-        tokens = tokenize(first_text)
-        start = sub_instruction_spans(first_words, tokens)[-1][0]
-        first_text = " ".join(tokens[:start])
+def text_before_final(text: str, words: Sequence[Sequence[str]]) -> str:
+    """``text`` without the span of its final sub-instruction: its tokens before that span,
+    space-separated (which the R2R tokeniser splits back the same)."""
+    tokens = tokenize(text)
+    return " ".join(tokens[:sub_instruction_spans(words, tokens)[-1][0]])
+
+
+def joined_text(first_text: str, second_text: str, connector: ConnectorText | None) -> str:
+    """The proposed rule's instruction: the first's text (:func:`text_before_final` when its
+    stop was dropped), the connector's text, the second's text, space-separated."""
     parts = [first_text, connector.text if connector is not None else "", second_text]
     return " ".join(p.strip() for p in parts if p.strip())
 
@@ -306,6 +307,7 @@ def generate_fgr4r(items: Sequence[dict], graph: NavGraph, rule: str = "paper", 
         for k, text in zip(todo, describe([connectors[k] for k in todo])):
             texts[k] = text
     stats = FGR4RStats(rule)
+    before_stop: dict[tuple[int, int], str] = {}  # a first instruction is the first of many joins
     out = []
     for item, conn, ctext in zip(joined, connectors, texts):
         first, second = source[item["first_path_id"]], source[item["second_path_id"]]
@@ -316,8 +318,13 @@ def generate_fgr4r(items: Sequence[dict], graph: NavGraph, rule: str = "paper", 
                 sub = join_sub_instructions(first["_subs"][i], first["_paths"][i], second["_subs"][j],
                                             second["_paths"][j], n1, conn.edges, rule,
                                             ctext.words if ctext is not None else None)
-                instructions.append(a + b if rule == "paper" else
-                                    joined_text(a, first["_subs"][i], b, sub.dropped_stop, ctext))
+                if rule == "paper":
+                    instructions.append(a + b)
+                else:
+                    if sub.dropped_stop and (first["path_id"], i) not in before_stop:
+                        before_stop[first["path_id"], i] = text_before_final(a, first["_subs"][i])
+                    head = before_stop[first["path_id"], i] if sub.dropped_stop else a
+                    instructions.append(joined_text(head, b, ctext))
                 subs.append([list(w) for w in sub.sub_instructions])
                 views.append(to_chunk_view(sub.sub_paths))
                 stats.sub_instructions += len(sub.sub_paths)
