@@ -148,3 +148,40 @@ def test_an_fgr2r_item_without_sub_paths_is_one_error_line(world, capsys):
     assert r4r_cli.main(["--split", "val_unseen", "--data-dir", str(root), "--fine-grained"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "item 3" in err and "field 'chunk_view'" in err and "\n" not in err
+
+
+def test_with_a_speaker_the_connector_sub_instruction_is_its_greedy_description(tmp_path):
+    import ast
+
+    from fgr2r.data.fgr4r import arrival_heading
+    from fgr2r.data.synthetic import synthetic_data_root
+    from fgr2r.models.speaker import path_inputs
+    from fgr2r.train.config import compose
+    from fgr2r.train.speaker import load_speaker, speaker_world, train_speaker
+
+    over = ["data.source=synthetic", f"run_dir={tmp_path / 'spk'}", "iterations=2", "batch_size=8", "eval_every=2",
+            "progress=false", "tensorboard=false", "features=random", "features.dim=8", "max_eval_paths=4",
+            "speaker.hidden=16", "speaker.word_embedding=8", "speaker.angle_repeat=2", "speaker.max_decode=6"]
+    train_speaker(compose(over, config_name="speaker"), over, log=lambda *a: None)
+    ckpt = tmp_path / "spk" / "checkpoints" / "last.pt"
+    root = synthetic_data_root(seed=0)
+    out = tmp_path / "fgr4r.json"
+    assert r4r_cli.main(["--split", "val_seen", "--data-dir", str(root), "--fine-grained", "--rule", "proposed",
+                         "--speaker", str(ckpt), "-o", str(out)]) == 0
+    loaded = load_speaker(ckpt)
+    _, graph, env, features = speaker_world(loaded, str(root), "cpu", log=lambda *a: None)
+    source = {i["path_id"]: i for i in json.loads((root / "FGR2R" / "FGR2R_val_seen.json").read_text())}
+    checked = 0
+    for item in json.loads(out.read_text()):
+        g, s = item["connector_view"]
+        if g == s:
+            continue
+        first = source[item["first_path_id"]]
+        heading = arrival_heading(graph, first["scan"], first["path"], first["heading"])
+        path = graph.indices(item["scan"], item["path"][g - 1:s])
+        (words,) = loaded.speaker.generate(path_inputs(env, [path], [heading]), features)
+        expected = [w for w in words if any(c.isalnum() for c in w)]
+        for subs, views in zip(ast.literal_eval(item["new_instructions"]), item["chunk_view"]):
+            assert subs[views.index([g, s])] == expected
+        checked += 1
+    assert checked > 0
