@@ -4,12 +4,12 @@ sub-paths are written out here."""
 import json
 
 import pytest
+from worlds import write_connectivity
 
 from fgr2r import r4r as r4r_cli
 from fgr2r.data.episodes import load_episodes
 from fgr2r.data.fgr4r import describes_stopping, generate_fgr4r
 from fgr2r.data.graph import NavGraph
-from worlds import write_connectivity
 
 # A corridor v0..v7 along +y, 1 m apart, and a branch x, y to the right (+x) of v3.
 POSITIONS = [(0, k, 0) for k in range(8)] + [(1, 3, 0), (2, 3, 0)]
@@ -76,7 +76,7 @@ def test_paper_rule_gives_the_connector_to_the_second_s_first_sub_instruction(wo
 
 
 def test_proposed_rule_drops_the_stop_and_gives_the_connector_its_own_sub_instruction(world):
-    _, g, items, v = world
+    _, g, items, _ = world
     coincident, _ = _join(items, g, "proposed", 1, 2)  # no connector edge: nothing to describe
     assert coincident["chunk_view"] == [[[1, 4], [4, 6], [6, 6]], [[1, 3], [3, 4], [4, 6], [6, 6]]]
     assert _subs(coincident)[0] == ["walk forward to the sofa", "walk ahead", "wait by the door"]
@@ -94,7 +94,7 @@ def test_proposed_rule_drops_the_stop_and_gives_the_connector_its_own_sub_instru
 
 
 def test_a_dropped_stop_with_its_own_viewpoints_hands_them_to_the_sub_instruction_before(world):
-    _, g, items, v = world
+    _, g, items, _ = world
     items[0]["chunk_view"][0] = [[1, 3], [3, 4]]  # "and stop there" now covers v2 -> v3
     one, _ = _join(items, g, "proposed", 1, 3)
     assert one["chunk_view"][0] == [[1, 4], [4, 5], [5, 6]]

@@ -5,13 +5,13 @@ import math
 
 import networkx as nx
 import pytest
+from worlds import write_connectivity
 
 from fgr2r import r4r as r4r_cli
 from fgr2r import score as score_cli
 from fgr2r.data.episodes import load_episodes
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.r4r import generate_r4r
-from worlds import write_connectivity
 
 
 @pytest.fixture()
@@ -30,7 +30,7 @@ def world(tmp_path):
 
 
 def test_joins_exactly_the_pairs_within_three_metres(world):
-    _, g, items, vps = world
+    _, g, items, _ = world
     out = generate_r4r(items, g)
     nxg = g.to_networkx("s")
     expected = [(a["path_id"], b["path_id"]) for a in items for b in items

@@ -116,7 +116,7 @@ def geometry_description(graph: NavGraph, connector: Connector) -> ConnectorText
         raise ValueError("a connector without edges has nothing to describe")
     idx = graph.indices(connector.scan, connector.path)
     turn = float(wrap_angle(np.asarray(graph.heading(idx[0], idx[1]) - connector.heading)))
-    metres = max(1, int(round(float(np.sum(graph.edge_length(idx[:-1], idx[1:]))))))
+    metres = max(1, round(float(np.sum(graph.edge_length(idx[:-1], idx[1:])))))
     unit = "meter" if metres == 1 else "meters"
     if abs(turn) < STRAIGHT:
         text, words = f"walk forward {metres} {unit}.", ["walk", "forward", str(metres), "meter"]
@@ -137,7 +137,12 @@ def speaker_describer(checkpoint: str | Path, data_root: str | None = None, devi
     instruction for the connector, starting at the first's goal with the arrival heading. The
     sub-instruction is the speaker's words without punctuation (not lemmatised: the span
     alignment matches them to the instruction's tokens exactly)."""
-    from fgr2r.train.speaker import SpeakerPath, generate_for, load_speaker, speaker_world
+    from fgr2r.train.speaker import (
+        SpeakerPath,
+        generate_for,
+        load_speaker,
+        speaker_world,
+    )
 
     loaded = load_speaker(checkpoint, "cpu")
     _, graph, env, features = speaker_world(loaded, data_root, device, log=lambda *a: None)
@@ -239,11 +244,10 @@ class FGR4RStats:
 
     def summary(self) -> str:
         d = self.as_dict()
-        lines = [f"FGR4R ({self.rule} rule): {self.paths} paths, {self.instructions} instructions, "
-                 f"{d['sub_instructions_per_instruction']:.2f} sub-instructions per instruction, "
-                 f"{d['connector_viewpoints_per_path']:.2f} connector viewpoints per path "
-                 f"(0: {d['connector_viewpoints_histogram']['0']}, 1: {d['connector_viewpoints_histogram']['1']}, "
-                 f"2: {d['connector_viewpoints_histogram']['2']}, 3+: {d['connector_viewpoints_histogram']['3+']})"]
+        hist = ", ".join(f"{k}: {v}" for k, v in d["connector_viewpoints_histogram"].items())
+        lines = [(f"FGR4R ({self.rule} rule): {self.paths} paths, {self.instructions} instructions, "
+                  f"{d['sub_instructions_per_instruction']:.2f} sub-instructions per instruction, "
+                  f"{d['connector_viewpoints_per_path']:.2f} connector viewpoints per path ({hist})")]
         if self.rule == "paper":
             lines.append(f"connector viewpoints given to the second's first sub-instruction: {self.connectors_assigned} "
                          f"instructions ({d['connectors_assigned_fraction']:.1%})")
