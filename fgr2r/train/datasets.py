@@ -4,8 +4,9 @@
 FGR4R joined from the training sub-instruction file, released or generated, by
 ``dataset.rule``) and evaluates on R4R joined from the validation splits (FGR4R from the
 released FGR2R ones). A split under the data root (``R4R/R4R_<split>.json``,
-``FGR4R/FGR4R_<split>[_proposed].json``) is read when present; otherwise it is generated once
-into the cache (:func:`fgr2r.data.fgr4r.cached_r4r_file`). Without the module the rule does not
+``FGR4R/FGR4R_<split>[_proposed].json``) is read as it is when present, except FGR4R train, which
+always follows the training sub-instruction file; otherwise a split is generated once into the
+cache (:func:`fgr2r.data.fgr4r.cached_r4r_file`). Without the module the rule does not
 matter: the episodes are R4R's.
 
 R4R val_unseen has 45,234 instructions: during training each evaluation split is a fixed,
@@ -61,12 +62,12 @@ def r4r_split(cfg: DictConfig, split: str, graph: NavGraph, fgr2r_source: str | 
 
     root, ds = Path(cfg.data.root), cfg.dataset
     if not cfg.subinstr:
-        present = split_file("r4r", split, root)
-        source = split_file("r2r", split, root)
-    else:
-        present = fgr4r_file(split, ds.rule, root)
-        source = fgr2r_source if fgr2r_source is not None else split_file("fgr2r", split, root)
-    if present.exists() and (fgr2r_source is None or not cfg.subinstr):
+        present, source = split_file("r4r", split, root), split_file("r2r", split, root)
+    elif fgr2r_source is None:
+        present, source = fgr4r_file(split, ds.rule, root), split_file("fgr2r", split, root)
+    else:  # training: always joined from the training sub-instruction file
+        present, source = None, Path(fgr2r_source)
+    if present is not None and present.exists():
         return present
     return cached_r4r_file(source, split, fine_grained=bool(cfg.subinstr), rule=str(ds.rule), speaker=ds.speaker,
                            distance_threshold=float(ds.distance_threshold), graph=graph, root=root, log=log)

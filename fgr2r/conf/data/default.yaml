@@ -3,7 +3,7 @@ source: auto               # auto: real data when present in root, else the synt
 train_split: train
 train_subinstr: auto       # sub-instructions/sub-paths of train: released (FGR2R_train.json) | generated | auto
                            # | the path of an FGR2R-format file; a resumed run keeps the file in its run.json
-official_ids: true         # evaluate instr_ids k in {0, 1, 2}, as the official evaluator
+official_ids: true         # evaluate instr_ids k in {0, 1, 2}, as the official evaluator (R2R; R4R scores all nine)
 max_train_episodes: null   # keep the first N training episodes (debugging)
 max_eval_episodes: null    # keep the first N episodes of each evaluation split
 synthetic_seed: 0          # the synthetic world's seed
