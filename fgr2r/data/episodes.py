@@ -67,8 +67,9 @@ class Episode:
 
 
 def split_file(dataset: str, split: str, root: str | os.PathLike | None = None) -> Path:
-    """Where a split lives: ``R2R/R2R_<split>.json``, ``FGR2R/FGR2R_<split>.json``, ``R4R/R4R_<split>.json``."""
-    names = {"r2r": "R2R", "fgr2r": "FGR2R", "r4r": "R4R"}
+    """Where a split lives: ``R2R/R2R_<split>.json``, ``FGR2R/FGR2R_<split>.json``, ``R4R/R4R_<split>.json``,
+    ``FGR4R/FGR4R_<split>.json`` (:func:`fgr2r.data.fgr4r.fgr4r_file` names the other rule's)."""
+    names = {"r2r": "R2R", "fgr2r": "FGR2R", "r4r": "R4R", "fgr4r": "FGR4R"}
     if dataset not in names:
         raise ValueError(f"unknown dataset '{dataset}'; known: {', '.join(names)}")
     return data_root(root) / names[dataset] / f"{names[dataset]}_{split}.json"
@@ -213,13 +214,16 @@ def attach_fine_grained(episodes: list[Episode], items: list[dict], file: str) -
     """Add sub-instructions (``new_instructions``) and sub-paths (``chunk_view``, absent on the
     test split) from the FGR2R ``items`` to their ``episodes``."""
     by_path: dict[int, dict] = {item["path_id"]: item for item in items}
+    parsed: dict[int, list] = {}  # once per item, not per instruction (an R4R item has nine)
     out = []
     for ep in episodes:
         item = by_path[ep.path_id]
         name = str(ep.path_id)
         if "new_instructions" not in item:
             raise DataError("missing key", file=file, item=name, field="new_instructions")
-        subs = parse_new_instructions(item["new_instructions"], file, name)
+        if ep.path_id not in parsed:
+            parsed[ep.path_id] = parse_new_instructions(item["new_instructions"], file, name)
+        subs = parsed[ep.path_id]
         views = item.get("chunk_view")
         if views is not None and not isinstance(views, list):
             raise DataError("expected a list per instruction", file=file, item=name, field="chunk_view")
@@ -290,11 +294,14 @@ def merge_single_viewpoint_sub_paths(ep: Episode) -> Episode:
 
 def load_episodes(dataset: str, split: str, root: str | os.PathLike | None = None,
                   graph: NavGraph | None = None, **kwargs) -> list[Episode]:
-    """Dispatch on ``dataset`` in ``r2r | fgr2r | r4r``."""
+    """Dispatch on ``dataset`` in ``r2r | fgr2r | r4r | fgr4r`` (FGR4R reads like FGR2R; ``file``
+    picks the proposed rule's file)."""
     if dataset == "r2r":
         return load_r2r(split, root, graph, **kwargs)
     if dataset == "fgr2r":
         return load_fgr2r(split, root, graph, **kwargs)
     if dataset == "r4r":
         return load_r2r(split, root, graph, file=kwargs.pop("file", None) or split_file("r4r", split, root))
-    raise ValueError(f"unknown dataset '{dataset}'; known: r2r, fgr2r, r4r")
+    if dataset == "fgr4r":
+        return load_fgr2r(split, root, graph, file=kwargs.pop("file", None) or split_file("fgr4r", split, root), **kwargs)
+    raise ValueError(f"unknown dataset '{dataset}'; known: r2r, fgr2r, r4r, fgr4r")

@@ -41,6 +41,8 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
             cfg.data.max_eval_episodes = max_episodes
             cfg.data.eval_subinstr_dir = None if eval_subinstr_dir is None else str(eval_subinstr_dir)
             cfg.data.merge_eval_single_viewpoint = bool(merge_single_viewpoint)
+            if OmegaConf.select(cfg, "dataset.eval_subset", default=None) is not None:
+                cfg.dataset.eval_subset = None  # R4R's training-time subset: a checkpoint is evaluated on the whole split
             if data_root is not None:
                 cfg.data.root = str(data_root)
         OmegaConf.set_readonly(cfg, True)

@@ -20,6 +20,7 @@ from fgr2r.errors import DataError, os_error, read_json
 from fgr2r.paths import data_root, file_sha256
 from fgr2r.perf import choose_threads
 from fgr2r.train.runs import choose_run_dir
+from fgr2r.train.datasets import derive_dataset
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "conf"
 
@@ -280,6 +281,7 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
         return cfg
     source = cfg.data.source
     with open_dict(cfg):
+        derive_dataset(cfg, log)
         augment = OmegaConf.select(cfg, "augment.file", default=None)
         if augment is not None:
             cfg.augment.file = str(Path(augment).resolve())

@@ -5,7 +5,7 @@ train_subinstr: auto       # sub-instructions/sub-paths of train: released (FGR2
                            # | the path of an FGR2R-format file; a resumed run keeps the file in its run.json
 eval_subinstr_dir: null    # a folder of FGR2R_<split>.json replacing the released validation sub-instructions/sub-paths
 merge_eval_single_viewpoint: false  # merge validation single-viewpoint sub-instructions by the training rule (a diagnostic)
-official_ids: true         # evaluate instr_ids k in {0, 1, 2}, as the official evaluator
+official_ids: true         # evaluate instr_ids k in {0, 1, 2}, as the official evaluator (R2R; R4R scores all nine)
 max_train_episodes: null   # keep the first N training episodes (debugging)
 max_eval_episodes: null    # keep the first N episodes of each evaluation split
 synthetic_seed: 0          # the synthetic world's seed
