@@ -719,8 +719,10 @@ class FeatureTable:
     :class:`MemmapFeatureStore` ``torch.from_numpy`` over a copy-on-write mapping of the file
     (nothing is read up front, a batch reads only its pages, and processes share the page
     cache), for an in-memory store over its array. On other devices the V rows are copied once
-    (in chunks) into a (V + 1, 36, D) tensor whose last row is zeros, so padded lookups are an
-    ordinary gather; a shared array cannot grow that row, so there padding is masked instead.
+    (in chunks of 512 viewpoints, each through a pinned host buffer) into a (V + 1, 36, D) tensor
+    in device memory whose last row is zeros, so padded lookups are an ordinary gather (3.1 GB for
+    the ResNet-152 features of 10,567 viewpoints); a step then sends only its row indices and
+    angles. A shared array cannot grow that row, so there padding is masked instead.
 
     Padding: index -1 (any negative) in ``vp`` or ``view_ix`` gives a zero vector, so padded
     candidates and the STOP candidate (view -1) need no special case. Other indices must be in
@@ -759,11 +761,13 @@ class FeatureTable:
                           else self._data.view(-1, self.dim))
             self._rows: torch.Tensor | None = torch.from_numpy(np.append(rows, 0))  # (V + 1,)
         else:
+            from fgr2r.transfers import to_device
+
             data = torch.zeros((num + 1, self.num_views, self.dim), dtype=torch.float32,
                                device=self.device)  # (V + 1, 36, D); row V stays zero
             for start in range(0, num, 512):  # chunks: no second full-size host copy
                 chunk = np.ascontiguousarray(store.array[rows[start:start + 512]])
-                data[start:start + len(chunk)] = torch.from_numpy(chunk).to(self.device)
+                data[start:start + len(chunk)] = to_device(torch.from_numpy(chunk), self.device)
             self._data = data
             self._flat = data.view(-1, self.dim)
             self._rows = None
@@ -902,8 +906,11 @@ class FeatureTable:
         return out
 
     def _on_device(self, array: np.ndarray) -> torch.Tensor:
+        """``array`` on ``device``: shared on the host; on CUDA copied through pinned memory without
+        a host sync (``fgr2r.transfers.to_device``), so the host prepares the next step meanwhile."""
         import torch
 
-        tensor = torch.from_numpy(array)
-        return tensor if self.device.type == "cpu" else tensor.to(self.device)
+        from fgr2r.transfers import to_device
+
+        return to_device(torch.from_numpy(array), self.device)
 

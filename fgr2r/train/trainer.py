@@ -3,6 +3,7 @@ callbacks; the entry point (``python -m fgr2r.train``) only parses and calls thi
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 import random
@@ -17,7 +18,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from fgr2r.agents.batch import collate
+from fgr2r.agents.batch import Batch, collate
 from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import EvalResult, evaluate
 from fgr2r.eval.metrics import METRIC_KEYS
@@ -35,6 +36,7 @@ from fgr2r.train.config import derive, fused_adam
 from fgr2r.train.experiment import Experiment, build_experiment
 from fgr2r.train.logger import NullLogger, RunLogger
 from fgr2r.train.recipes import get_recipe
+from fgr2r.transfers import to_device
 
 
 class EpisodeSampler:
@@ -62,6 +64,14 @@ class EpisodeSampler:
 
     def load_state_dict(self, state: dict) -> None:
         self.order, self.position = state["order"].numpy(), int(state["position"])
+
+
+def batch_to_device(batch: Batch, device: torch.device | str) -> Batch:
+    """``batch`` (collated on the host) with its tensors on ``device``, copied without a host sync
+    (:func:`fgr2r.transfers.to_device`); the same batch on the host."""
+    moved = {f.name: to_device(getattr(batch, f.name), device) for f in dataclasses.fields(batch)
+             if isinstance(getattr(batch, f.name), torch.Tensor)}
+    return dataclasses.replace(batch, **moved)
 
 
 @dataclass
@@ -188,7 +198,7 @@ class Trainer:
             pool, sampler = self.pretrain_pool, self.pretrain_sampler
         idx = sampler.next(self.cfg.batch_size)
         idx = idx[self.rank::self.world]
-        return collate([pool[i] for i in idx], self.cfg.device)
+        return batch_to_device(collate([pool[i] for i in idx]), self.cfg.device)
 
     def train_step(self) -> dict[str, float]:
         """One update: the agent's recipe runs its rollouts and backward passes, then one step."""
