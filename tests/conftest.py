@@ -1,7 +1,8 @@
 """Shared fixtures: the real data (``../shared/data`` or ``$FGR2R_DATA``) and tiny synthetic worlds.
 
 Tests marked ``realdata`` read the real data. Where it is missing they are skipped on a
-developer's machine, and fail under CI (``CI=true``), where the data must be present.
+developer's machine, and fail under CI (``CI=true``), where the data must be present. Tests
+marked ``cuda`` need a CUDA device and are skipped without one.
 """
 
 from __future__ import annotations
@@ -12,6 +13,21 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``cuda`` are skipped, with the reason, where torch sees no CUDA device."""
+    cuda_tests = [item for item in items if item.get_closest_marker("cuda") is not None]
+    if not cuda_tests:
+        return
+    import torch
+
+    if torch.cuda.is_available():
+        return
+    skip = pytest.mark.skip(reason="needs a CUDA device: torch.cuda.is_available() is False "
+                                   "(scripts/gpu_check.sh runs these on a GPU machine)")
+    for item in cuda_tests:
+        item.add_marker(skip)
 
 
 def real_data_root() -> Path:

@@ -184,7 +184,14 @@ class Trainer:
         self.sampler.load_state_dict(ckpt["sampler"])
         if self.pretrain_sampler is not None and "pretrain_sampler" in ckpt:
             self.pretrain_sampler.load_state_dict(ckpt["pretrain_sampler"])
-        set_rng_state(ckpt["rng"], self.np_rng, self.sample_gen)
+        rng = dict(ckpt["rng"])
+        if rng["sample"].numel() != self.sample_gen.get_state().numel():
+            # written on another kind of device (a CUDA generator's state is 16 bytes, a CPU one's
+            # 5,056): the weights and the optimiser move with map_location, this state cannot
+            rng["sample"] = self.sample_gen.get_state()
+            self.log(f"resume: {path} was written on another kind of device; action sampling continues "
+                     f"from this run's seed ({self.cfg.seed} + 1), not from the checkpoint's generator")
+        set_rng_state(rng, self.np_rng, self.sample_gen)
         self.state.iteration = int(ckpt["iteration"])
         self.state.best = dict(ckpt["best"])
         self.log(f"resumed {path} at iteration {self.state.iteration}")
