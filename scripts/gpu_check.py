@@ -296,13 +296,16 @@ def prepare(source: Path, data: Path, generated: Path | None) -> int:
         shutil.copytree(source / part, data / part, dirs_exist_ok=True)
     target = data / GENERATED
     target.parent.mkdir(parents=True, exist_ok=True)
+    if generated is None and not target.is_file():
+        from fgr2r.text.aligner import generated_train_path, make_generated_train
+
+        generated = generated_train_path(source)  # training makes the same file there
+        if not generated.is_file():
+            print(f"generating the train sub-instructions into {generated} (chunker + aligner; minutes) ...",
+                  flush=True)
+            make_generated_train(source, log=print)
     if generated is not None:
         shutil.copyfile(generated, target)
-    elif not target.is_file():
-        from fgr2r.text.aligner import make_generated_train
-
-        print("generating the train sub-instructions (chunker + aligner; minutes) ...", flush=True)
-        make_generated_train(source, out_path=target, log=print)
     WHEELS.mkdir(parents=True, exist_ok=True)
     from importlib import metadata
 
