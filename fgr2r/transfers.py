@@ -112,6 +112,12 @@ def _tensors(obj, out: list) -> list:
     return out
 
 
+def _bytes(tensor: torch.Tensor) -> int:
+    """Bytes a copy of ``tensor`` moves: its elements, or its storage when that is smaller (an
+    expanded view repeats its elements without storing them)."""
+    return min(tensor.nbytes, tensor.untyped_storage().nbytes())
+
+
 def _is_emulated_device(device) -> bool:
     return device is not None and torch.device(device) == EMULATED_DEVICE
 
@@ -186,12 +192,12 @@ class TrafficCounter(TorchFunctionMode):
             host = [t for t in inputs if t not in self._device and t.dim() > 0]
             if name == "copy_" and host:  # dst.copy_(src, non_blocking): a copy one way or the other
                 if args[0] in self._device:
-                    self._h2d(host[0].nbytes, blocking=not kwargs.get("non_blocking", args[2] if len(args) > 2 else False))
+                    self._h2d(_bytes(host[0]), blocking=not kwargs.get("non_blocking", args[2] if len(args) > 2 else False))
                 else:
                     self._sync("copy to the host", source.nbytes)
                 return func(*args, **kwargs)
             for tensor in host:  # a host array inside a device op: an implicit, blocking copy
-                self._h2d(tensor.nbytes, blocking=True)
+                self._h2d(_bytes(tensor), blocking=True)
             out = func(*args, **kwargs)
             if name not in _READS and name not in _NOT_ON_CUDA:
                 self._mark(out)
@@ -225,7 +231,7 @@ class TrafficCounter(TorchFunctionMode):
         if out is tensor:  # on CPU a move can return the tensor itself; on a GPU it is a new one
             out = out.clone()
         if there:
-            self._h2d(tensor.nbytes, blocking=not non_blocking)
+            self._h2d(_bytes(tensor), blocking=not non_blocking)
             self._mark(out)
         else:
             self._sync("copy to the host", tensor.nbytes)

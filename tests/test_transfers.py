@@ -81,3 +81,11 @@ def test_bytes_to_the_device_count_every_element(n):
     with TrafficCounter([w]) as tc:
         torch.zeros(n, 5, dtype=torch.float64).to(w.device)
     assert tc.traffic.h2d_bytes == n * 5 * 8
+
+
+def test_an_expanded_host_view_copies_its_stored_elements_only():
+    w = torch.ones(8, 4, 32)
+    with TrafficCounter([w]) as tc:
+        angles = torch.ones(8, 4)  # 128 bytes, seen 32 times over through the view
+        w.copy_(angles[:, :, None].expand(8, 4, 32))
+    assert tc.traffic.h2d_bytes == 8 * 4 * 4
