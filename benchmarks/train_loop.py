@@ -4,10 +4,10 @@ One configuration of ``benchmarks/train_step.py`` (default Self-Monitoring with 
 batch 64, real data): first the benchmark (median of N timed updates after W warm-up ones),
 then ``fgr2r.train.train`` itself for L updates, logging every K (``perf/iters_per_s`` in the
 run's ``metrics.jsonl``, cumulative since the loop started, its first updates included) and
-ending with its evaluation on the first E val_unseen episodes (after the last logged rate). Reported: both rates, the loop's steady
-rate between its first and last log lines (t_i = i / rate_i), and steady / benchmark: below 1 by
-more than the run-to-run spread, the loop's own work (callbacks, logging, progress bar) has
-grown.
+ending with its evaluation on the first E val_unseen episodes (after the last logged rate).
+Reported: both rates, the loop's steady rate between its first and last log lines (t_i = i /
+rate_i), and steady / benchmark: below 1 by more than the run-to-run spread, the loop's own work
+(callbacks, logging, progress bar) has grown.
 
     python benchmarks/train_loop.py [--device cpu|cuda] [--agent selfmonitor] [--subinstr true]
         [--iterations 10] [--warmup 3] [--loop 30] [--log-every 10] [--eval-episodes 1] [--batch 64] [--threads 2]
@@ -53,7 +53,8 @@ def main(argv=None) -> int:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--loop", type=int, default=30, help="updates of the real loop")
     parser.add_argument("--log-every", type=int, default=10)
-    parser.add_argument("--eval-episodes", type=int, default=1, help="val_unseen episodes the loop evaluates at its end")
+    parser.add_argument("--eval-episodes", type=int, default=1,
+                        help="val_unseen episodes the loop evaluates at its end")
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--threads", type=int, default=None, help="default: 2 on CPU, torch's on CUDA")
     parser.add_argument("--data-dir", default=None)

@@ -149,7 +149,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--iterations", type=int, default=20)
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--batch", type=int, default=64)
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: 2 on CPU, torch's on CUDA)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads (default: 2 on CPU, torch's on CUDA)")
     parser.add_argument("--data-dir", default=None)
     parser.add_argument("--train-subinstr", default=None,
                         help="an FGR2R-format train file for the module (default: data.train_subinstr=auto)")
@@ -224,7 +225,8 @@ def main(argv=None) -> int:
     figures["matmul_peak_gflop_per_s"] = round(peak / 1e9, 1)
     for key in [k for k in figures if k.endswith("_gflop_per_update")]:
         figures[key.replace("_gflop_per_update", "_it_per_s_at_matmul_peak")] = round(peak / (figures[key] * 1e9), 2)
-    device_name = torch.cuda.get_device_name(torch.device(args.device)) if torch.device(args.device).type == "cuda" else "cpu"
+    cuda = torch.device(args.device).type == "cuda"
+    device_name = torch.cuda.get_device_name(torch.device(args.device)) if cuda else "cpu"
     emit({**figures, "batch": args.batch, "threads": torch.get_num_threads(), "device": args.device,
           "device_name": device_name, "torch": torch.__version__, "target_selfmonitor_subinstr_it_per_s":
           5 if device_name == "cpu" else 17})

@@ -192,7 +192,8 @@ class TrafficCounter(TorchFunctionMode):
             host = [t for t in inputs if t not in self._device and t.dim() > 0]
             if name == "copy_" and host:  # dst.copy_(src, non_blocking): a copy one way or the other
                 if args[0] in self._device:
-                    self._h2d(_bytes(host[0]), blocking=not kwargs.get("non_blocking", args[2] if len(args) > 2 else False))
+                    non_blocking = kwargs.get("non_blocking", args[2] if len(args) > 2 else False)
+                    self._h2d(_bytes(host[0]), blocking=not non_blocking)
                 else:
                     self._sync("copy to the host", source.nbytes)
                 return func(*args, **kwargs)

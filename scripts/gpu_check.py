@@ -115,7 +115,7 @@ class Check:
                 return self.record(StepResult(name, "timeout", time.monotonic() - start, None, cmd,
                                               note=f"killed after its budget of {budget_s:.0f} s"))
         seconds = time.monotonic() - start
-        figures = last_json_line(self.out / log)
+        figures = last_json_line(self.out / log) if rc == 0 else None  # a failed run's last line is another's
         result = StepResult(name, "ok" if rc == 0 else "failed", seconds, rc, cmd, figures or {},
                             "" if rc == 0 else f"exit code {rc}; see {log}")
         if post is not None:
@@ -151,14 +151,14 @@ class Check:
                    "--target", str(SITE), *map(str, wheels)]
             lines.append(("would run: " if self.dry_run else "$ ") + " ".join(cmd))
             if not self.dry_run:
-                done = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+                done = subprocess.run(cmd, capture_output=True, text=True, timeout=30)
                 lines.append(done.stdout + done.stderr)
                 if done.returncode != 0:
                     problems.append(f"offline install of {', '.join(installable)} failed (exit {done.returncode})")
                 self.env["PYTHONPATH"] = os.pathsep.join([str(SITE), self.env["PYTHONPATH"]])
         if not problems:
             probe = subprocess.run([sys.executable, "-c", "import fgr2r.train.trainer"], cwd=REPO, env=self.env,
-                                   capture_output=True, text=True, timeout=60)
+                                   capture_output=True, text=True, timeout=30)
             if probe.returncode != 0:
                 problems.append("import fgr2r.train.trainer failed: " + probe.stderr.strip().splitlines()[-1])
         lines += [f"problem: {p}" for p in problems]
@@ -252,10 +252,10 @@ def describe_machine() -> list[str]:
         lines.append(f"cudnn {torch.backends.cudnn.version()}, nccl {'.'.join(map(str, torch.cuda.nccl.version()))}")
     if shutil.which("nvidia-smi"):
         try:
-            smi = subprocess.run(["nvidia-smi"], capture_output=True, text=True, timeout=15)
+            smi = subprocess.run(["nvidia-smi"], capture_output=True, text=True, timeout=10)
             lines.append(smi.stdout)
         except subprocess.TimeoutExpired:
-            lines.append("nvidia-smi: no answer within 15 s")
+            lines.append("nvidia-smi: no answer within 10 s")
     return lines
 
 
