@@ -225,7 +225,7 @@ def test_two_nccl_processes_take_the_same_step_as_one_process_on_the_global_batc
     out = str(tmp_path / "params")
     context = mp.start_processes(_nccl_worker, args=(2, str(real_root), str(tmp_path / "ddp"), store.port, out),
                                  nprocs=2, join=False, start_method="spawn")
-    deadline_s = 240
+    deadline_s = 90  # well inside the check's budget for the whole pytest step
     import time
 
     start = time.monotonic()
