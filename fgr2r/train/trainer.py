@@ -3,6 +3,7 @@ callbacks; the entry point (``python -m fgr2r.train``) only parses and calls thi
 
 from __future__ import annotations
 
+import dataclasses
 import platform
 import random
 import subprocess
@@ -16,8 +17,8 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from fgr2r.agents.batch import Batch, collate
 from fgr2r.atomic import remove_stale_temps, write_json, write_text
-from fgr2r.agents.batch import collate
 from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import EvalResult, evaluate
 from fgr2r.eval.metrics import METRIC_KEYS
@@ -38,6 +39,7 @@ from fgr2r.train.experiment import Experiment, build_experiment
 from fgr2r.train.logger import NullLogger, RunLogger
 from fgr2r.train.recipes import get_recipe
 from fgr2r.train.runs import LAST, claim_run_dir, truncate_history
+from fgr2r.transfers import to_device
 
 
 class EpisodeSampler:
@@ -65,6 +67,14 @@ class EpisodeSampler:
 
     def load_state_dict(self, state: dict) -> None:
         self.order, self.position = state["order"].numpy(), int(state["position"])
+
+
+def batch_to_device(batch: Batch, device: torch.device | str) -> Batch:
+    """``batch`` (collated on the host) with its tensors on ``device``, copied without a host sync
+    (:func:`fgr2r.transfers.to_device`); the same batch on the host."""
+    moved = {f.name: to_device(getattr(batch, f.name), device) for f in dataclasses.fields(batch)
+             if isinstance(getattr(batch, f.name), torch.Tensor)}
+    return dataclasses.replace(batch, **moved)
 
 
 @dataclass
@@ -196,7 +206,14 @@ class Trainer:
         self.sampler.load_state_dict(ckpt["sampler"])
         if self.pretrain_sampler is not None and "pretrain_sampler" in ckpt:
             self.pretrain_sampler.load_state_dict(ckpt["pretrain_sampler"])
-        set_rng_state(ckpt["rng"], self.np_rng, self.sample_gen)
+        rng = dict(ckpt["rng"])
+        if rng["sample"].numel() != self.sample_gen.get_state().numel():
+            # written on another kind of device (a CUDA generator's state is 16 bytes, a CPU one's
+            # 5,056): the weights and the optimiser move with map_location, this state cannot
+            rng["sample"] = self.sample_gen.get_state()
+            self.log(f"resume: {path} was written on another kind of device; action sampling continues "
+                     f"from this run's seed ({self.cfg.seed} + 1), not from the checkpoint's generator")
+        set_rng_state(rng, self.np_rng, self.sample_gen)
         self.state.iteration = int(ckpt["iteration"])
         self.state.best = dict(ckpt["best"])
         self.log(f"resumed {path} at iteration {self.state.iteration}")
@@ -210,7 +227,7 @@ class Trainer:
             pool, sampler = self.pretrain_pool, self.pretrain_sampler
         idx = sampler.next(self.cfg.batch_size)
         idx = idx[self.rank::self.world]
-        return collate([pool[i] for i in idx], self.cfg.device)
+        return batch_to_device(collate([pool[i] for i in idx]), self.cfg.device)
 
     def train_step(self) -> dict[str, float]:
         """One update: the agent's recipe runs its rollouts and backward passes, then one step."""
