@@ -163,6 +163,7 @@ def _resume_elsewhere(root, run_dir, written_on, resumed_on):
     for name, value in ckpt["model"].items():
         assert value.device.type == torch.device(resumed_on).type, name
         assert torch.equal(value.cpu(), first.exp.agent.state_dict()[name].cpu()), name
+    first.close()  # the run directory's lock: one writer at a time
     second = _trainer(root, run_dir, resumed_on, resume=True)
     assert second.state.iteration == 1
     second.train_step()  # the optimiser state came along on the new device
@@ -186,6 +187,7 @@ def test_resuming_with_a_sampling_generator_of_another_device_kind_says_so_and_g
     ckpt = torch.load(path, weights_only=True)
     ckpt["rng"]["sample"] = torch.zeros(16, dtype=torch.uint8)  # the size of a CUDA generator's state
     torch.save(ckpt, path)
+    first.close()
     lines = []
     over = tiny_overrides(real_root, "selfmonitor", True, tmp_path / "run", episodes=8,
                           extra=["batch_size=4", "iterations=1000", "eval_every=1000", "device=cpu", "resume=true"])

@@ -172,6 +172,13 @@ class Trainer:
             self._lock.release()
             raise
 
+    def close(self) -> None:
+        """Close the run's logs and release its run directory, so another trainer (a resume in
+        the same process, a notebook cell) may open it; ``run`` does this at its end."""
+        self.logger.close()
+        if self._lock is not None:
+            self._lock.release()
+
     # ------------------------------------------------------------------------------ run files
     def _write_run_files(self, overrides: list[str]) -> None:
         remove_stale_temps(self.run_dir, recursive=True)  # what a killed run left
@@ -259,9 +266,7 @@ class Trainer:
         if bar is not None:
             bar.close()
         last = self.checkpoint("last")
-        self.logger.close()
-        if self._lock is not None:
-            self._lock.release()
+        self.close()
         distributed.teardown()
         best = self.run_dir / "checkpoints" / f"best_{cfg.select.split}_{cfg.select.metric}.pt"
         summary = {"iterations": self.state.iteration, "best": self.state.best, "final": self.state.last_eval,
