@@ -1,0 +1,8 @@
+- agent=selfmonitor
+- subinstr=false
+- seed=1
+- iterations=3000
+- eval_every=500
+- threads=1
+- progress=false
+- run_dir=/work/runs/sm-sub_false-s1-3k
