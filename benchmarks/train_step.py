@@ -29,6 +29,7 @@ of ``scripts/gpu_check.sh``).
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -96,6 +97,8 @@ def synchronize(device: str) -> None:
 
 def measure(root, agent, subinstr, iterations, warmup, batch, threads, work, device, train_subinstr,
             max_train_episodes=None) -> dict:
+    # each measurement is a fresh run: a folder a previous measurement wrote is another run's
+    shutil.rmtree(Path(work) / f"{agent}-{subinstr}", ignore_errors=True)
     cfg = derive(compose(overrides(root, agent, subinstr, batch, threads, work, device, train_subinstr,
                                    max_train_episodes)), log=lambda *a: None)
     trainer = Trainer(cfg, log=lambda *a: None)

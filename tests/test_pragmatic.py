@@ -165,7 +165,7 @@ def _teacher_forced(exp, item, actions) -> tuple[float, int]:
     total, moves = 0.0, 0
     for slot in actions:
         inp = bb.observe(obs, exp.features)
-        out = bb.step(text, text.mask if mod is None else mod.word_mask(batch.spans, pointer), inp, state)
+        out = bb.step(text, text.mask if mod is None else mod.word_mask(batch.spans, pointer, batch.sub_count, batch.eos), inp, state)
         columns = [k for k in range(inp.valid.shape[1]) if inp.valid[0, k]
                    and bb.env_actions(torch.tensor([k]), inp, obs)[0] == slot]
         assert len(columns) == 1
@@ -563,7 +563,7 @@ def test_the_eval_command_writes_the_physical_traversal_into_its_own_folder(synt
 def test_the_eval_command_refuses_bad_pragmatic_settings_in_one_line(synthetic_runs, tmp_path):
     follower, speaker = synthetic_runs
     for overrides, message in [(["pragmatic.beam=0", f"pragmatic.speaker={speaker}"],
-                                "error: pragmatic.beam must be an integer >= 1, got 0"),
+                                "error: field 'pragmatic.beam': got 0; expected an integer >= 1"),
                                (["pragmatic.enabled=true"], "error: pragmatic.weight=0.95 needs pragmatic.speaker"),
                                ([f"pragmatic.speaker={tmp_path / 'nope.pt'}"],
                                 f"error: {tmp_path / 'nope.pt'}: no such speaker checkpoint")]:
