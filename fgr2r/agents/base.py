@@ -297,9 +297,9 @@ class Agent(nn.Module):
                     if bce is not None:
                         losses["shift"] = losses.get("shift", 0.0) + mod.cfg.loss_weight * bce
                 shift_logit = shift_logit.detach()
-                prob = torch.sigmoid(mod.calibrated(shift_logit))
+                prob = mod.shift_probability(shift_logit)
                 steps_under += active_np
-                predicted = mod.decide(shift_logit, torch.from_numpy(can_move).to(device),
+                predicted = mod.decide(prob, torch.from_numpy(can_move).to(device),
                                        torch.from_numpy(steps_under).to(device))
                 if teacher_forced_shift:
                     own = torch.from_numpy(own_pointer).to(device)

@@ -344,7 +344,7 @@ class _Searcher:
             after_one = torch.ones(n, dtype=torch.long, device=self.device)
             for k, col in enumerate(columns):  # the shifting module sees the direction of the action taken
                 logit = mod(out.h, out.c, bb.chosen_visual(out, inp, col), out.attended, pointer, count)
-                shift = mod.decide(logit, can, after_one).cpu().numpy()
+                shift = mod.decide(mod.shift_probability(logit), can, after_one).cpu().numpy()
                 next_pointer[:, k] = np.minimum(ptr + shift, count.cpu().numpy() - 1)
         return _Expansion(logp, valid, bb.stop_action(inp).cpu().numpy(), slot, nxt["viewpoint"], nxt["heading"],
                           nxt["elevation"], nxt["view"], next_pointer, out, inp)

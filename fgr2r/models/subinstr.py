@@ -152,11 +152,14 @@ class SubInstructionModule(nn.Module):
                              "labels (train it with this version, or use calibration=none)")
         return logits + float(np.log(positive / (total - positive)))
 
-    def decide(self, logits: torch.Tensor, can_move: torch.Tensor, steps_under: torch.Tensor) -> torch.Tensor:
-        """Predicted shifts (B,) bool from shift ``logits`` (B,): p^s above ``threshold``, where the
-        pointer ``can_move`` (B,) bool, after ``steps_under`` (B,) long actions under the current
-        sub-instruction (this one included) of at least ``min_steps``."""
-        prob = torch.sigmoid(self.calibrated(logits))
+    def shift_probability(self, logits: torch.Tensor) -> torch.Tensor:
+        """p^s (B,) from shift ``logits`` (B,), with ``calibration`` applied."""
+        return torch.sigmoid(self.calibrated(logits))
+
+    def decide(self, prob: torch.Tensor, can_move: torch.Tensor, steps_under: torch.Tensor) -> torch.Tensor:
+        """Predicted shifts (B,) bool from p^s ``prob`` (B,) (:meth:`shift_probability`): above
+        ``threshold``, where the pointer ``can_move`` (B,) bool, after ``steps_under`` (B,) long
+        actions under the current sub-instruction (this one included) of at least ``min_steps``."""
         return (prob > self.cfg.threshold) & can_move & (steps_under >= self.cfg.min_steps)
 
     def remaining_one_hot(self, pointer: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
