@@ -54,11 +54,12 @@ def main(argv: list[str] | None = None) -> int:
         scans = sorted({item["scan"] for item in items if isinstance(item, dict) and "scan" in item})
         graph = NavGraph.load(args.data_dir, scans)
         if args.fine_grained:
-            from fgr2r.data.fgr4r import generate_fgr4r, speaker_describer
+            from fgr2r.data.fgr4r import generate_fgr4r
 
             describe = None
             if args.speaker:
-                from fgr2r.train.config import resolve_device
+                from fgr2r.devices import resolve_device
+                from fgr2r.train.speaker_io import speaker_describer
 
                 describe = speaker_describer(args.speaker, args.data_dir, resolve_device(args.device))
             joined, stats = generate_fgr4r(items, graph, args.rule, describe, args.distance_threshold, str(src))

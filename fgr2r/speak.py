@@ -121,7 +121,7 @@ def write_provenance(data_file, record: dict) -> Path:
     what wrote it, from which inputs (with sha256), when, and the library's git commit."""
     import datetime
 
-    from fgr2r.train.trainer import git_sha
+    from fgr2r.train.run_info import git_sha
 
     side = Path(f"{data_file}.provenance.json")
     write_text(side, json.dumps({**record, "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),

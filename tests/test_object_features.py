@@ -313,7 +313,7 @@ def _objects_config(root):
 
 def test_training_uses_the_object_store_that_another_rank_built_first(world, monkeypatch):
     import fgr2r.data.object_features as object_features
-    from fgr2r.train.experiment import load_features
+    from fgr2r.train.features import load_features
 
     root, graph = world
     build = object_features.save_object_store
@@ -331,7 +331,7 @@ def test_training_uses_the_object_store_that_another_rank_built_first(world, mon
 
 def test_a_failed_object_store_build_still_raises_when_no_other_process_built_it(world, monkeypatch):
     import fgr2r.data.object_features as object_features
-    from fgr2r.train.experiment import load_features
+    from fgr2r.train.features import load_features
 
     root, graph = world
 

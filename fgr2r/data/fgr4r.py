@@ -16,7 +16,7 @@ a rule gives them to one:
   sub-instruction describes stopping (:func:`describes_stopping`) and is not its only one, it is
   dropped, and the sub-instruction before it is extended to g; when the connector has at least
   one edge it gets its own sub-instruction on ``(g, s) = (n1 - 1, o)``, written by a speaker
-  (:func:`speaker_describer`) or, without one, from the connector's geometry
+  (:func:`fgr2r.train.speaker_io.speaker_describer`) or, without one, from the connector's geometry
   (:func:`geometry_description`). The instruction text is rewritten to match: the first's tokens
   before the dropped span, the connector's text, then the second's text.
 
@@ -129,33 +129,6 @@ def geometry_description(graph: NavGraph, connector: Connector) -> ConnectorText
 
 def geometry_describer(graph: NavGraph) -> Describer:
     return lambda connectors: [geometry_description(graph, c) for c in connectors]
-
-
-def speaker_describer(checkpoint: str | Path, data_root: str | None = None, device: str = "cpu",
-                      batch_size: int = 64) -> Describer:
-    """Connector descriptions by a trained speaker (``python -m fgr2r.speak train``): its greedy
-    instruction for the connector, starting at the first's goal with the arrival heading. The
-    sub-instruction is the speaker's words without punctuation (not lemmatised: the span
-    alignment matches them to the instruction's tokens exactly)."""
-    from fgr2r.train.speaker import (
-        SpeakerPath,
-        generate_for,
-        load_speaker,
-        speaker_world,
-    )
-
-    loaded = load_speaker(checkpoint, "cpu")
-    _, graph, env, features = speaker_world(loaded, data_root, device, log=lambda *a: None)
-
-    def describe(connectors: Sequence[Connector]) -> list[ConnectorText]:
-        paths = [SpeakerPath(k, c.scan, graph.indices(c.scan, c.path), c.heading) for k, c in enumerate(connectors)]
-        out = []
-        for c, words in zip(connectors, generate_for(loaded.speaker, env, features, paths, batch_size)):
-            kept = tuple(w for w in words if any(ch.isalnum() for ch in w))
-            out.append(ConnectorText(" ".join(words), kept) if kept else geometry_description(graph, c))
-        return out
-
-    return describe
 
 
 @dataclass(frozen=True)
@@ -367,11 +340,18 @@ def fgr4r_file(split: str, rule: str = "paper", root=None) -> Path:
 
 
 def cached_r4r_file(source: str | Path, split: str, *, fine_grained: bool, rule: str = "paper",
-                    speaker: str | None = None, distance_threshold: float = R4R_DISTANCE_THRESHOLD,
+                    speaker: str | None = None, speaker_describer: Callable[[str], Describer] | None = None,
+                    distance_threshold: float = R4R_DISTANCE_THRESHOLD,
                     graph: NavGraph | None = None, root=None, log: Callable = print) -> Path:
     """R4R (or with ``fine_grained`` FGR4R) of the R2R- (FGR2R-) format ``source`` in the cache,
     generated on first use: keyed by the source's sha256, the rule, the speaker's sha256, the
-    threshold and :data:`FGR4R_VERSION`. The data root is never written (it may be shared)."""
+    threshold and :data:`FGR4R_VERSION`. The data root is never written (it may be shared).
+
+    With a ``speaker`` checkpoint, ``speaker_describer(speaker)`` builds the connector describer
+    (:func:`fgr2r.train.speaker_io.speaker_describer`, passed in by the caller: the data layer does
+    not load models), only when the file is generated."""
+    if fine_grained and speaker and speaker_describer is None:
+        raise ValueError("cached_r4r_file: a speaker checkpoint needs speaker_describer to write its descriptions")
     from fgr2r.data.r4r import write_r4r
     from fgr2r.paths import cache_dir, file_sha256
 
@@ -390,7 +370,7 @@ def cached_r4r_file(source: str | Path, split: str, *, fine_grained: bool, rule:
         graph = NavGraph.load(root, sorted({i["scan"] for i in items if isinstance(i, dict) and "scan" in i}))
     log(f"{'FGR4R' if fine_grained else 'R4R'} {split}: joining the paths of {source} into {out}")
     if fine_grained:
-        describe = speaker_describer(speaker, root) if speaker else None
+        describe = speaker_describer(speaker) if speaker else None
         joined, stats = generate_fgr4r(items, graph, rule, describe, distance_threshold, str(source))
         log(stats.summary())
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -48,7 +48,9 @@ with the release is unaffected.
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+
+from fgr2r.text.parsers import get_parser
+from fgr2r.text.words import Word
 
 KEEP_TEXT = frozenset({"left", "your"})  # written as they appear, not as their lemma
 JOINERS = frozenset({"and", "then"})
@@ -57,20 +59,6 @@ ARGUMENT = frozenset({"obj", "obl", "nmod"})
 CLAUSE = frozenset({"root", "parataxis"})
 
 Chunk = list[str]
-
-
-@dataclass(frozen=True)
-class Word:
-    """One syntactic word of a parsed sentence.
-
-    ``deprel`` is the full UD relation (``obl:tmod``, ``root``); ``head`` is the 1-based index of
-    the head word in the same sentence, 0 for the root.
-    """
-
-    text: str
-    lemma: str
-    deprel: str
-    head: int
 
 
 def word_token(word: Word) -> str:
@@ -195,8 +183,6 @@ def chunk_instructions(texts: Sequence[str], parser="spacy", **parser_options) -
     constructor, e.g. ``conllu="parses.conllu"``). An instruction with no words gives ``[]``.
     """
     if isinstance(parser, str):
-        from fgr2r.text.parsers import get_parser
-
         parser = get_parser(parser, **parser_options)
     elif parser_options:
         raise TypeError("parser options are only accepted with a backend name")

@@ -26,7 +26,7 @@ from typing import Protocol
 
 from fgr2r.atomic import write_json
 from fgr2r.errors import DataError
-from fgr2r.text.chunker import Word
+from fgr2r.text.words import Word
 
 Parsed = list[list[Word]]  # one text: sentences of words
 

@@ -112,7 +112,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
-from fgr2r.text.chunker import Word
+from fgr2r.text.words import Word
 from fgr2r.text.lemma_table import LEMMA_TABLE
 
 

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import math
 import os
-import re
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from fgr2r.devices import DEVICE_NAMES, fused_adam, resolve_device, valid_device  # noqa: F401 (re-exported)
 from fgr2r.errors import DataError, os_error, read_json
 from fgr2r.paths import data_root, file_sha256
 from fgr2r.perf import choose_threads
@@ -78,8 +78,7 @@ NONNEG: Rule = (lambda v: _is_real(v) and v >= 0, "a finite number >= 0")
 FRACTION: Rule = (lambda v: _is_real(v) and 0 <= v <= 1, "a number in [0, 1]")
 DROPOUT: Rule = (lambda v: _is_real(v) and 0 <= v < 1, "a number in [0, 1)")
 TEXT: Rule = (lambda v: isinstance(v, str) and v != "", "a non-empty path")
-DEVICE: Rule = (lambda v: isinstance(v, str) and re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", v) is not None,
-                "auto, cpu, cuda, cuda:N or mps")
+DEVICE: Rule = (valid_device, DEVICE_NAMES)
 
 
 RESUME: Rule = (lambda v: isinstance(v, bool) or (isinstance(v, str) and v.lower() == "auto"), "true, false or auto")
@@ -203,26 +202,6 @@ def _is_sweep(override: str) -> bool:
 
 def real_data_present(root: Path) -> bool:
     return (root / "connectivity").is_dir() and (root / "R2R" / "R2R_train.json").exists()
-
-
-def fused_adam(device: str) -> bool | None:
-    """Fused Adam where torch has the kernel (CPU and CUDA); torch's default elsewhere."""
-    import torch
-
-    return True if torch.device(device).type in ("cpu", "cuda") else None
-
-
-def resolve_device(name: str) -> str:
-    """``auto`` -> cuda when available, else cpu; any other name checked (:data:`DEVICE`)."""
-    import torch
-
-    if not DEVICE[0](name):
-        raise DataError(f"got {name}; expected {DEVICE[1]}", field="device")
-    if name == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"device={name} but no CUDA device is available; use device=cpu or device=auto")
-    return name
 
 
 def resolve_data(data: DictConfig, log=print) -> tuple[Path, str]:

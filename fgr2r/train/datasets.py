@@ -69,8 +69,14 @@ def r4r_split(cfg: DictConfig, split: str, graph: NavGraph, fgr2r_source: str | 
         present, source = None, Path(fgr2r_source)
     if present is not None and present.exists():
         return present
+    def speaker_describer(checkpoint: str):
+        from fgr2r.train.speaker_io import speaker_describer
+
+        return speaker_describer(checkpoint, str(root))
+
     return cached_r4r_file(source, split, fine_grained=bool(cfg.subinstr), rule=str(ds.rule), speaker=ds.speaker,
-                           distance_threshold=float(ds.distance_threshold), graph=graph, root=root, log=log)
+                           speaker_describer=speaker_describer, distance_threshold=float(ds.distance_threshold),
+                           graph=graph, root=root, log=log)
 
 
 def load_r4r_episodes(cfg: DictConfig, split: str, graph: NavGraph, fgr2r_source: str | Path | None = None,

@@ -32,6 +32,7 @@ import torch
 from omegaconf import OmegaConf
 
 from fgr2r.agents.base import A2CConfig
+from fgr2r.train.sampler import EpisodeSampler
 
 if TYPE_CHECKING:
     from fgr2r.train.trainer import Trainer
@@ -133,8 +134,6 @@ class BackTranslation:
                 if key not in item:
                     raise DataError("missing key", file=self.paths_file, item=str(item.get("path_id", k)), field=key)
         self.path_indices = [graph.indices(item["scan"], item["path"]) for item in self.items]  # global viewpoints
-        from fgr2r.train.trainer import EpisodeSampler
-
         self.sampler = EpisodeSampler(len(self.items), np.random.default_rng(int(trainer.cfg.seed) + 2))
         self.mask_gen = torch.Generator(device="cpu").manual_seed(int(trainer.cfg.seed) + 3)
         self.chunk_fn = self.aligner = None

@@ -14,9 +14,7 @@ from __future__ import annotations
 import random
 import time
 from datetime import datetime
-import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -26,26 +24,33 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from fgr2r.atomic import remove_stale_temps, write_json, write_text
 from fgr2r.data.episodes import load_r2r
 from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError
 from fgr2r.models.speaker import (
     SPECIALS,
-    PathInputs,
     Speaker,
     SpeakerConfig,
     encode_instructions,
-    path_inputs,
 )
 from fgr2r.sim.panoramic import PanoramicEnv
-from fgr2r.text.tokenizer import Vocab, tokenize
-from fgr2r.train.checkpoint import load_checkpoint, save_checkpoint
-from fgr2r.train.config import SPEAKER_RULES, finish_derivation, fused_adam, resolve_device, start_derivation
+from fgr2r.text.tokenizer import Vocab
+from fgr2r.train.config import SPEAKER_RULES, finish_derivation, fused_adam, start_derivation
 from fgr2r.train.experiment import load_features
 from fgr2r.train.logger import RunLogger
 from fgr2r.train.runs import claim_run_dir, new_run_dir
-from fgr2r.train.trainer import EpisodeSampler, describe_run
-
-CHECKPOINT_KIND = "speaker"
-
+from fgr2r.train.run_info import describe_run
+from fgr2r.train.sampler import EpisodeSampler
+from fgr2r.train.speaker_io import (  # noqa: F401 (the speaker's checkpoints and generation, re-exported)
+    CHECKPOINT_KIND,
+    LoadedSpeaker,
+    SpeakerPath,
+    batch_inputs,
+    corpus_bleu4,
+    generate_for,
+    load_speaker,
+    save_speaker,
+    speaker_bleu,
+    speaker_world,
+    split_paths,
+)
 
 # ---------------------------------------------------------------------------------- config
 def derive_speaker(cfg: DictConfig, log: Callable = print) -> DictConfig:
@@ -71,138 +76,6 @@ def derive_speaker(cfg: DictConfig, log: Callable = print) -> DictConfig:
             raise ValueError(f"select_split={cfg.select_split} is not among eval_splits={list(cfg.eval_splits)}")
         SpeakerConfig(**OmegaConf.to_container(cfg.speaker))  # invalid sizes fail here, clearly
     return finish_derivation(cfg)
-
-
-# ---------------------------------------------------------------------------------- data
-@dataclass(frozen=True)
-class SpeakerPath:
-    """One path to describe: global viewpoints (T,), start heading (radians), and the tokenised
-    human instructions (the BLEU references; empty for sampled paths)."""
-
-    path_id: int
-    scan: str
-    path: np.ndarray
-    heading: float
-    references: tuple[tuple[str, ...], ...] = ()
-
-
-def split_paths(split: str, root: str | Path, graph: NavGraph, max_paths: int | None = None) -> list[SpeakerPath]:
-    """The distinct paths of an R2R split (file order), each with all its instructions as references."""
-    by_id: dict[int, list] = {}
-    for ep in load_r2r(split, root, graph):
-        by_id.setdefault(ep.path_id, []).append(ep)
-    out = [SpeakerPath(pid, eps[0].scan, graph.indices(eps[0].scan, eps[0].path), eps[0].heading,
-                       tuple(tuple(tokenize(e.instruction)) for e in eps)) for pid, eps in by_id.items()]
-    return out if max_paths is None else out[:max_paths]
-
-
-def batch_inputs(env: PanoramicEnv, paths: Sequence[SpeakerPath]) -> PathInputs:
-    return path_inputs(env, [p.path for p in paths], [p.heading for p in paths], [p.path_id for p in paths])
-
-
-def generate_for(speaker: Speaker, env: PanoramicEnv, features, paths: Sequence[SpeakerPath],
-                 batch_size: int = 64, progress: bool = False) -> list[list[str]]:
-    """Greedy instructions (words) for ``paths``, in order, ``batch_size`` paths at a time."""
-    out: list[list[str]] = []
-    starts = range(0, len(paths), batch_size)
-    if progress:
-        from tqdm import tqdm
-
-        starts = tqdm(starts, desc="speak", dynamic_ncols=True)
-    for s in starts:
-        chunk = paths[s:s + batch_size]
-        out.extend(speaker.generate(batch_inputs(env, chunk), features))
-    return out
-
-
-def corpus_bleu4(references: Sequence[Sequence[Sequence[str]]], hypotheses: Sequence[Sequence[str]]) -> float:
-    """nltk's corpus BLEU-4 (uniform weights, no smoothing), in [0, 1]."""
-    from nltk.translate.bleu_score import corpus_bleu
-
-    if not hypotheses:
-        return 0.0
-    with warnings.catch_warnings():  # "0 counts of 4-grams": BLEU is then 0, as it should be
-        warnings.simplefilter("ignore")
-        return float(corpus_bleu([list(map(list, r)) for r in references], [list(h) for h in hypotheses]))
-
-
-def speaker_bleu(speaker: Speaker, env: PanoramicEnv, features, paths: Sequence[SpeakerPath],
-                 batch_size: int = 64, progress: bool = False) -> tuple[float, list[list[str]]]:
-    """-> (corpus BLEU-4 of greedy instructions against each path's references, the instructions)."""
-    words = generate_for(speaker, env, features, paths, batch_size, progress)
-    return corpus_bleu4([p.references for p in paths], words), words
-
-
-# ---------------------------------------------------------------------------------- checkpoints
-@dataclass
-class LoadedSpeaker:
-    speaker: Speaker
-    vocab: Vocab
-    config: DictConfig  # the run's derived config
-    train_scans: list[str]  # the scans the object-feature vocabulary was built from
-    iteration: int
-
-
-def save_speaker(path: str | Path, speaker: Speaker, config: DictConfig, train_scans: Sequence[str],
-                 **extra) -> Path:
-    """One speaker checkpoint: model, vocabulary, speaker sizes, feature size, run config and
-    ``extra`` (optimiser state, iteration, best BLEU)."""
-    return save_checkpoint(path, kind=CHECKPOINT_KIND, model=speaker.state_dict(), vocab=list(speaker.vocab.words),
-                           specials=list(speaker.vocab.specials), speaker=asdict(speaker.cfg),
-                           feature_dim=speaker.feature_dim, train_scans=list(train_scans),
-                           config=OmegaConf.to_container(config), **extra)
-
-
-def load_speaker(path: str | Path, device: str | torch.device = "cpu") -> LoadedSpeaker:
-    """A speaker checkpoint back (weights only); anything missing or inconsistent is a
-    :class:`DataError` naming the file and the field."""
-    file = str(path)
-    ckpt = load_checkpoint(path, "cpu")
-    if ckpt.get("kind") != CHECKPOINT_KIND:
-        raise DataError(f"not a speaker checkpoint (kind {ckpt.get('kind')!r})", file=file, field="kind")
-    words, specials = ckpt.get("vocab"), ckpt.get("specials")
-    if not (isinstance(words, list) and words and all(isinstance(w, str) for w in words)):
-        raise DataError("expected a list of words", file=file, field="vocab")
-    if not (isinstance(specials, list) and all(isinstance(w, str) for w in specials)):
-        raise DataError("expected a list of special tokens", file=file, field="specials")
-    sizes = ckpt.get("speaker")
-    known = {f.name for f in fields(SpeakerConfig)}
-    if not isinstance(sizes, dict) or set(sizes) - known:
-        raise DataError(f"expected the speaker's sizes ({', '.join(sorted(known))})", file=file, field="speaker")
-    try:
-        vocab = Vocab(words, tuple(specials))
-        speaker = Speaker(SpeakerConfig(**sizes), vocab, int(ckpt.get("feature_dim", -1)))
-    except (KeyError, ValueError, TypeError, RuntimeError) as exc:
-        raise DataError(f"cannot build the speaker ({exc})", file=file, field="speaker") from None
-    try:
-        speaker.load_state_dict(ckpt["model"])
-    except (RuntimeError, TypeError, AttributeError) as exc:
-        raise DataError(f"weights do not fit the speaker ({str(exc).splitlines()[0][:200]})", file=file,
-                        field="model") from None
-    config = ckpt["config"]
-    if not isinstance(config, dict):
-        raise DataError("expected the run's config as a mapping", file=file, field="config")
-    return LoadedSpeaker(speaker.to(device), vocab, OmegaConf.create(config), list(ckpt.get("train_scans", [])),
-                         int(ckpt.get("iteration", 0)))
-
-
-def speaker_world(loaded: LoadedSpeaker, data_root: str | None = None, device: str | None = None,
-                  log: Callable = print):
-    """The graph, environment and features a checkpoint's speaker reads (its run's feature
-    config, over ``data_root`` if given, else the run's). -> (cfg, graph, env, features)."""
-    cfg = OmegaConf.create(OmegaConf.to_container(loaded.config))
-    with open_dict(cfg):
-        if data_root is not None:
-            cfg.data.root = str(data_root)
-        if device is not None:
-            cfg.device = resolve_device(device)
-    graph = NavGraph.load(cfg.data.root)
-    features = load_features(cfg, graph, loaded.train_scans, log)
-    if features.dim != loaded.speaker.feature_dim:
-        raise DataError(f"the speaker reads {loaded.speaker.feature_dim}-dim features, these are {features.dim}-dim",
-                        field="features")
-    loaded.speaker.to(cfg.device)
-    return cfg, graph, PanoramicEnv(graph), features
 
 
 # ---------------------------------------------------------------------------------- training

@@ -4,10 +4,7 @@ callbacks; the entry point (``python -m fgr2r.train``) only parses and calls thi
 from __future__ import annotations
 
 import dataclasses
-import platform
 import random
-import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,35 +35,10 @@ from fgr2r.train.config import derive, fused_adam
 from fgr2r.train.experiment import Experiment, build_experiment
 from fgr2r.train.logger import NullLogger, RunLogger
 from fgr2r.train.recipes import get_recipe
+from fgr2r.train.run_info import describe_run
 from fgr2r.train.runs import LAST, claim_run_dir, truncate_history
+from fgr2r.train.sampler import EpisodeSampler
 from fgr2r.transfers import to_device
-
-
-class EpisodeSampler:
-    """Shuffled passes over n episodes; its state (order, position) goes into checkpoints."""
-
-    def __init__(self, n: int, rng: np.random.Generator):
-        if n == 0:
-            raise ValueError("no training episodes")
-        self.n, self.rng = n, rng
-        self.order = rng.permutation(n)
-        self.position = 0
-
-    def next(self, k: int) -> np.ndarray:
-        out = []
-        while len(out) < k:
-            if self.position == self.n:
-                self.order, self.position = self.rng.permutation(self.n), 0
-            take = min(k - len(out), self.n - self.position)
-            out.extend(self.order[self.position:self.position + take])
-            self.position += take
-        return np.asarray(out)
-
-    def state_dict(self) -> dict:
-        return {"order": torch.from_numpy(self.order.copy()), "position": self.position}
-
-    def load_state_dict(self, state: dict) -> None:
-        self.order, self.position = state["order"].numpy(), int(state["position"])
 
 
 def batch_to_device(batch: Batch, device: torch.device | str) -> Batch:
@@ -94,26 +66,6 @@ def make_optimizer(cfg: DictConfig, params) -> torch.optim.Optimizer:
     if oc.name == "rmsprop":
         return torch.optim.RMSprop(params, lr=oc.lr, weight_decay=oc.weight_decay, foreach=True)
     raise ValueError(f"agent.optimizer.name={oc.name}; known: adam, rmsprop")
-
-
-def git_sha() -> str | None:
-    """The library's git commit (None outside a git checkout)."""
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).parent, timeout=5).stdout.strip() or None
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-
-
-def describe_run(cfg: DictConfig, overrides: list[str]) -> dict:
-    """What a reader needs to trust a run: config, overrides, git SHA, library versions, seed."""
-    sha = git_sha()
-    import hydra
-    import networkx
-
-    return {"overrides": overrides, "git_sha": sha, "seed": cfg.seed, "python": platform.python_version(),
-            "torch": torch.__version__, "numpy": np.__version__, "hydra": hydra.__version__,
-            "networkx": networkx.__version__, "command": " ".join(sys.argv)}
 
 
 class Trainer:
