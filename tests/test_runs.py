@@ -172,3 +172,37 @@ def test_training_ends_by_printing_the_run_folder_and_its_checkpoints(real_root,
         f"best checkpoint (val_seen SR {best['val_seen/sr']:.3f} at iteration 2): run/checkpoints/best_val_seen_sr.pt",
         "last checkpoint (iteration 2): run/checkpoints/last.pt"]
     assert (tmp_path / "run" / "checkpoints" / "best_val_seen_sr.pt").is_file()
+
+
+def test_a_training_start_resolves_the_data_root_once(tmp_path, monkeypatch):
+    """After the derivation, building the experiment (graph, episodes, sub-instructions,
+    features) reads the root the config names: no function falls back to $FGR2R_DATA or ./data."""
+    import importlib
+    import pkgutil
+
+    import fgr2r
+    import fgr2r.paths
+    from fgr2r.data.synthetic import synthetic_data_root
+    from fgr2r.train.config import derive
+    from fgr2r.train.experiment import build_experiment
+
+    defaulted = []
+    original = fgr2r.paths.data_root
+
+    def watched(path=None):
+        if path is None:
+            defaulted.append(path)
+        return original(path)
+
+    for info in pkgutil.walk_packages(fgr2r.__path__, "fgr2r."):
+        module = importlib.import_module(info.name)
+        if getattr(module, "data_root", None) is original:
+            monkeypatch.setattr(module, "data_root", watched)
+    root = synthetic_data_root(seed=0)
+    cfg = derive(compose(["agent=selfmonitor", "subinstr=true", f"data.root={root}", "data.source=synthetic",
+                          "data.max_eval_episodes=8", f"run_dir={tmp_path / 'run'}", "tensorboard=false"]),
+                 log=lambda *a: None)
+    defaulted.clear()  # the derivation itself may read the default; nothing after it
+    build_experiment(cfg, log=lambda *a: None)
+    assert len(defaulted) == 0
+    assert importlib.import_module("fgr2r.data.graph").data_root is watched  # the watch is in place
