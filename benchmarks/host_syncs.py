@@ -16,6 +16,7 @@ episodes, not on the machine, so the GPU run only confirms them.
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 from pathlib import Path
 
@@ -42,6 +43,8 @@ def device_tensors(trainer: Trainer) -> list[torch.Tensor]:
 
 def count(root, agent: str, subinstr: bool, iterations: int, warmup: int, batch: int, work: str,
           train_subinstr: str | None) -> dict:
+    # each count is a fresh run: a folder a previous count wrote is another run's
+    shutil.rmtree(Path(work) / f"{agent}-{subinstr}", ignore_errors=True)
     cfg = derive(compose(overrides(root, agent, subinstr, batch, 2, work, str(EMULATED_DEVICE), train_subinstr)),
                  log=lambda *a: None)
     trainer = Trainer(cfg, log=lambda *a: None)

@@ -7,12 +7,12 @@ import re
 
 from fgr2r.errors import DataError
 
-DEVICE_NAMES = "auto, cpu, cuda, cuda:N or mps"
+DEVICE_NAMES = "auto, cpu, cpu:0, cuda, cuda:N or mps"
 
 
 def valid_device(name) -> bool:
     """Whether ``name`` is a device name a config may give (:data:`DEVICE_NAMES`)."""
-    return isinstance(name, str) and re.fullmatch(r"auto|cpu|mps|cuda(:\d+)?", name) is not None
+    return isinstance(name, str) and re.fullmatch(r"auto|cpu(:0)?|mps|cuda(:\d+)?", name) is not None
 
 
 def resolve_device(name: str) -> str:

@@ -27,6 +27,7 @@ from fgr2r.models.subinstr import (
     balanced_shift_loss,
     shift_targets,
 )
+from fgr2r.transfers import to_device
 
 FEEDBACKS = ("teacher", "sample", "argmax")
 
@@ -100,7 +101,8 @@ class Backbone(nn.Module):
     def auxiliary_losses(self, out: StepOutput, obs, first_obs, active: torch.Tensor,
                          denom: torch.Tensor, t: int) -> dict[str, torch.Tensor]:
         """Extra losses of step ``t`` (0-based; e.g. the progress monitor), weighted, summed over
-        the ``active`` agents and divided by ``denom``."""
+        the ``active`` agents (an index of the batch: (n,) long rows, as the rollout passes, or a
+        (B,) bool mask) and divided by ``denom``."""
         return {}
 
 
@@ -169,6 +171,11 @@ class Rollout:
         return sum(self.losses.values())
 
 
+def local_count(count: torch.Tensor) -> torch.Tensor:
+    """The number of agents a per-step mean divides by, in one process: the count itself."""
+    return count
+
+
 class Agent(nn.Module):
     """A backbone, with the sub-instruction module plugged in when ``subinstr`` is on."""
 
@@ -178,7 +185,7 @@ class Agent(nn.Module):
         # How many agents a per-step mean divides by. Under DistributedDataParallel this is the
         # global count over the world size, so that DDP's gradient average equals the
         # single-process mean over the global batch (see fgr2r.train.distributed).
-        self.count_reducer = lambda count: count
+        self.count_reducer = local_count
         self.subinstr_cfg = subinstr
         self.subinstr = None
         if subinstr is not None:
@@ -227,6 +234,7 @@ class Agent(nn.Module):
                 raise ValueError("subinstr=true needs a batch with sub-instruction spans")
             pointer = torch.zeros(b, dtype=torch.long, device=device)
             count = batch.sub_count
+            ptr_np, cnt_np = np.zeros(b, dtype=np.int64), count.cpu().numpy()  # the pointer, on the host too
             positions = env.graph.positions
             boundary_prev = np.full((b, batch.spans.shape[1]), -1, dtype=np.int64)  # for re-reading
             steps_under = np.zeros(b, dtype=np.int64)  # actions taken under the current sub-instruction
@@ -240,18 +248,21 @@ class Agent(nn.Module):
             stopped = np.zeros(b, dtype=bool)
         for t in range(bb.max_steps):
             active_np = ~obs.ended
-            active = torch.from_numpy(active_np).to(device)
+            active = to_device(torch.from_numpy(active_np), device)
             # the (global, under DDP) number of agents still going: every rank stops together
             denom = self.count_reducer(active.sum().float())
-            if float(denom) == 0:
+            # in one process the host knows the count (no read-back); under DDP it is global
+            if (float(denom) == 0) if self.count_reducer is not local_count else not active_np.any():
                 break
             inp = bb.observe(obs, features)
             word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer, count, batch.eos)
             out = bb.step(text, word_mask, inp, state)
             if imitation:
-                ce = F.cross_entropy(out.logits[active], inp.teacher[active], reduction="sum") / denom
+                # rows of the active agents, from the host's mask: a boolean index would read back
+                rows = to_device(torch.from_numpy(np.flatnonzero(active_np)), device)
+                ce = F.cross_entropy(out.logits[rows], inp.teacher[rows], reduction="sum") / denom
                 losses["action"] = losses.get("action", 0.0) + ce
-                for name, value in bb.auxiliary_losses(out, obs, first_obs, active, denom, t).items():
+                for name, value in bb.auxiliary_losses(out, obs, first_obs, rows, denom, t).items():
                     losses[name] = losses.get(name, 0.0) + value
             stop = bb.stop_action(inp)
             action = self._choose(out.logits, inp.teacher, feedback, generator)
@@ -276,11 +287,10 @@ class Agent(nn.Module):
             if a2c is not None:
                 stopped |= now_stopped
                 reward = a2c_rewards(distance_before, obs.distance_to_goal, now_stopped, active_np, a2c)
-                rewards.append(torch.from_numpy(reward).to(device))
+                rewards.append(to_device(torch.from_numpy(reward), device))
                 if record:
                     rec["reward"] = reward
             if mod is not None:
-                ptr_np, cnt_np = pointer.cpu().numpy(), count.cpu().numpy()
                 gt = shift_targets(positions, before, obs.viewpoint, batch.sub_ends, ptr_np, cnt_np,
                                    mod.cfg.radius, mod.cfg.max_shift_per_step)
                 # the pointer can move while a later sub-instruction remains; the ground truth
@@ -288,36 +298,35 @@ class Agent(nn.Module):
                 # predicted shifting must not depend on it (the test split has no sub-paths)
                 can_move = active_np & (ptr_np < cnt_np - 1)
                 can_shift = can_move & (batch.sub_ends[np.arange(b), ptr_np] >= 0)
-                gt_t = torch.from_numpy((gt > 0).astype(np.float32)).to(device)
-                valid = torch.from_numpy(can_shift).to(device)
                 if self.training and a2c is None:
-                    mod.record_labels(gt_t, valid.float())
-                    bce = balanced_shift_loss(shift_logit, gt_t, valid, generator=None if generator is None
+                    # labels and valid steps stay on the host: the balanced sample is drawn there
+                    gt_host, valid_host = torch.from_numpy((gt > 0).astype(np.float32)), torch.from_numpy(can_shift)
+                    mod.record_labels(gt_host, valid_host.float())
+                    bce = balanced_shift_loss(shift_logit, gt_host, valid_host, generator=None if generator is None
                                               or generator.device.type != "cpu" else generator)
                     if bce is not None:
                         losses["shift"] = losses.get("shift", 0.0) + mod.cfg.loss_weight * bce
                 shift_logit = shift_logit.detach()
                 prob = mod.shift_probability(shift_logit)
                 steps_under += active_np
-                predicted = mod.decide(prob, torch.from_numpy(can_move).to(device),
-                                       torch.from_numpy(steps_under).to(device))
-                if teacher_forced_shift:
-                    own = torch.from_numpy(own_pointer).to(device)
-                    step_shift = torch.where(own, predicted.long(), torch.from_numpy(gt * can_shift).to(device))
-                else:
-                    step_shift = predicted.long()
-                new_pointer = torch.minimum(pointer + step_shift, count - 1)
-                moved = (new_pointer > pointer).cpu().numpy()
+                predicted = mod.decide(prob, to_device(torch.from_numpy(can_move), device),
+                                       to_device(torch.from_numpy(steps_under), device)).cpu().numpy()
+                # the pointer's bookkeeping runs on the host (the one read-back a step is `predicted`)
+                step_shift = np.where(own_pointer, predicted, gt * can_shift) if teacher_forced_shift \
+                    else predicted.astype(np.int64)
+                new_pointer = np.minimum(ptr_np + step_shift, cnt_np - 1)
+                moved = new_pointer > ptr_np
                 steps_under[moved] = 0
-                boundary_prev[np.arange(b)[moved], new_pointer.cpu().numpy()[moved]] = before[moved]
+                boundary_prev[np.arange(b)[moved], new_pointer[moved]] = before[moved]
                 if mod.cfg.reread_on_backtrack and not teacher_forced_shift:
                     back = (~moved) & (ptr_np > 0) & (obs.viewpoint == boundary_prev[np.arange(b), ptr_np]) & active_np
-                    new_pointer = new_pointer - torch.from_numpy(back.astype(np.int64)).to(device)
+                    new_pointer = new_pointer - back.astype(np.int64)
                     steps_under[back] = 0
                 if record:
-                    rec.update(pointer=ptr_np, shift_prob=prob.cpu().numpy(), shift_pred=predicted.cpu().numpy(),
+                    rec.update(pointer=ptr_np, shift_prob=prob.cpu().numpy(), shift_pred=predicted,
                                shift_gt=gt, shift_valid=can_shift)
-                pointer = new_pointer
+                ptr_np = new_pointer
+                pointer = to_device(torch.from_numpy(ptr_np), device)
             if record:
                 rec["text_attention"] = out.text_attention.detach().cpu().numpy()
                 records.append(rec)
@@ -327,7 +336,7 @@ class Agent(nn.Module):
                 with torch.no_grad():
                     word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer, count, batch.eos)
                     extra = bb.step(text, word_mask, bb.observe(obs, features), state)
-                    last_value = bb.value(extra) * torch.from_numpy(~stopped).to(device)
+                    last_value = bb.value(extra) * to_device(torch.from_numpy(~stopped), device)
             losses.update(a2c_losses(log_probs, entropies, values, rewards, masks, last_value, a2c,
                                      self.count_reducer))
         return Rollout(losses, env.trajectories(), env.trajectory_indices(), records)

@@ -57,6 +57,7 @@ from fgr2r.models.encoder import EncodedInstruction
 from fgr2r.models.recurrent import run_lstm
 from fgr2r.sim.actions import StopLayout, angle_features
 from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, EncodingScheme
+from fgr2r.transfers import to_device
 
 SPECIALS = (PAD, UNK, EOS, BOS)
 
@@ -124,10 +125,10 @@ class EnvDrop(Backbone):
         device = features.device
         for x in (u, pano):
             drop_visual_channels(x, self.feature_dim, self.cfg.feature_dropout, self.training, features)
-        heading = torch.from_numpy(obs.heading).float().to(device)
-        elevation = torch.from_numpy(obs.elevation).float().to(device)
-        return StepInput(valid=torch.from_numpy(cands.mask).to(device),
-                         teacher=torch.from_numpy(cands.teacher).to(device),
+        heading = to_device(torch.from_numpy(obs.heading).float(), device)
+        elevation = to_device(torch.from_numpy(obs.elevation).float(), device)
+        return StepInput(valid=to_device(torch.from_numpy(cands.mask), device),
+                         teacher=to_device(torch.from_numpy(cands.teacher), device),
                          extra={"u": u, "pano": pano, "cands": cands,
                                 "heading_angles": angle_features(heading, elevation, "interleaved",
                                                                  self.cfg.angle_repeat)})

@@ -38,6 +38,7 @@ from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import InstructionEncoder
 from fgr2r.sim.actions import VIEW_ELEVATIONS, VIEW_HEADINGS, StopLayout
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
+from fgr2r.transfers import to_device
 
 SPECIALS = (PAD, "<START>", EOS, UNK)
 
@@ -103,8 +104,10 @@ class SelfMonitor(Backbone):
         rel_e = VIEW_ELEVATIONS[view] - obs.elevation[:, None]
         u = features.views_with_angles(cands.viewpoint, cands.view, rel_h, rel_e, "blocks",
                                        self.cfg.angle_repeat)  # (B, A, D+128)
-        return StepInput(valid=torch.from_numpy(cands.mask).to(device),
-                         teacher=torch.from_numpy(cands.teacher).to(device), extra={"u": u, "cands": cands})
+        return StepInput(valid=to_device(torch.from_numpy(cands.mask), device),
+                         teacher=to_device(torch.from_numpy(cands.teacher), device),
+                         # the real candidates' rows of the (B*A) grid, found on the host: no read-back
+                         extra={"u": u, "cands": cands, "flat": to_device(torch.from_numpy(np.flatnonzero(cands.mask)), device)})
 
     # ---------------------------------------------------------------------------------- one step
     def step(self, text, word_mask, inp: StepInput, state) -> StepOutput:
@@ -113,7 +116,7 @@ class SelfMonitor(Backbone):
         b, a, d = u.shape
         # g over the real candidates only (a third of the padded grid), and the previous action in
         # the same pass; padding stays zero, and BatchNorm's statistics are not diluted by it
-        flat = inp.valid.reshape(-1)
+        flat = inp.extra["flat"]  # (n real candidates,) long rows of the B*A grid, in grid order
         g_all = self.g(torch.cat([u.reshape(b * a, d)[flat], prev], 0))
         g_u = g_all.new_zeros(b * a, g_all.shape[1])
         g_u[flat] = g_all[: len(g_all) - b]
@@ -151,8 +154,8 @@ class SelfMonitor(Backbone):
         # the official loss has no progress term at t = 0 (its target there is 0 or, within 3 m, 1)
         if not self.use_progress or not self.training or t == 0:
             return {}
-        d0 = torch.from_numpy(first_obs.distance_to_goal).float().to(active.device)
-        dt = torch.from_numpy(obs.distance_to_goal).float().to(active.device)
+        d0 = to_device(torch.from_numpy(first_obs.distance_to_goal).float(), active.device)
+        dt = to_device(torch.from_numpy(obs.distance_to_goal).float(), active.device)
         target = torch.where(dt <= self.cfg.success_distance, torch.ones_like(dt), (d0 - dt) / d0.clamp_min(1e-6))
         mse = F.mse_loss(out.extra["progress"][active], target[active], reduction="sum") / denom
         return {"progress": self.cfg.progress_weight * mse}

@@ -30,6 +30,7 @@ from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import InstructionEncoder
 from fgr2r.sim.lowlevel import FORWARD, STOP
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
+from fgr2r.transfers import to_device
 
 NUM_ACTIONS = 6  # left, right, up, down, forward, stop
 START_ACTION = 6  # the input token <start> of the action embedding
@@ -75,9 +76,9 @@ class Seq2Seq(Backbone):
     def observe(self, obs, features: FeatureTable) -> StepInput:
         device = features.device
         valid = torch.ones((len(obs.viewpoint), NUM_ACTIONS), dtype=torch.bool, device=device)
-        valid[:, FORWARD] = torch.from_numpy(obs.can_forward).to(device)
-        f = features.views(torch.from_numpy(obs.viewpoint).to(device), torch.from_numpy(obs.view_index).to(device))
-        return StepInput(valid=valid, teacher=torch.from_numpy(obs.teacher).to(device), extra={"f": f})
+        valid[:, FORWARD] = to_device(torch.from_numpy(obs.can_forward), device)
+        f = features.views(to_device(torch.from_numpy(obs.viewpoint), device), to_device(torch.from_numpy(obs.view_index), device))
+        return StepInput(valid=valid, teacher=to_device(torch.from_numpy(obs.teacher), device), extra={"f": f})
 
     def step(self, text, word_mask, inp: StepInput, state) -> StepOutput:
         h0, c0, prev = state

@@ -55,6 +55,7 @@ from fgr2r.models.encoder import EncodedInstruction, InstructionEncoder
 from fgr2r.models.recurrent import run_lstm
 from fgr2r.sim.actions import StopLayout
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
+from fgr2r.transfers import to_device
 
 SPECIALS = (PAD, UNK, EOS)
 
@@ -171,8 +172,8 @@ class SpeakerFollower(Backbone):
     def observe(self, obs, features: FeatureTable) -> StepInput:
         cands, u, pano = candidate_and_panorama_inputs(obs, features, self.layout, "blocks", self.cfg.angle_repeat)
         device = features.device
-        return StepInput(valid=torch.from_numpy(cands.mask).to(device),
-                         teacher=torch.from_numpy(cands.teacher).to(device),
+        return StepInput(valid=to_device(torch.from_numpy(cands.mask), device),
+                         teacher=to_device(torch.from_numpy(cands.teacher), device),
                          extra={"u": u, "pano": pano, "cands": cands})
 
     # ---------------------------------------------------------------------------------- one step

@@ -46,6 +46,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from fgr2r.models.dropout import Dropout
+from fgr2r.transfers import to_device
 
 SPANS = ("current", "current_eos", "current_next", "adjacent")
 CALIBRATIONS = ("none", "prior")
@@ -139,8 +140,10 @@ class SubInstructionModule(nn.Module):
         return mask
 
     def record_labels(self, targets: torch.Tensor, valid: torch.Tensor) -> None:
-        """Count training shift labels (B,) among the ``valid`` (B,) steps, for ``calibration``."""
-        self.label_counts += torch.stack([(targets * valid).sum(), valid.sum()]).to(self.label_counts)
+        """Count training shift labels (B,) among the ``valid`` (B,) steps, for ``calibration``
+        (``targets``, ``valid`` on the host, as the rollout has them: no host sync)."""
+        counts = torch.stack([(targets * valid).sum(), valid.sum()]).to(torch.float64)
+        self.label_counts += to_device(counts, self.label_counts.device)
 
     def calibrated(self, logits: torch.Tensor) -> torch.Tensor:
         """The shift logits with ``calibration`` applied (B,)."""
@@ -203,8 +206,9 @@ def shift_targets(positions: np.ndarray, before: np.ndarray, after: np.ndarray, 
 def balanced_shift_loss(logits: torch.Tensor, targets: torch.Tensor, valid: torch.Tensor,
                         generator: torch.Generator | None = None) -> torch.Tensor | None:
     """BCE over n shift and n no-shift samples drawn at random among ``valid`` agents, with
-    n = min(#shift, #no-shift); None when either class is absent. logits, targets (B,) float,
-    valid (B,) bool."""
+    n = min(#shift, #no-shift); None when either class is absent. logits (B,) float on the
+    model's device; targets (B,) float and valid (B,) bool, best on the host (the rollout's
+    labels are there): the sample is drawn where they are, and only the chosen rows move."""
     pos = torch.nonzero(valid & (targets > 0.5)).squeeze(1)
     neg = torch.nonzero(valid & (targets <= 0.5)).squeeze(1)
     n = min(len(pos), len(neg))
@@ -212,4 +216,5 @@ def balanced_shift_loss(logits: torch.Tensor, targets: torch.Tensor, valid: torc
         return None
     pick = lambda idx: idx[torch.randperm(len(idx), generator=generator, device="cpu")[:n].to(idx.device)]
     chosen = torch.cat([pick(pos), pick(neg)])
-    return F.binary_cross_entropy_with_logits(logits[chosen], targets[chosen])
+    return F.binary_cross_entropy_with_logits(logits[to_device(chosen, logits.device)],
+                                              to_device(targets[chosen], logits.device))
