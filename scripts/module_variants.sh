@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The sub-instruction module's variants against the baseline and the paper's module, at one fixed
-# budget per backbone (Self-Monitoring 3,000 updates, EnvDrop stage 1 1,500), three seeds each,
+# budget per backbone (Self-Monitoring 1,000 updates, EnvDrop stage 1 300: what finishes on a 2-core
+# CPU machine in an afternoon; raise them with SM_ITERATIONS, ED_ITERATIONS), three seeds each,
 # on the real data. Each run goes in the background with its log in its run folder and resumes
 # where it stopped when the script is started again; then the runs' small records are kept under
 # results/r2r (python -m fgr2r.results --keep-into) and the table is written.
@@ -11,8 +12,8 @@ DATA=${DATA:-data}
 THREADS=${THREADS:-1}
 OUT=${OUT:-runs/module_variants}
 KEEP=${KEEP:-results/r2r}
-SM="agent=selfmonitor iterations=${SM_ITERATIONS:-3000} eval_every=500"
-ED="agent=envdrop iterations=${ED_ITERATIONS:-1500} eval_every=500"
+SM="agent=selfmonitor iterations=${SM_ITERATIONS:-1000} eval_every=500"
+ED="agent=envdrop iterations=${ED_ITERATIONS:-300} eval_every=${ED_EVAL_EVERY:-300}"
 # name | overrides (the paper's module is "paper"; every variant changes one thing from it)
 VARIANTS=(
   "sm-baseline|$SM subinstr=false"
