@@ -21,6 +21,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--split", default="val_unseen")
     parser.add_argument("--max-iteration", type=count(0), default=None,
                         help="ignore evaluations after this iteration (compare runs at one budget)")
+    parser.add_argument("--evaluation", default=None, metavar="NAME",
+                        help="each run's evaluation folder eval/*_NAME (e.g. min_steps-2, oracle_shift) "
+                             "instead of its best training evaluation")
     parser.add_argument("-o", "--output", default=None)
     parser.add_argument("--keep-into", default=None, metavar="DIR",
                         help="copy each run's records into DIR/<run name> (regenerates the table without the runs)")
@@ -31,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
             for r in args.runs:
                 files = keep_run_records(r, Path(args.keep_into) / Path(r).resolve().name)
                 print(f"kept {len(files)} records of {r} in {Path(args.keep_into) / Path(r).resolve().name}")
-        table = results_table(args.runs, args.split, args.max_iteration)
+        table = results_table(args.runs, args.split, args.max_iteration, args.evaluation)
         print(table)
         if args.output:
             write_text(args.output, table + "\n")

@@ -80,3 +80,21 @@ def test_kept_records_regenerate_the_same_table_without_the_heavy_files(tmp_path
         f"{a.name}/eval/iter001000/metrics_val_unseen.json", f"{a.name}/metrics.jsonl",
         f"{b.name}/config.yaml", f"{b.name}/eval/iter000500/metrics_val_unseen.json", f"{b.name}/metrics.jsonl"])
     assert results_table([kept / a.name, kept / b.name]) == results_table([a, b])
+
+
+def test_an_evaluation_name_takes_each_runs_folder_of_that_name(tmp_path):
+    a = _run(tmp_path, 1, True, {1000: _m(0.30, 0.40)})
+    b = _run(tmp_path, 2, True, {1000: _m(0.20, 0.30)})
+    for run, sr in ((a, 0.34), (b, 0.26)):  # the checkpoints evaluated again with min_steps=2
+        folder = run / "eval" / "last_min_steps-2"
+        folder.mkdir()
+        (folder / "metrics_val_unseen.json").write_text(json.dumps(_m(sr, 0.5)))
+    row = next(line for line in results_table([a, b], evaluation="min_steps-2").splitlines() if "| yes |" in line)
+    assert "| 30.0 ± 4.0 |" in row and "last_min_steps-2 (1000)" in row
+
+
+def test_a_missing_evaluation_folder_names_the_run(tmp_path):
+    a = _run(tmp_path, 1, True, {1000: _m(0.30, 0.40)})
+    with pytest.raises(DataError, match=r"eval/\*_oracle_shift") as err:
+        results_table([a], evaluation="oracle_shift")
+    assert str(a / "eval") in str(err.value)

@@ -27,8 +27,10 @@ PAPER_SR = {"seq2seq": (21.8, 22.9), "speaker_follower": (29.8, 34.7), "selfmoni
 COLUMNS = ("pl", "ne", "osr", "sr", "spl", "ndtw")
 
 
-def best_evaluation(run: Path, max_iteration: int | None = None) -> dict:
-    """The run's config and its metrics per split at the best iteration (≤ ``max_iteration``)."""
+def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str | None = None) -> dict:
+    """The run's config and its metrics per split at the best iteration (≤ ``max_iteration``);
+    with ``evaluation``, those of the run's one evaluation folder ``eval/*_<evaluation>`` instead
+    (a checkpoint evaluated with other settings, e.g. ``min_steps-2``, ``oracle_shift``)."""
     for name in ("config.yaml", "metrics.jsonl"):
         if not (run / name).is_file():
             raise DataError("not a training run directory (missing file)", file=str(run / name))
@@ -43,20 +45,27 @@ def best_evaluation(run: Path, max_iteration: int | None = None) -> dict:
         raise DataError(f"no evaluation logged for {key}{bound}", file=str(run / "metrics.jsonl"))
     lower = cfg.select.metric in ("ne", "pl")
     best = min(rows, key=lambda r: r[key]) if lower else max(rows, key=lambda r: r[key])
-    folder = run / "eval" / f"iter{best['iteration']:06d}"
-    splits = {p.stem[len("metrics_"):]: read_json(p) for p in folder.glob("metrics_*.json")}
     last = max(r["iteration"] for r in rows)
+    folder, iteration = run / "eval" / f"iter{best['iteration']:06d}", best["iteration"]
+    if evaluation is not None:
+        found = sorted(p for p in (run / "eval").glob(f"*_{evaluation}") if p.is_dir())
+        if len(found) != 1:
+            raise DataError(f"expected one evaluation folder eval/*_{evaluation} (python -m fgr2r.eval ckpt=... "
+                            f"writes it), found {len(found)}", file=str(run / "eval"))
+        folder, iteration = found[0], found[0].name
+    splits = {p.stem[len("metrics_"):]: read_json(p) for p in folder.glob("metrics_*.json")}
     return {"agent": cfg.agent.name, "subinstr": bool(cfg.subinstr), "features": cfg.features.kind,
-            "seed": int(cfg.seed), "iteration": best["iteration"], "last_evaluated": last, "splits": splits}
+            "seed": int(cfg.seed), "iteration": iteration, "last_evaluated": last, "splits": splits}
 
 
 def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
-                  max_iteration: int | None = None) -> str:
+                  max_iteration: int | None = None, evaluation: str | None = None) -> str:
     """Markdown: one row per (agent, subinstr, features), mean ± std over seeds (population std),
-    and the paper's val unseen SR (Table 1; the paper reports no val seen column for it)."""
+    and the paper's val unseen SR (Table 1; the paper reports no val seen column for it). With
+    ``evaluation``, each run's evaluation folder of that name (:func:`best_evaluation`)."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for run in runs:
-        r = best_evaluation(Path(run), max_iteration)
+        r = best_evaluation(Path(run), max_iteration, evaluation)
         groups[(r["agent"], r["subinstr"], r["features"])].append(r)
     head = ["agent", "module", "features", "seeds", "best iter (of)"] + [c.upper() for c in COLUMNS] + ["paper SR (val unseen)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
