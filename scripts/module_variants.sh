@@ -44,4 +44,4 @@ for entry in "${VARIANTS[@]}"; do
   done
 done
 wait
-python -m fgr2r.results "$OUT"/* --keep-into "$KEEP" -o "$OUT/results.md"
+python -m fgr2r.results "$OUT"/*/ --keep-into "$KEEP" -o "$OUT/results.md"  # folders only: results.md is there too
