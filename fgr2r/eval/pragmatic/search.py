@@ -354,7 +354,7 @@ class _FactoredSearch:
 def search_routes(agent: Agent, graph: NavGraph, batch: Batch, features, beam: int,
                   search: str = "state_factored") -> list[list[Route]]:
     """Complete routes for each of the B instructions of ``batch``: per instruction at most
-    ``beam`` :class:`Route` s, best follower log-probability first (see the module docstring for
+    ``beam`` :class:`Route` s, best follower log-probability first (see :mod:`fgr2r.eval.pragmatic` for
     the two ``search`` kinds). Dropout is off during the search; the agent's mode is restored."""
     return search_with_expansions(agent, graph, batch, features, beam, search)[0]
 

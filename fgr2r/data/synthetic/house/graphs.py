@@ -21,7 +21,7 @@ GABRIEL = 0.8  # an edge is dropped when a common neighbour k has d_ik^2 + d_kj^
 
 
 def _floor_edges(xy: np.ndarray, walls: np.ndarray, blocks: np.ndarray) -> np.ndarray:
-    """Navigable edges among one floor's viewpoints: (N, N) bool (see the module docstring)."""
+    """Navigable edges among one floor's viewpoints: (N, N) bool (see :mod:`fgr2r.data.synthetic.house`)."""
     n = len(xy)
     d2 = ((xy[:, None] - xy[None]) ** 2).sum(-1)
     ii, jj = np.triu_indices(n, 1)
@@ -68,7 +68,7 @@ def _reconnect(adj: np.ndarray, xy: np.ndarray, floor_of: np.ndarray, walls: dic
 
 
 def _connect(house: House) -> None:
-    """Fill ``adjacency`` and ``visible`` from the local geometry (see the module docstring)."""
+    """Fill ``adjacency`` and ``visible`` from the local geometry (see :mod:`fgr2r.data.synthetic.house`)."""
     vps = house.viewpoints
     n = len(vps)
     xy = np.array([v.xy for v in vps], dtype=np.float64)
