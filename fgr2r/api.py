@@ -44,7 +44,8 @@ from fgr2r.eval.run import evaluate_checkpoint, load_experiment
 from fgr2r.train.checkpoint import export_checkpoint, load_checkpoint
 from fgr2r.train.config import compose, derive
 from fgr2r.train.experiment import Experiment, build_experiment
-from fgr2r.train.speaker import load_speaker, train_speaker
+from fgr2r.train.speaker import train_speaker
+from fgr2r.train.speaker_io import load_speaker
 from fgr2r.train.trainer import train
 from fgr2r.viz.trajectory import plot_episode
 

@@ -16,7 +16,7 @@ def valid_device(name) -> bool:
 
 
 def resolve_device(name: str) -> str:
-    """``auto`` -> cuda when available, else cpu; any other name checked (:data:`DEVICE`)."""
+    """``auto`` -> cuda when available, else cpu; any other name checked (:func:`valid_device`)."""
     import torch
 
     if not valid_device(name):

@@ -60,10 +60,9 @@ def _add_sample_paths(sub) -> None:
 
 
 def _run_train(args: argparse.Namespace) -> int:
+    from fgr2r.paths import shown_path
     from fgr2r.train.config import compose
     from fgr2r.train.speaker import train_speaker
-
-    from fgr2r.paths import shown_path
 
     summary = train_speaker(compose(args.overrides, config_name="speaker"), overrides=args.overrides)
     print(json.dumps(summary, indent=2))
@@ -83,7 +82,7 @@ def _add_train(sub) -> None:
 
 
 def _load(args):
-    from fgr2r.train.speaker import load_speaker, speaker_world
+    from fgr2r.train.speaker_io import load_speaker, speaker_world
 
     loaded = load_speaker(args.speaker, "cpu")
     cfg, graph, env, features = speaker_world(loaded, args.data_root, args.device, log=lambda *a: None)
@@ -92,7 +91,7 @@ def _load(args):
 
 def _run_generate(args: argparse.Namespace) -> int:
     from fgr2r.data.sample_paths import read_paths, write_paths
-    from fgr2r.train.speaker import SpeakerPath, generate_for
+    from fgr2r.train.speaker_io import SpeakerPath, generate_for
 
     checked_target(args.out)  # a bad -o fails now, not after the decoding
 
@@ -146,7 +145,7 @@ def _add_generate(sub) -> None:
 
 
 def _run_bleu(args: argparse.Namespace) -> int:
-    from fgr2r.train.speaker import speaker_bleu, split_paths
+    from fgr2r.train.speaker_io import speaker_bleu, split_paths
 
     loaded, cfg, graph, env, features = _load(args)
     paths = split_paths(args.split, cfg.data.root, graph, args.max_paths)

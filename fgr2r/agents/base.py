@@ -232,9 +232,10 @@ class Agent(nn.Module):
         if mod is not None:
             if batch.spans is None:
                 raise ValueError("subinstr=true needs a batch with sub-instruction spans")
-            pointer = torch.zeros(b, dtype=torch.long, device=device)
             count = batch.sub_count
-            ptr_np, cnt_np = np.zeros(b, dtype=np.int64), count.cpu().numpy()  # the pointer, on the host too
+            # the pointer lives on the host (its bookkeeping runs there) and is copied to the device
+            ptr_np, cnt_np = np.zeros(b, dtype=np.int64), count.cpu().numpy()
+            pointer = to_device(torch.from_numpy(ptr_np), device)
             positions = env.graph.positions
             boundary_prev = np.full((b, batch.spans.shape[1]), -1, dtype=np.int64)  # for re-reading
             steps_under = np.zeros(b, dtype=np.int64)  # actions taken under the current sub-instruction

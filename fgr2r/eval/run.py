@@ -8,13 +8,13 @@ from pathlib import Path
 from omegaconf import OmegaConf, open_dict
 from omegaconf.errors import OmegaConfBaseException
 
+from fgr2r.devices import resolve_device
 from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import EvalResult, evaluate
 from fgr2r.eval.pragmatic import PragmaticOptions
 from fgr2r.eval.score import write_submission
 from fgr2r.text.tokenizer import Vocab
 from fgr2r.train.checkpoint import load_checkpoint, load_weights
-from fgr2r.train.config import resolve_device
 from fgr2r.train.experiment import Experiment, build_experiment
 
 

@@ -15,12 +15,12 @@ from typing import Any, Callable, Sequence
 
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from fgr2r.devices import DEVICE_NAMES, fused_adam, resolve_device, valid_device  # noqa: F401 (re-exported)
+from fgr2r.devices import DEVICE_NAMES, resolve_device, valid_device
 from fgr2r.errors import DataError, os_error, read_json
 from fgr2r.paths import data_root, file_sha256
 from fgr2r.perf import choose_threads
-from fgr2r.train.runs import choose_run_dir
 from fgr2r.train.datasets import derive_dataset
+from fgr2r.train.runs import choose_run_dir
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "conf"
 

@@ -69,13 +69,14 @@ def r4r_split(cfg: DictConfig, split: str, graph: NavGraph, fgr2r_source: str | 
         present, source = None, Path(fgr2r_source)
     if present is not None and present.exists():
         return present
-    def speaker_describer(checkpoint: str):
+
+    def describer_from_speaker(checkpoint: str):  # loads the speaker only when the file is generated
         from fgr2r.train.speaker_io import speaker_describer
 
         return speaker_describer(checkpoint, str(root))
 
     return cached_r4r_file(source, split, fine_grained=bool(cfg.subinstr), rule=str(ds.rule), speaker=ds.speaker,
-                           speaker_describer=speaker_describer, distance_threshold=float(ds.distance_threshold),
+                           speaker_describer=describer_from_speaker, distance_threshold=float(ds.distance_threshold),
                            graph=graph, root=root, log=log)
 
 

@@ -114,7 +114,7 @@ class BackTranslation:
         from fgr2r.data.episodes import read_items
         from fgr2r.errors import DataError
         from fgr2r.train.checkpoint import load_checkpoint, load_weights
-        from fgr2r.train.speaker import load_speaker
+        from fgr2r.train.speaker_io import load_speaker
 
         bt = trainer.cfg.agent.bt
         for key in ("speaker", "paths"):

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import random
 import time
-from datetime import datetime
 from collections.abc import Callable, Sequence
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +24,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from fgr2r.atomic import remove_stale_temps, write_json, write_text
 from fgr2r.data.episodes import load_r2r
 from fgr2r.data.graph import NavGraph
+from fgr2r.devices import fused_adam
 from fgr2r.models.speaker import (
     SPECIALS,
     Speaker,
@@ -32,11 +33,11 @@ from fgr2r.models.speaker import (
 )
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab
-from fgr2r.train.config import SPEAKER_RULES, finish_derivation, fused_adam, start_derivation
-from fgr2r.train.experiment import load_features
+from fgr2r.train.config import SPEAKER_RULES, finish_derivation, start_derivation
+from fgr2r.train.features import load_features
 from fgr2r.train.logger import RunLogger
-from fgr2r.train.runs import claim_run_dir, new_run_dir
 from fgr2r.train.run_info import describe_run
+from fgr2r.train.runs import claim_run_dir, new_run_dir
 from fgr2r.train.sampler import EpisodeSampler
 from fgr2r.train.speaker_io import (  # noqa: F401 (the speaker's checkpoints and generation, re-exported)
     CHECKPOINT_KIND,
@@ -51,6 +52,7 @@ from fgr2r.train.speaker_io import (  # noqa: F401 (the speaker's checkpoints an
     speaker_world,
     split_paths,
 )
+
 
 # ---------------------------------------------------------------------------------- config
 def derive_speaker(cfg: DictConfig, log: Callable = print) -> DictConfig:

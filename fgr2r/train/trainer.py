@@ -16,6 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from fgr2r.agents.batch import Batch, collate
 from fgr2r.atomic import remove_stale_temps, write_json, write_text
+from fgr2r.devices import fused_adam
 from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import EvalResult, evaluate
 from fgr2r.eval.metrics import METRIC_KEYS
@@ -31,7 +32,7 @@ from fgr2r.train.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from fgr2r.train.config import derive, fused_adam
+from fgr2r.train.config import derive
 from fgr2r.train.experiment import Experiment, build_experiment
 from fgr2r.train.logger import NullLogger, RunLogger
 from fgr2r.train.recipes import get_recipe
