@@ -89,6 +89,10 @@ EVAL_CASES = [
     (["ckpt=x.pt", "device=tpu"], "field 'device'"),
     (["ckpt=x.pt", "shift_threshold=nan"], "field 'shift_threshold'"),
     (["ckpt=x.pt", "oracle_shift=maybe"], "field 'oracle_shift'"),
+    (["ckpt=x.pt", "threshold_sweep=[0.3,1.5]"], "field 'threshold_sweep'"),
+    (["ckpt=x.pt", "threshold_sweep=[]"], "field 'threshold_sweep'"),
+    (["ckpt=x.pt", "threshold_sweep=[0.5]", "sweep_metric=ne"], "field 'sweep_metric'"),
+    (["ckpt=x.pt", "threshold_sweep=[0.5]", "sweep_split=test"], "field 'sweep_split'"),
     (["ckpt=x.pt", "pragmatic.beam=0"], "field 'pragmatic.beam'"),
     (["ckpt=x.pt", "pragmatic.weight=2"], "field 'pragmatic.weight'"),
 ]

@@ -251,3 +251,43 @@ def test_resuming_when_the_run_s_sub_instructions_changed_or_went_is_a_clear_err
         mine.unlink()
     with pytest.raises(DataError, match=field):
         derive(_cfg(real_root, run, 2, ["data.train_subinstr=auto", "resume=true"]), log=QUIET)
+
+
+def test_the_sweep_keeps_the_best_threshold_and_the_nearest_to_the_paper_s_among_equals():
+    from fgr2r.eval.threshold import choose_threshold
+
+    scores = {0.3: {"sr": 0.2}, 0.4: {"sr": 0.3}, 0.7: {"sr": 0.3}, 0.9: {"sr": 0.1}}
+    assert choose_threshold(scores, "sr") == 0.4
+    assert choose_threshold({0.4: {"sr": 0.3}, 0.6: {"sr": 0.3}}, "sr") == 0.4  # equally near: the lower
+    assert choose_threshold(scores, "sr", reference=0.8) == 0.7
+
+
+@pytest.mark.realdata
+def test_a_threshold_sweep_reports_each_split_at_the_threshold_chosen_on_val_seen(real_root, tmp_path):
+    from fgr2r.eval.threshold import ThresholdSweepOptions
+
+    train(_cfg(real_root, tmp_path / "run", 2), log=QUIET)
+    ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
+    thresholds = (0.0, 0.45, 0.55, 1.0)
+    options = ThresholdSweepOptions(thresholds, "val_seen", "ndtw")
+    swept = evaluate_checkpoint(ckpt, ["val_unseen"], log=QUIET, max_episodes=6, threshold_sweep=options)
+    record = json.loads((tmp_path / "run" / "eval" / "last_threshold-ndtw-val_seen" / "threshold_sweep.json").read_text())
+    # each threshold evaluated on its own, in a fresh process state
+    alone = {t: evaluate_checkpoint(ckpt, ["val_seen", "val_unseen"], log=QUIET, max_episodes=6, shift_threshold=t,
+                                    out_dir=tmp_path / f"alone{t}") for t in thresholds}
+    assert [s["threshold"] for s in record["scores"]] == list(thresholds)
+    for s in record["scores"]:
+        assert s["ndtw"] == pytest.approx(alone[s["threshold"]]["val_seen"].metrics["ndtw"], abs=1e-12)
+    best = max(a["val_seen"].metrics["ndtw"] for a in alone.values())
+    assert alone[record["chosen"]]["val_seen"].metrics["ndtw"] == best
+    assert swept["val_unseen"].trajectories == alone[record["chosen"]]["val_unseen"].trajectories
+    # 0 shifts at every step it can, 1 never: the sweep did change the rollout
+    assert record["scores"][0]["shift"]["fn"] == 0 and record["scores"][-1]["shift"]["tp"] == 0
+
+
+def test_a_threshold_sweep_with_a_fixed_threshold_is_refused(tmp_path):
+    from fgr2r.eval.threshold import ThresholdSweepOptions
+
+    with pytest.raises(ValueError, match="threshold_sweep chooses the threshold itself"):
+        evaluate_checkpoint(tmp_path / "x.pt", ["val_unseen"], log=QUIET, shift_threshold=0.5,
+                            threshold_sweep=ThresholdSweepOptions((0.4, 0.5)))

@@ -13,6 +13,9 @@ max_episodes: null          # only the first N episodes of each split (a quick l
 feedback: argmax
 oracle_shift: false        # move the sub-instruction pointer on the ground-truth shifts (a diagnostic)
 shift_threshold: null      # replace the trained p_shift threshold (null: the run's subinstr_module.threshold)
+threshold_sweep: null      # p_shift thresholds tried on sweep_split, e.g. [0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9]; the best by sweep_metric is used on the splits
+sweep_split: val_seen      # the split the threshold is chosen on (its numbers are then in-sample)
+sweep_metric: sr           # what the sweep maximises: sr | spl | ndtw | sdtw | cls | osr
 calibration: null          # replace subinstr_module.calibration (none | prior)
 min_steps: null            # replace subinstr_module.min_steps (the predicted pointer's guard)
 eval_subinstr_dir: null    # a folder of FGR2R_<split>.json replacing the released sub-instructions/sub-paths

@@ -21,6 +21,7 @@ from fgr2r.train.config import EVAL_RULES, check_config, hydra_entry
 def main(cfg: DictConfig) -> None:
     from fgr2r.eval.pragmatic import PragmaticOptions
     from fgr2r.eval.run import evaluate_checkpoint, evaluation_dir
+    from fgr2r.eval.threshold import ThresholdSweepOptions
     from fgr2r.paths import shown_path
     from fgr2r.train.trainer import format_metrics
 
@@ -28,13 +29,15 @@ def main(cfg: DictConfig) -> None:
         check_config(cfg, EVAL_RULES)
         pragmatic = PragmaticOptions.from_group(cfg.pragmatic)
         splits = [cfg.split] if cfg.split else list(cfg.splits)
+        sweep = None if cfg.threshold_sweep is None else ThresholdSweepOptions(
+            tuple(float(t) for t in cfg.threshold_sweep), str(cfg.sweep_split), str(cfg.sweep_metric))
         results = evaluate_checkpoint(cfg.ckpt, splits, cfg.data_root, cfg.device, cfg.out_dir, cfg.batch_size,
                                       cfg.feedback, cfg.progress, oracle_shift=cfg.oracle_shift,
                                       shift_threshold=cfg.shift_threshold, pragmatic=pragmatic,
                                       max_episodes=cfg.max_episodes,
                                       module_options={"calibration": cfg.calibration, "min_steps": cfg.min_steps},
                                       eval_subinstr_dir=cfg.eval_subinstr_dir,
-                                      merge_single_viewpoint=cfg.merge_single_viewpoint)
+                                      merge_single_viewpoint=cfg.merge_single_viewpoint, threshold_sweep=sweep)
         scored = {s: {**r.metrics, **({"shift": r.shift} if r.shift else {})} for s, r in results.items() if r.metrics}
         if scored:
             print(format_metrics(f"{cfg.ckpt}", scored))
@@ -46,7 +49,7 @@ def main(cfg: DictConfig) -> None:
                 print(f"{s}: wrote a submission of {len(r.trajectories)} trajectories")
         out = evaluation_dir(cfg.ckpt, cfg.out_dir, cfg.oracle_shift, cfg.shift_threshold, pragmatic,
                              {"calibration": cfg.calibration, "min_steps": cfg.min_steps}, cfg.eval_subinstr_dir,
-                             cfg.merge_single_viewpoint)
+                             cfg.merge_single_viewpoint, sweep)
         written = sorted(p.name for p in out.iterdir() if any(p.name.endswith(f"_{s}.json") for s in splits))
         print(f"wrote {shown_path(out)}: {', '.join(written)}")
 

@@ -86,7 +86,7 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
 # The small text records of a run that regenerate its rows of the table (no checkpoints, no
 # trajectories, no per-step records): what ``keep_run_records`` copies.
 RECORD_FILES = ("config.yaml", "run.json", "metrics.jsonl", ".hydra/overrides.yaml")
-RECORD_GLOBS = ("eval/*/metrics_*.json", "eval/*/shifts_*.json", "eval/*/pointer_*.json")
+RECORD_GLOBS = ("eval/*/metrics_*.json", "eval/*/shifts_*.json", "eval/*/pointer_*.json", "eval/*/threshold_sweep.json")
 
 
 def keep_run_records(run: str | Path, dest: str | Path) -> list[Path]:

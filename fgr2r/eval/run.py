@@ -8,11 +8,13 @@ from pathlib import Path
 from omegaconf import OmegaConf, open_dict
 from omegaconf.errors import OmegaConfBaseException
 
+from fgr2r.atomic import write_json
 from fgr2r.devices import resolve_device
 from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import EvalResult, evaluate
 from fgr2r.eval.pragmatic import PragmaticOptions
 from fgr2r.eval.score import write_submission
+from fgr2r.eval.threshold import ThresholdSweepOptions, sweep_threshold
 from fgr2r.text.tokenizer import Vocab
 from fgr2r.train.checkpoint import load_checkpoint, load_weights
 from fgr2r.train.experiment import Experiment, build_experiment
@@ -59,7 +61,8 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
 def evaluation_dir(ckpt_path: str | Path, out_dir: str | Path | None = None, oracle_shift: bool = False,
                    shift_threshold: float | None = None, pragmatic: PragmaticOptions | None = None,
                    module_options: dict | None = None, eval_subinstr_dir: str | None = None,
-                   merge_single_viewpoint: bool = False) -> Path:
+                   merge_single_viewpoint: bool = False,
+                   threshold_sweep: ThresholdSweepOptions | None = None) -> Path:
     """Where :func:`evaluate_checkpoint` writes: ``out_dir``, else ``<run>/eval/<checkpoint name>``
     with the settings that change the rollout in the name."""
     ckpt_path = Path(ckpt_path)
@@ -71,6 +74,7 @@ def evaluation_dir(ckpt_path: str | Path, out_dir: str | Path | None = None, ora
         "".join(f"_{k}-{v}" for k, v in sorted(options.items())) + \
         (f"_subinstr-{Path(eval_subinstr_dir).name}" if eval_subinstr_dir else "") + \
         ("_merged" if merge_single_viewpoint else "") + \
+        (threshold_sweep.folder_suffix() if threshold_sweep is not None else "") + \
         (pragmatic.folder_suffix() if pragmatic is not None else "")
     return ckpt_path.parent.parent / "eval" / name
 
@@ -82,34 +86,49 @@ def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root:
                         shift_threshold: float | None = None,
                         pragmatic: PragmaticOptions | None = None, module_options: dict | None = None,
                         eval_subinstr_dir: str | None = None,
-                        merge_single_viewpoint: bool = False) -> dict[str, EvalResult]:
+                        merge_single_viewpoint: bool = False,
+                        threshold_sweep: ThresholdSweepOptions | None = None) -> dict[str, EvalResult]:
     """Evaluate and write, per split, ``trajectories_<split>.json`` (leaderboard format),
     ``metrics_<split>.json`` and ``steps_<split>.json``; the test split writes
     ``submission_test.json`` instead of metrics. ``oracle_shift`` moves the pointer on the
     ground-truth shifts; ``shift_threshold`` replaces the trained p_shift threshold (both for
     agents with the module; the default output folder names them), as ``module_options`` replaces
     other ``subinstr_module`` options (``calibration``, ``min_steps``); ``eval_subinstr_dir`` and
-    ``merge_single_viewpoint`` change the validation sub-instructions. ``pragmatic``
+    ``merge_single_viewpoint`` change the validation sub-instructions. ``threshold_sweep``
+    (:class:`~fgr2r.eval.threshold.ThresholdSweepOptions`) first chooses the threshold on its own
+    split and evaluates ``splits`` with it, writing ``threshold_sweep.json`` too. ``pragmatic``
     (:class:`~fgr2r.eval.pragmatic.PragmaticOptions`) replaces the rollout with pragmatic
     inference, writing ``pragmatic_<split>.json`` too."""
     ckpt_path = Path(ckpt_path)
     if pragmatic is not None and oracle_shift:
         raise ValueError("oracle_shift does not apply to pragmatic inference (its routes follow predicted shifts)")
+    if threshold_sweep is not None and (oracle_shift or shift_threshold is not None or pragmatic is not None):
+        raise ValueError("threshold_sweep chooses the threshold itself: not with shift_threshold, oracle_shift "
+                         "or pragmatic inference")
     module_options = {k: v for k, v in (module_options or {}).items() if v is not None}
     if shift_threshold is not None:
         module_options["threshold"] = float(shift_threshold)
-    exp = load_experiment(ckpt_path, splits, data_root, device, log, max_episodes, eval_subinstr_dir,
+    loaded = list(splits) if threshold_sweep is None or threshold_sweep.split in splits \
+        else [*splits, threshold_sweep.split]
+    exp = load_experiment(ckpt_path, loaded, data_root, device, log, max_episodes, eval_subinstr_dir,
                           merge_single_viewpoint)
-    if (oracle_shift or module_options or eval_subinstr_dir or merge_single_viewpoint) and exp.agent.subinstr is None:
-        raise ValueError("oracle_shift, shift_threshold, calibration, min_steps, eval_subinstr_dir and "
-                         "merge_single_viewpoint need an agent with the sub-instruction module")
+    if (oracle_shift or module_options or eval_subinstr_dir or merge_single_viewpoint or threshold_sweep) \
+            and exp.agent.subinstr is None:
+        raise ValueError("oracle_shift, shift_threshold, threshold_sweep, calibration, min_steps, eval_subinstr_dir "
+                         "and merge_single_viewpoint need an agent with the sub-instruction module")
     if module_options:
         import dataclasses
 
         exp.agent.subinstr.cfg = dataclasses.replace(exp.agent.subinstr.cfg, **module_options)
     out = evaluation_dir(ckpt_path, out_dir, oracle_shift, shift_threshold, pragmatic, module_options,
-                         eval_subinstr_dir, merge_single_viewpoint)
+                         eval_subinstr_dir, merge_single_viewpoint, threshold_sweep)
     env = exp.make_env()
+    if threshold_sweep is not None:
+        sweep = sweep_threshold(exp.agent, env, exp.eval_items[threshold_sweep.split], exp.features, threshold_sweep,
+                                batch_size, feedback, progress, log)
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "threshold_sweep.json", sweep.as_dict())
+        log(f"threshold {sweep.chosen:g}: the best {sweep.metric} on {sweep.split}")
     speaker = pragmatic.load(exp) if pragmatic is not None else None
     results = {}
     for split in splits:

@@ -13,10 +13,11 @@ import os
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from fgr2r.devices import DEVICE_NAMES, resolve_device, valid_device
 from fgr2r.errors import DataError, os_error, read_json
+from fgr2r.eval.threshold import SWEEP_METRICS
 from fgr2r.paths import data_root, file_sha256
 from fgr2r.perf import choose_threads
 from fgr2r.train.datasets import derive_dataset
@@ -79,6 +80,8 @@ FRACTION: Rule = (lambda v: _is_real(v) and 0 <= v <= 1, "a number in [0, 1]")
 DROPOUT: Rule = (lambda v: _is_real(v) and 0 <= v < 1, "a number in [0, 1)")
 TEXT: Rule = (lambda v: isinstance(v, str) and v != "", "a non-empty path")
 DEVICE: Rule = (valid_device, DEVICE_NAMES)
+FRACTIONS: Rule = (lambda v: isinstance(v, (list, tuple, ListConfig)) and len(v) > 0
+                   and all(_is_real(x) and 0 <= x <= 1 for x in v), "a non-empty list of numbers in [0, 1]")
 
 
 RESUME: Rule = (lambda v: isinstance(v, bool) or (isinstance(v, str) and v.lower() == "auto"), "true, false or auto")
@@ -128,6 +131,7 @@ EVAL_RULES: dict[str, Rule] = {
     "oracle_shift": BOOL, "shift_threshold": nullable(FRACTION), "progress": BOOL,
     "calibration": nullable(one_of("none", "prior")), "min_steps": nullable(COUNT),
     "eval_subinstr_dir": nullable(TEXT), "merge_single_viewpoint": BOOL,
+    "threshold_sweep": nullable(FRACTIONS), "sweep_split": one_of("val_seen", "val_unseen"), "sweep_metric": one_of(*SWEEP_METRICS),
     "pragmatic.enabled": BOOL, "pragmatic.beam": COUNT, "pragmatic.weight": FRACTION,
     "pragmatic.search": one_of("state_factored", "beam"), "pragmatic.batch_size": COUNT,
     "pragmatic.speaker_batch_size": COUNT, "pragmatic.physical_traversal": BOOL, "pragmatic.save_candidates": BOOL}
