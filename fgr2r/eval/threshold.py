@@ -82,7 +82,7 @@ def sweep_threshold(agent, env, items: Sequence, features, options: ThresholdSwe
     if mod is None:
         raise ValueError("threshold_sweep needs an agent with the sub-instruction module")
     scores: dict[float, dict] = {}
-    for t in sorted(set(float(x) for x in options.thresholds)):
+    for t in sorted({float(x) for x in options.thresholds}):
         mod.cfg = dataclasses.replace(mod.cfg, threshold=t)
         result = evaluate(agent, env, items, features, options.split, batch_size, feedback,
                           record_steps=False, progress=progress)
