@@ -274,3 +274,20 @@ def test_the_paper_module_is_the_default_and_any_variant_is_not():
     assert SubInstructionConfig().is_paper
     for variant in ({"span": "current_next"}, {"shift_sampling": 0.5}, {"calibration": "prior"}, {"min_steps": 2}):
         assert not dataclasses.replace(SubInstructionConfig(), **variant).is_paper
+
+
+def test_a_checkpoint_written_before_the_label_counts_existed_loads_with_none_recorded(tmp_path):
+    from fgr2r.errors import DataError
+    from fgr2r.train.checkpoint import load_weights
+
+    trained = _agent([1], [1.0])
+    trained.subinstr.label_counts.copy_(torch.tensor([2.0, 9.0], dtype=torch.float64))
+    old = {k: v for k, v in trained.state_dict().items() if not k.endswith("label_counts")}
+    fresh = _agent([1], [1.0])
+    fresh.subinstr.label_counts.fill_(7.0)
+    load_weights(fresh, old, tmp_path / "old.pt")
+    assert fresh.subinstr.label_counts.tolist() == [0.0, 0.0]
+    assert all(torch.equal(fresh.state_dict()[k], v) for k, v in old.items())
+    # a weight (not the optional buffer) missing is still refused
+    with pytest.raises(DataError, match="no sub-instruction module"):
+        load_weights(fresh, {k: v for k, v in old.items() if "w_c0" not in k}, tmp_path / "old.pt")

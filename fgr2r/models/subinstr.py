@@ -106,6 +106,8 @@ class SubInstructionModule(nn.Module):
     state_dim: size of h_t and m_t; visual_dim: size of v^a_t; text_dim: size of x_hat_i.
     """
 
+    optional_buffers = ("label_counts",)  # checkpoints written before it existed load with none recorded
+
     def __init__(self, cfg: SubInstructionConfig, state_dim: int, visual_dim: int, text_dim: int):
         super().__init__()
         self.cfg = cfg

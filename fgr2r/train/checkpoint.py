@@ -81,7 +81,10 @@ def load_weights(module: torch.nn.Module, state: Any, path: str | os.PathLike) -
     if not isinstance(state, dict):
         raise DataError("expected the model's weights as a mapping", file=str(path), field="model")
     own = module.state_dict()
-    missing, unexpected = sorted(set(own) - set(state)), sorted(set(state) - set(own))
+    # buffers added after checkpoints were written (a module's ``optional_buffers``) load with their defaults
+    optional = {f"{name}.{b}" if name else b for name, m in module.named_modules()
+                for b in getattr(m, "optional_buffers", ())}
+    missing, unexpected = sorted(set(own) - set(state) - optional), sorted(set(state) - set(own))
     if missing or unexpected:
         if all(".subinstr." in f".{k}" for k in missing + unexpected):
             message = ("the checkpoint has the sub-instruction module (subinstr=true), this model has not"
@@ -93,6 +96,8 @@ def load_weights(module: torch.nn.Module, state: Any, path: str | os.PathLike) -
                 [f"missing {some(missing)}"] * bool(missing) + [f"unexpected {some(unexpected)}"] * bool(unexpected))
         raise DataError(message, file=str(path), field="model")
     for key, value in own.items():
+        if key not in state:
+            continue  # an optional buffer: its module's _load_from_state_dict fills it
         theirs = state[key]
         if not isinstance(theirs, torch.Tensor) or theirs.shape != value.shape:
             shape = tuple(theirs.shape) if isinstance(theirs, torch.Tensor) else type(theirs).__name__
