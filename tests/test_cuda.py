@@ -196,6 +196,19 @@ def test_resuming_with_a_sampling_generator_of_another_device_kind_says_so_and_g
     second.train_step()
 
 
+@cuda
+@pytest.mark.realdata
+def test_beside_a_cuda_sampling_generator_the_host_draws_have_a_cpu_generator_that_resumes(real_root, tmp_path):
+    first = _trainer(real_root, tmp_path / "run", "cuda")
+    assert first.sample_gen.device.type == "cuda" and first.host_gen.device.type == "cpu"
+    first.train_step()
+    first.checkpoint("last")
+    expected = first.host_gen.get_state()
+    first.close()
+    second = _trainer(real_root, tmp_path / "run", "cuda", resume=True)
+    assert torch.equal(second.host_gen.get_state(), expected)
+
+
 # ------------------------------------------------------------------ DDP with NCCL
 def _nccl_worker(rank, world, root, run_dir, port, out):
     os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank % torch.cuda.device_count()), WORLD_SIZE=str(world),

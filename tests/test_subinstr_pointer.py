@@ -229,6 +229,12 @@ def test_shift_sampling_draws_per_episode_from_the_generator(corridor):
     final = roll.steps[-1]["pointer"]
     assert np.array_equal(final == 0, own)  # own: never shifted; the others followed the truth to 2
     assert np.all(final[~own] == 2)
+    # beside a device generator (CUDA in training), the host-side draws come from host_generator
+    roll = agent.rollout(PanoramicEnv(corridor), batch, None, feedback="sample", record=True,
+                         generator=torch.Generator().manual_seed(7), host_generator=torch.Generator().manual_seed(11))
+    own_host = (torch.rand(b, generator=torch.Generator().manual_seed(11)) < 0.5).numpy()
+    assert not np.array_equal(own_host, own)
+    assert np.array_equal(roll.steps[-1]["pointer"] == 0, own_host)
 
 
 def test_the_a2c_pass_follows_predicted_shifts_and_has_only_a2c_losses(corridor):

@@ -291,3 +291,16 @@ def test_a_threshold_sweep_with_a_fixed_threshold_is_refused(tmp_path):
     with pytest.raises(ValueError, match="threshold_sweep chooses the threshold itself"):
         evaluate_checkpoint(tmp_path / "x.pt", ["val_unseen"], log=QUIET, shift_threshold=0.5,
                             threshold_sweep=ThresholdSweepOptions((0.4, 0.5)))
+
+
+def test_a_host_generator_beside_the_sampling_one_is_saved_and_restored():
+    import numpy as np
+
+    from fgr2r.train.checkpoint import rng_state, set_rng_state
+
+    sample, host = torch.Generator().manual_seed(1), torch.Generator().manual_seed(2)
+    state = rng_state(np.random.default_rng(0), sample, host)
+    expected = torch.rand(3, generator=host)
+    set_rng_state(state, np.random.default_rng(5), sample, host)
+    assert torch.equal(torch.rand(3, generator=host), expected)
+    assert "host" not in rng_state(np.random.default_rng(0), sample, sample)  # one generator: saved once

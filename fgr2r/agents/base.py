@@ -201,7 +201,8 @@ class Agent(nn.Module):
 
     def rollout(self, env, batch: Batch, features: FeatureTable, feedback: str = "sample",
                 generator: torch.Generator | None = None, teacher_forced_shift: bool | None = None,
-                record: bool = False, a2c: A2CConfig | None = None) -> Rollout:
+                record: bool = False, a2c: A2CConfig | None = None,
+                host_generator: torch.Generator | None = None) -> Rollout:
         """Run one batch of episodes to the end.
 
         ``feedback`` picks the executed action: the teacher's, a sample from the policy, or its
@@ -213,6 +214,10 @@ class Agent(nn.Module):
         reinforcement pass instead: only the A2C losses (``a2c_policy``, ``a2c_value``,
         ``a2c_entropy``), no imitation and no shift loss (the paper trains shifting on the
         teacher-forced branch only), and the pointer follows the predicted shifts.
+
+        ``generator`` (on the model's device) samples actions; ``host_generator`` (a CPU one) draws
+        what is drawn on the host: the balanced shift sample and scheduled sampling's episodes.
+        It defaults to ``generator`` when that is a CPU generator, else torch's default one.
         """
         if feedback not in FEEDBACKS:
             raise ValueError(f"unknown feedback '{feedback}'; known: {', '.join(FEEDBACKS)}")
@@ -223,6 +228,8 @@ class Agent(nn.Module):
             teacher_forced_shift = self.training and a2c is None
         imitation = a2c is None and (self.training or feedback == "teacher")
         device = batch.ids.device
+        if host_generator is None and generator is not None and generator.device.type == "cpu":
+            host_generator = generator
         obs = env.reset_arrays(batch.start, batch.goal, batch.heading)
         first_obs = obs
         text, state = bb.encode(batch)
@@ -242,8 +249,7 @@ class Agent(nn.Module):
             # scheduled sampling: these episodes' pointers follow their own predictions in training
             own_pointer = np.zeros(b, dtype=bool)
             if teacher_forced_shift and self.training and mod.cfg.shift_sampling > 0:
-                draws = torch.rand(b, generator=generator, device="cpu" if generator is None else generator.device)
-                own_pointer = (draws < mod.cfg.shift_sampling).cpu().numpy()
+                own_pointer = (torch.rand(b, generator=host_generator) < mod.cfg.shift_sampling).numpy()
         if a2c is not None:
             log_probs, entropies, values, rewards, masks = [], [], [], [], []
             stopped = np.zeros(b, dtype=bool)
@@ -303,8 +309,7 @@ class Agent(nn.Module):
                     # labels and valid steps stay on the host: the balanced sample is drawn there
                     gt_host, valid_host = torch.from_numpy((gt > 0).astype(np.float32)), torch.from_numpy(can_shift)
                     mod.record_labels(gt_host, valid_host.float())
-                    bce = balanced_shift_loss(shift_logit, gt_host, valid_host, generator=None if generator is None
-                                              or generator.device.type != "cpu" else generator)
+                    bce = balanced_shift_loss(shift_logit, gt_host, valid_host, generator=host_generator)
                     if bce is not None:
                         losses["shift"] = losses.get("shift", 0.0) + mod.cfg.loss_weight * bce
                 shift_logit = shift_logit.detach()

@@ -20,21 +20,28 @@ from fgr2r.train.logger import read_metrics
 FORMAT = 1
 
 
-def rng_state(np_rng: np.random.Generator, sample_gen: torch.Generator) -> dict[str, Any]:
-    """Python, numpy (the run's Generator), torch CPU (and CUDA) and the sampling generator."""
+def rng_state(np_rng: np.random.Generator, sample_gen: torch.Generator,
+              host_gen: torch.Generator | None = None) -> dict[str, Any]:
+    """Python, numpy (the run's Generator), torch CPU (and CUDA), the sampling generator and the
+    host generator when it is another one than the sampling generator."""
     state = {"python": _py_state(random.getstate()), "numpy": np_rng.bit_generator.state,
              "torch": torch.get_rng_state(), "sample": sample_gen.get_state()}
+    if host_gen is not None and host_gen is not sample_gen:
+        state["host"] = host_gen.get_state()
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
 
 
-def set_rng_state(state: dict[str, Any], np_rng: np.random.Generator, sample_gen: torch.Generator) -> None:
+def set_rng_state(state: dict[str, Any], np_rng: np.random.Generator, sample_gen: torch.Generator,
+                  host_gen: torch.Generator | None = None) -> None:
     version, internal, gauss = state["python"]
     random.setstate((version, tuple(internal), gauss))
     np_rng.bit_generator.state = state["numpy"]
     torch.set_rng_state(state["torch"])
     sample_gen.set_state(state["sample"])
+    if "host" in state and host_gen is not None and host_gen is not sample_gen:
+        host_gen.set_state(state["host"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
 

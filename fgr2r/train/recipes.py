@@ -49,7 +49,8 @@ def _backward(trainer: Trainer, losses: dict[str, torch.Tensor], sync: bool) -> 
 def imitation(trainer: Trainer) -> dict[str, float]:
     batch = trainer.next_batch()
     roll = trainer.model(trainer.env, batch, trainer.exp.features, feedback=trainer.cfg.agent.feedback,
-                         generator=trainer.sample_gen)
+                         generator=trainer.sample_gen,
+                         host_generator=trainer.host_gen)
     return _backward(trainer, roll.losses, sync=True)
 
 
@@ -84,11 +85,12 @@ def _il_a2c_pair(trainer: Trainer, batches, features, weight: float, last: bool,
     a2c_pointer = str(cfg.get("a2c_pointer", "predicted"))
     if a2c_pointer not in A2C_POINTERS:
         raise ValueError(f"agent.a2c_pointer: unknown '{a2c_pointer}'; known: {', '.join(A2C_POINTERS)}")
-    teacher = trainer.model(trainer.env, batches(), features, feedback="teacher", generator=trainer.sample_gen)
+    teacher = trainer.model(trainer.env, batches(), features, feedback="teacher", generator=trainer.sample_gen,
+                            host_generator=trainer.host_gen)
     losses = imitation_pass_weights(teacher.losses, weight, str(cfg.get("shift_weight", "separate")))
     logged = _backward(trainer, losses, sync=False)
     sampled = trainer.model(trainer.env, batches(), features, feedback=cfg.feedback, generator=trainer.sample_gen,
-                            a2c=a2c, teacher_forced_shift=a2c_pointer == "teacher")
+                            host_generator=trainer.host_gen, a2c=a2c, teacher_forced_shift=a2c_pointer == "teacher")
     logged = merge_pass_losses(logged, _backward(trainer, sampled.losses, sync=last))
     return {prefix + k: v for k, v in logged.items()}
 

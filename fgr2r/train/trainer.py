@@ -91,6 +91,10 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.np_rng = np.random.default_rng(cfg.seed)
         self.sample_gen = torch.Generator(device=cfg.device).manual_seed(cfg.seed + 1)
+        # what the rollout draws on the host (the balanced shift sample, scheduled sampling's
+        # episodes): the sampling generator itself on the CPU, a CPU one of its own beside a CUDA one
+        self.host_gen = self.sample_gen if self.sample_gen.device.type == "cpu" \
+            else torch.Generator(device="cpu").manual_seed(cfg.seed + 4)
         self.exp: Experiment = build_experiment(cfg, log=self.log)
         self.env = self.exp.make_env()
         self.model = distributed.wrap(self.exp.agent, cfg)
@@ -152,7 +156,7 @@ class Trainer:
             model=self.exp.agent.state_dict(), optimizer=self.optimizer.state_dict(),
             iteration=self.state.iteration, best=self.state.best, sampler=self.sampler.state_dict(),
             **({"pretrain_sampler": self.pretrain_sampler.state_dict()} if self.pretrain_sampler else {}),
-            rng=rng_state(self.np_rng, self.sample_gen),
+            rng=rng_state(self.np_rng, self.sample_gen, self.host_gen),
             config=OmegaConf.to_container(self.cfg), vocab=self.exp.vocab.words)
 
     def restore(self, path: Path) -> None:
@@ -173,7 +177,7 @@ class Trainer:
             rng["sample"] = self.sample_gen.get_state()
             self.log(f"resume: {path} was written on another kind of device; action sampling continues "
                      f"from this run's seed ({self.cfg.seed} + 1), not from the checkpoint's generator")
-        set_rng_state(rng, self.np_rng, self.sample_gen)
+        set_rng_state(rng, self.np_rng, self.sample_gen, self.host_gen)
         self.state.iteration = int(ckpt["iteration"])
         self.state.best = dict(ckpt["best"])
         self.log(f"resumed {path} at iteration {self.state.iteration}")
