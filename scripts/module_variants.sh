@@ -28,6 +28,8 @@ VARIANTS=(
   "ed-shift-weight|$ED subinstr=true agent.shift_weight=imitation"
   "ed-a2c-teacher|$ED subinstr=true agent.a2c_pointer=teacher"
   "ed-shift-sampling|$ED subinstr=true subinstr_module.shift_sampling=0.5"
+  "ed-span-next|$ED subinstr=true subinstr_module.span=current_next"
+  "ed-span-adjacent|$ED subinstr=true subinstr_module.span=adjacent"
 )
 mkdir -p "$OUT"
 for entry in "${VARIANTS[@]}"; do
