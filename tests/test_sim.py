@@ -109,6 +109,19 @@ def test_max_steps_ends_every_episode(tmp_path):
     assert obs.ended.all() and len(env.trajectory_indices()[0]) == 4
 
 
+def test_is_stop_names_the_actions_that_end_an_episode(tmp_path):
+    write_connectivity(tmp_path, "s", [(0, 0, 0), (2, 0, 0)], [(0, 1)])
+    graph = NavGraph.load(tmp_path, ["s"])
+    panoramic = PanoramicEnv(graph)
+    panoramic.reset_arrays([0, 0, 0], [1, 1, 1], [0.0, 0.0, 0.0])
+    actions = np.array([-1, 0, -1])
+    assert panoramic.is_stop(actions).tolist() == panoramic.step(actions).ended.tolist() == [True, False, True]
+    low = LowLevelEnv(graph)
+    low.reset_arrays([0, 0, 0], [1, 1, 1], [0.0, 0.0, 0.0])
+    actions = np.array([STOP, FORWARD, LEFT])
+    assert low.is_stop(actions).tolist() == low.step(actions).ended.tolist() == [True, False, False]
+
+
 # ------------------------------------------------------------------------------------ STOP / angles
 def test_stop_first_and_stop_last_map_the_teacher_and_back(tmp_path):
     write_connectivity(tmp_path, "s", [(0, 0, 0), (2, 0, 0), (0, 2, 0)], [(0, 1), (0, 2)])

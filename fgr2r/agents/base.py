@@ -283,11 +283,12 @@ class Agent(nn.Module):
                 entropies.append(-(safe.exp() * safe * inp.valid).sum(1))
                 values.append(bb.value(out))
                 masks.append(active.float())
-                now_stopped = (action == stop).cpu().numpy() & active_np
                 distance_before = obs.distance_to_goal
             if mod is not None:
                 shift_logit = mod(out.h, out.c, bb.chosen_visual(out, inp, action), out.attended, pointer, count)
             env_action = bb.env_actions(action, inp, obs)
+            if a2c is not None:  # from the host's actions: no second read-back of the device's
+                now_stopped = env.is_stop(env_action) & active_np
             state = bb.commit(out, inp, action)
             obs = env.step(env_action)
             rec = {"viewpoint": before, "action": action.cpu().numpy(), "active": active_np} if record else None

@@ -90,6 +90,11 @@ class LowLevelEnv:
         self.recorder.reset(self.viewpoint, self._obs.heading, self._obs.elevation)
         return self._obs
 
+    @staticmethod
+    def is_stop(actions: np.ndarray) -> np.ndarray:
+        """(B,) bool: which of the (B,) action ids of :meth:`step` are STOP."""
+        return np.asarray(actions) == STOP
+
     def step(self, actions: np.ndarray) -> LowLevelObservation:
         """Apply (B,) action ids; agents that already ended ignore theirs."""
         a = np.asarray(actions, dtype=np.int64)

@@ -122,6 +122,11 @@ class PanoramicEnv:
         self.recorder.reset(self.viewpoint, self.heading, self.elevation)
         return self.observe()
 
+    @staticmethod
+    def is_stop(actions: np.ndarray) -> np.ndarray:
+        """(B,) bool: which of the (B,) actions of :meth:`step` are STOP."""
+        return np.asarray(actions) < 0
+
     def step(self, actions: np.ndarray) -> PanoramicObservation:
         """Apply (B,) actions: a neighbour slot in [0, K), or -1 (STOP). Agents that already
         ended ignore their action."""
