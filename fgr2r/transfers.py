@@ -22,6 +22,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.overrides import TorchFunctionMode
 from torch.utils.weak import WeakIdKeyDictionary
@@ -29,11 +30,13 @@ from torch.utils.weak import WeakIdKeyDictionary
 EMULATED_DEVICE = torch.device("cpu", 0)  # the "device" of a TrafficCounter run; the host is plain "cpu"
 
 
-def to_device(tensor: torch.Tensor, device: torch.device | str) -> torch.Tensor:
-    """A host tensor on ``device`` without a host sync: on CUDA through pinned memory and an
-    asynchronous copy (the pinned buffer is torch's caching host allocator's, kept until the
-    copy has run, so ``tensor`` may change right after); elsewhere ``tensor.to(device)``, which
-    on the host is ``tensor`` itself."""
+def to_device(tensor: torch.Tensor | np.ndarray, device: torch.device | str) -> torch.Tensor:
+    """A host tensor (or numpy array, shared as by ``torch.from_numpy``) on ``device`` without a
+    host sync: on CUDA through pinned memory and an asynchronous copy (the pinned buffer is
+    torch's caching host allocator's, kept until the copy has run, so ``tensor`` may change
+    right after); elsewhere ``tensor.to(device)``, which on the host is ``tensor`` itself."""
+    if isinstance(tensor, np.ndarray):
+        tensor = torch.from_numpy(tensor)
     device = torch.device(device)
     if device.type == "cuda":
         return tensor.pin_memory().to(device, non_blocking=True)

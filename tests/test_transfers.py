@@ -13,6 +13,17 @@ def test_to_device_on_the_host_is_the_tensor_itself():
     assert to_device(x, "cpu") is x
 
 
+def test_a_numpy_array_goes_to_the_device_as_its_tensor_shared_on_the_host():
+    a = np.arange(4, dtype=np.int64)
+    t = to_device(a, "cpu")
+    a[0] = 9  # shared, as torch.from_numpy
+    assert t.dtype == torch.int64 and t.tolist() == [9, 1, 2, 3]
+    w = torch.ones(4)
+    with TrafficCounter([w]) as tc:
+        to_device(np.ones(4, dtype=np.float32), w.device)  # non_blocking: 16 bytes, no sync
+    assert (tc.traffic.h2d_copies, tc.traffic.h2d_blocking, tc.traffic.h2d_bytes) == (1, 0, 16)
+
+
 def test_a_blocking_copy_a_mask_index_and_a_float_are_three_syncs_and_an_async_copy_is_none():
     w = torch.ones(4)
     with TrafficCounter([w]) as tc:

@@ -242,7 +242,7 @@ class Agent(nn.Module):
             count = batch.sub_count
             # the pointer lives on the host (its bookkeeping runs there) and is copied to the device
             ptr_np, cnt_np = np.zeros(b, dtype=np.int64), count.cpu().numpy()
-            pointer = to_device(torch.from_numpy(ptr_np), device)
+            pointer = to_device(ptr_np, device)
             positions = env.graph.positions
             boundary_prev = np.full((b, batch.spans.shape[1]), -1, dtype=np.int64)  # for re-reading
             steps_under = np.zeros(b, dtype=np.int64)  # actions taken under the current sub-instruction
@@ -255,7 +255,7 @@ class Agent(nn.Module):
             stopped = np.zeros(b, dtype=bool)
         for t in range(bb.max_steps):
             active_np = ~obs.ended
-            active = to_device(torch.from_numpy(active_np), device)
+            active = to_device(active_np, device)
             # the (global, under DDP) number of agents still going: every rank stops together
             denom = self.count_reducer(active.sum().float())
             # in one process the host knows the count (no read-back); under DDP it is global
@@ -266,7 +266,7 @@ class Agent(nn.Module):
             out = bb.step(text, word_mask, inp, state)
             if imitation:
                 # rows of the active agents, from the host's mask: a boolean index would read back
-                rows = to_device(torch.from_numpy(np.flatnonzero(active_np)), device)
+                rows = to_device(np.flatnonzero(active_np), device)
                 ce = F.cross_entropy(out.logits[rows], inp.teacher[rows], reduction="sum") / denom
                 losses["action"] = losses.get("action", 0.0) + ce
                 for name, value in bb.auxiliary_losses(out, obs, first_obs, rows, denom, t).items():
@@ -295,7 +295,7 @@ class Agent(nn.Module):
             if a2c is not None:
                 stopped |= now_stopped
                 reward = a2c_rewards(distance_before, obs.distance_to_goal, now_stopped, active_np, a2c)
-                rewards.append(to_device(torch.from_numpy(reward), device))
+                rewards.append(to_device(reward, device))
                 if record:
                     rec["reward"] = reward
             if mod is not None:
@@ -316,8 +316,8 @@ class Agent(nn.Module):
                 shift_logit = shift_logit.detach()
                 prob = mod.shift_probability(shift_logit)
                 steps_under += active_np
-                predicted = mod.decide(prob, to_device(torch.from_numpy(can_move), device),
-                                       to_device(torch.from_numpy(steps_under), device)).cpu().numpy()
+                predicted = mod.decide(prob, to_device(can_move, device),
+                                       to_device(steps_under, device)).cpu().numpy()
                 # the pointer's bookkeeping runs on the host (the one read-back a step is `predicted`)
                 step_shift = np.where(own_pointer, predicted, gt * can_shift) if teacher_forced_shift \
                     else predicted.astype(np.int64)
@@ -333,7 +333,7 @@ class Agent(nn.Module):
                     rec.update(pointer=ptr_np, shift_prob=prob.cpu().numpy(), shift_pred=predicted,
                                shift_gt=gt, shift_valid=can_shift)
                 ptr_np = new_pointer
-                pointer = to_device(torch.from_numpy(ptr_np), device)
+                pointer = to_device(ptr_np, device)
             if record:
                 rec["text_attention"] = out.text_attention.detach().cpu().numpy()
                 records.append(rec)
@@ -343,7 +343,7 @@ class Agent(nn.Module):
                 with torch.no_grad():
                     word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer, count, batch.eos)
                     extra = bb.step(text, word_mask, bb.observe(obs, features), state)
-                    last_value = bb.value(extra) * to_device(torch.from_numpy(~stopped), device)
+                    last_value = bb.value(extra) * to_device(~stopped, device)
             losses.update(a2c_losses(log_probs, entropies, values, rewards, masks, last_value, a2c,
                                      self.count_reducer))
         return Rollout(losses, env.trajectories(), env.trajectory_indices(), records)

@@ -125,10 +125,10 @@ class EnvDrop(Backbone):
         device = features.device
         for x in (u, pano):
             drop_visual_channels(x, self.feature_dim, self.cfg.feature_dropout, self.training, features)
-        heading = to_device(torch.from_numpy(obs.heading).float(), device)
-        elevation = to_device(torch.from_numpy(obs.elevation).float(), device)
-        return StepInput(valid=to_device(torch.from_numpy(cands.mask), device),
-                         teacher=to_device(torch.from_numpy(cands.teacher), device),
+        heading = to_device(obs.heading.astype(np.float32), device)
+        elevation = to_device(obs.elevation.astype(np.float32), device)
+        return StepInput(valid=to_device(cands.mask, device),
+                         teacher=to_device(cands.teacher, device),
                          extra={"u": u, "pano": pano, "cands": cands,
                                 "heading_angles": angle_features(heading, elevation, "interleaved",
                                                                  self.cfg.angle_repeat)})

@@ -104,10 +104,10 @@ class SelfMonitor(Backbone):
         rel_e = VIEW_ELEVATIONS[view] - obs.elevation[:, None]
         u = features.views_with_angles(cands.viewpoint, cands.view, rel_h, rel_e, "blocks",
                                        self.cfg.angle_repeat)  # (B, A, D+128)
-        return StepInput(valid=to_device(torch.from_numpy(cands.mask), device),
-                         teacher=to_device(torch.from_numpy(cands.teacher), device),
+        return StepInput(valid=to_device(cands.mask, device),
+                         teacher=to_device(cands.teacher, device),
                          # the real candidates' rows of the (B*A) grid, found on the host: no read-back
-                         extra={"u": u, "cands": cands, "flat": to_device(torch.from_numpy(np.flatnonzero(cands.mask)), device)})
+                         extra={"u": u, "cands": cands, "flat": to_device(np.flatnonzero(cands.mask), device)})
 
     # ---------------------------------------------------------------------------------- one step
     def step(self, text, word_mask, inp: StepInput, state) -> StepOutput:
@@ -154,8 +154,8 @@ class SelfMonitor(Backbone):
         # the official loss has no progress term at t = 0 (its target there is 0 or, within 3 m, 1)
         if not self.use_progress or not self.training or t == 0:
             return {}
-        d0 = to_device(torch.from_numpy(first_obs.distance_to_goal).float(), active.device)
-        dt = to_device(torch.from_numpy(obs.distance_to_goal).float(), active.device)
+        d0 = to_device(first_obs.distance_to_goal.astype(np.float32), active.device)
+        dt = to_device(obs.distance_to_goal.astype(np.float32), active.device)
         target = torch.where(dt <= self.cfg.success_distance, torch.ones_like(dt), (d0 - dt) / d0.clamp_min(1e-6))
         mse = F.mse_loss(out.extra["progress"][active], target[active], reduction="sum") / denom
         return {"progress": self.cfg.progress_weight * mse}

@@ -76,9 +76,9 @@ class Seq2Seq(Backbone):
     def observe(self, obs, features: FeatureTable) -> StepInput:
         device = features.device
         valid = torch.ones((len(obs.viewpoint), NUM_ACTIONS), dtype=torch.bool, device=device)
-        valid[:, FORWARD] = to_device(torch.from_numpy(obs.can_forward), device)
-        f = features.views(to_device(torch.from_numpy(obs.viewpoint), device), to_device(torch.from_numpy(obs.view_index), device))
-        return StepInput(valid=valid, teacher=to_device(torch.from_numpy(obs.teacher), device), extra={"f": f})
+        valid[:, FORWARD] = to_device(obs.can_forward, device)
+        f = features.views(to_device(obs.viewpoint, device), to_device(obs.view_index, device))
+        return StepInput(valid=valid, teacher=to_device(obs.teacher, device), extra={"f": f})
 
     def step(self, text, word_mask, inp: StepInput, state) -> StepOutput:
         h0, c0, prev = state

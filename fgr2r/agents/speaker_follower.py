@@ -172,8 +172,8 @@ class SpeakerFollower(Backbone):
     def observe(self, obs, features: FeatureTable) -> StepInput:
         cands, u, pano = candidate_and_panorama_inputs(obs, features, self.layout, "blocks", self.cfg.angle_repeat)
         device = features.device
-        return StepInput(valid=to_device(torch.from_numpy(cands.mask), device),
-                         teacher=to_device(torch.from_numpy(cands.teacher), device),
+        return StepInput(valid=to_device(cands.mask, device),
+                         teacher=to_device(cands.teacher, device),
                          extra={"u": u, "pano": pano, "cands": cands})
 
     # ---------------------------------------------------------------------------------- one step

@@ -112,7 +112,7 @@ class FeatureTable:
                                device=self.device)  # (V + 1, 36, D); row V stays zero
             for start in range(0, num, 512):  # chunks: no second full-size host copy
                 chunk = np.ascontiguousarray(store.array[rows[start:start + 512]])
-                data[start:start + len(chunk)] = to_device(torch.from_numpy(chunk), self.device)
+                data[start:start + len(chunk)] = to_device(chunk, self.device)
             self._data = data
             self._flat = data.view(-1, self.dim)
             self._rows = None
@@ -253,8 +253,6 @@ class FeatureTable:
     def _on_device(self, array: np.ndarray) -> torch.Tensor:
         """``array`` on ``device``: shared on the host; on CUDA copied through pinned memory without
         a host sync (``fgr2r.transfers.to_device``), so the host prepares the next step meanwhile."""
-        import torch
-
         from fgr2r.transfers import to_device
 
-        return to_device(torch.from_numpy(array), self.device)
+        return to_device(array, self.device)
