@@ -28,6 +28,7 @@ EVAL_EXAMPLES = (
     "python -m fgr2r.eval ckpt=RUN_DIR/checkpoints/best_val_unseen_sr.pt split=val_unseen",
     "python -m fgr2r.eval ckpt=... oracle_shift=true                     # the policy with perfect shifting (diagnostic)",
     "python -m fgr2r.eval ckpt=... shift_threshold=0.7                   # another p_shift threshold",
+    "python -m fgr2r.eval ckpt=... threshold_sweep=[0.3,0.4,0.5,0.6,0.7]  # the threshold with the best val_seen SR",
     "python -m fgr2r.eval ckpt=FOLLOWER_CKPT split=val_unseen pragmatic.speaker=SPEAKER_CKPT pragmatic.beam=40 "
     "pragmatic.weight=0.95",
 )
