@@ -171,9 +171,16 @@ class Rollout:
         return sum(self.losses.values())
 
 
-def local_count(count: torch.Tensor) -> torch.Tensor:
-    """The number of agents a per-step mean divides by, in one process: the count itself."""
-    return count
+class LocalCounts:
+    """How many agents a per-step mean divides by, and whether any is still going, in one process."""
+
+    def reduce(self, count: torch.Tensor) -> torch.Tensor:
+        """The count itself."""
+        return count
+
+    def anyone_going(self, active: np.ndarray, count: torch.Tensor) -> bool:
+        """From the host's (B,) ``active`` mask: no read-back of ``count``."""
+        return bool(active.any())
 
 
 class Agent(nn.Module):
@@ -184,8 +191,9 @@ class Agent(nn.Module):
         self.backbone = backbone
         # How many agents a per-step mean divides by. Under DistributedDataParallel this is the
         # global count over the world size, so that DDP's gradient average equals the
-        # single-process mean over the global batch (see fgr2r.train.distributed).
-        self.count_reducer = local_count
+        # single-process mean over the global batch, and every rank stops together
+        # (fgr2r.train.distributed.GlobalCounts).
+        self.counts = LocalCounts()
         self.subinstr_cfg = subinstr
         self.subinstr = None
         if subinstr is not None:
@@ -257,9 +265,8 @@ class Agent(nn.Module):
             active_np = ~obs.ended
             active = to_device(active_np, device)
             # the (global, under DDP) number of agents still going: every rank stops together
-            denom = self.count_reducer(active.sum().float())
-            # in one process the host knows the count (no read-back); under DDP it is global
-            if (float(denom) == 0) if self.count_reducer is not local_count else not active_np.any():
+            denom = self.counts.reduce(active.sum().float())
+            if not self.counts.anyone_going(active_np, denom):
                 break
             inp = bb.observe(obs, features)
             word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer, count, batch.eos)
@@ -345,7 +352,7 @@ class Agent(nn.Module):
                     extra = bb.step(text, word_mask, bb.observe(obs, features), state)
                     last_value = bb.value(extra) * to_device(~stopped, device)
             losses.update(a2c_losses(log_probs, entropies, values, rewards, masks, last_value, a2c,
-                                     self.count_reducer))
+                                     self.counts.reduce))
         return Rollout(losses, env.trajectories(), env.trajectory_indices(), records)
 
     @staticmethod

@@ -30,18 +30,28 @@ def setup(cfg: DictConfig) -> tuple[int, int]:
     return dist.get_rank(), world
 
 
+class GlobalCounts:
+    """Per-step counts over every rank: the sum over the world divided by its size (so that DDP's
+    gradient average equals the one-process mean over the global batch); an episode loop ends
+    when no agent of any rank is still going."""
+
+    def __init__(self, world: int):
+        self.world = world
+
+    def reduce(self, count: torch.Tensor) -> torch.Tensor:
+        total = count.detach().clone()
+        dist.all_reduce(total)
+        return total / self.world
+
+    def anyone_going(self, active, count: torch.Tensor) -> bool:
+        return float(count) > 0
+
+
 def wrap(agent: torch.nn.Module, cfg: DictConfig) -> torch.nn.Module:
     """The module the loop calls: ``agent`` itself, or a DDP wrapper around it."""
     if not dist.is_initialized():
         return agent
-    world = dist.get_world_size()
-
-    def global_count(count: torch.Tensor) -> torch.Tensor:
-        total = count.detach().clone()
-        dist.all_reduce(total)
-        return total / world
-
-    agent.count_reducer = global_count
+    agent.counts = GlobalCounts(dist.get_world_size())
     device_ids = [torch.cuda.current_device()] if str(cfg.device).startswith("cuda") else None
     # an A2C pass leaves the shift module without a loss, an imitation pass the critic
     unused = str(cfg.agent.get("recipe", "imitation")) != "imitation"
