@@ -12,6 +12,9 @@ GRID=${GRID:-[0.1,0.15,0.2,0.25,0.3,0.35,0.4,0.45,0.5,0.55,0.6,0.65,0.7,0.75,0.8
 for dir in "$OUT"/*/; do
   ckpt="$dir/checkpoints/last.pt"
   [ -f "$ckpt" ] && grep -q "^subinstr: true" "$dir/config.yaml" || continue
+  # only finished runs: the last checkpoint at the run's iterations
+  python -c "import sys, torch, yaml; c = torch.load(sys.argv[1], map_location='cpu', weights_only=True); \
+sys.exit(c['iteration'] != yaml.safe_load(open(sys.argv[2]))['iterations'])" "$ckpt" "$dir/config.yaml" || continue
   [ -f "$dir/eval/last_threshold-sr-val_seen/metrics_val_unseen.json" ] && continue
   OMP_NUM_THREADS=${THREADS:-1} nice -n "${NICE:-10}" python -m fgr2r.eval ckpt="$ckpt" threshold_sweep="$GRID" \
     progress=false > "$dir/eval_threshold-sweep.log" 2>&1
