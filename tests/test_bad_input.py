@@ -230,6 +230,20 @@ def test_resuming_from_another_agents_checkpoint_is_refused():
             check_same_run({"config": saved}, cfg, "last.pt")
 
 
+def test_resuming_a_checkpoint_of_another_dataset_or_fgr4r_rule_is_refused():
+    from fgr2r.train.checkpoint import check_same_run
+
+    def run(name, rule="paper"):
+        return {"agent": {"name": "selfmonitor"}, "subinstr": True, "dataset": {"name": name, "rule": rule}}
+
+    check_same_run({"config": run("r4r")}, OmegaConf.create(run("r4r")), "last.pt")
+    old = {"agent": {"name": "selfmonitor"}, "subinstr": True}  # from before the dataset group: R2R
+    check_same_run({"config": old}, OmegaConf.create(run("r2r")), "last.pt")
+    for saved, now in ((run("r2r"), run("r4r")), (old, run("r4r")), (run("r4r", "proposed"), run("r4r"))):
+        with pytest.raises(DataError, match="last.pt: field 'config.dataset': is a checkpoint of dataset.name="):
+            check_same_run({"config": saved}, OmegaConf.create(now), "last.pt")
+
+
 def test_a_checkpoint_whose_config_lacks_keys_is_one_clear_error(tmp_path):
     from fgr2r.eval.run import load_experiment
 

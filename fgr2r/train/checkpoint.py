@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 
 from fgr2r.atomic import atomic_path
 from fgr2r.errors import DataError
@@ -121,6 +122,21 @@ def check_same_run(ckpt: dict[str, Any], cfg, path: str | os.PathLike) -> None:
         raise DataError(f"is a checkpoint of agent={agent} subinstr={saved.get('subinstr')}, this run is "
                         f"agent={cfg.agent.name} subinstr={cfg.subinstr}; resume with the run's own settings "
                         "or start in another run_dir", file=str(path), field="config")
+    theirs, ours = _dataset_of(saved), _dataset_of(OmegaConf.to_container(cfg, resolve=False))
+    if theirs != ours:
+        show = lambda d: " ".join(f"dataset.{k}={v}" for k, v in d.items())  # noqa: E731
+        raise DataError(f"is a checkpoint of {show(theirs)}, this run is {show(ours)}; resume with the run's "
+                        "own dataset or start in another run_dir", file=str(path), field="config.dataset")
+
+
+def _dataset_of(config: dict) -> dict[str, str]:
+    """The dataset a run trains on: its name (r2r for checkpoints from before the dataset group)
+    and, for FGR4R, the connector rule."""
+    group = config.get("dataset") if isinstance(config.get("dataset"), dict) else {}
+    found = {"name": str(group.get("name", "r2r"))}
+    if found["name"] == "r4r" and config.get("subinstr"):
+        found["rule"] = str(group.get("rule", "paper"))
+    return found
 
 
 # What a checkpoint holds only to resume training; an exported model leaves it out.
