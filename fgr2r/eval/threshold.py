@@ -1,7 +1,8 @@
 """The shift threshold chosen on one validation split and used on the others.
 
 The shifting module fires when p^s_t exceeds a threshold (0.5 in the paper). The balanced shift
-loss trains p^s for a 50 % prior while about one step in five is a shift, and under the agent's
+loss trains p^s for a 50 % prior whatever the rate of shifts among the training steps (10 % for
+Self-Monitoring's sampled walks, 62 % for EnvDrop's teacher-forced ones), and under the agent's
 own actions the probabilities drift further from the teacher-forced ones: 0.5 is then no
 better founded than any other value. The threshold is a setting of evaluation, so it is chosen
 as one: sweep it on a split whose numbers are not reported (``val_seen``), keep the one with the

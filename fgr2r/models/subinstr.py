@@ -74,7 +74,7 @@ class SubInstructionConfig:
     # ground truth (scheduled sampling of the shift; the label follows the pointer)
     shift_sampling: float = 0.0
     # "prior": add log(pi / (1 - pi)) to the shift logit, pi the shift rate among the training
-    # steps; the balanced loss trains p^s for a 50 % prior while about one step in five shifts
+    # steps; the balanced loss trains p^s for a 50 % prior whatever the rate of shifts
     calibration: str = "none"
     # the predicted pointer leaves a sub-instruction only after this many actions under it
     # (1: the paper, a shift after any action)
