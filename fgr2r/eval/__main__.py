@@ -31,11 +31,12 @@ def main(cfg: DictConfig) -> None:
         splits = [cfg.split] if cfg.split else list(cfg.splits)
         sweep = None if cfg.threshold_sweep is None else ThresholdSweepOptions(
             tuple(float(t) for t in cfg.threshold_sweep), str(cfg.sweep_split), str(cfg.sweep_metric))
+        module_options = {"calibration": cfg.calibration, "min_steps": cfg.min_steps}
         results = evaluate_checkpoint(cfg.ckpt, splits, cfg.data_root, cfg.device, cfg.out_dir, cfg.batch_size,
                                       cfg.feedback, cfg.progress, oracle_shift=cfg.oracle_shift,
                                       shift_threshold=cfg.shift_threshold, pragmatic=pragmatic,
                                       max_episodes=cfg.max_episodes,
-                                      module_options={"calibration": cfg.calibration, "min_steps": cfg.min_steps},
+                                      module_options=module_options,
                                       eval_subinstr_dir=cfg.eval_subinstr_dir,
                                       merge_single_viewpoint=cfg.merge_single_viewpoint, threshold_sweep=sweep)
         scored = {s: {**r.metrics, **({"shift": r.shift} if r.shift else {})} for s, r in results.items() if r.metrics}
@@ -48,8 +49,7 @@ def main(cfg: DictConfig) -> None:
             if not r.metrics:
                 print(f"{s}: wrote a submission of {len(r.trajectories)} trajectories")
         out = evaluation_dir(cfg.ckpt, cfg.out_dir, cfg.oracle_shift, cfg.shift_threshold, pragmatic,
-                             {"calibration": cfg.calibration, "min_steps": cfg.min_steps}, cfg.eval_subinstr_dir,
-                             cfg.merge_single_viewpoint, sweep)
+                             module_options, cfg.eval_subinstr_dir, cfg.merge_single_viewpoint, sweep)
         written = sorted(p.name for p in out.iterdir() if any(p.name.endswith(f"_{s}.json") for s in splits))
         print(f"wrote {shown_path(out)}: {', '.join(written)}")
 

@@ -49,8 +49,7 @@ def _backward(trainer: Trainer, losses: dict[str, torch.Tensor], sync: bool) -> 
 def imitation(trainer: Trainer) -> dict[str, float]:
     batch = trainer.next_batch()
     roll = trainer.model(trainer.env, batch, trainer.exp.features, feedback=trainer.cfg.agent.feedback,
-                         generator=trainer.sample_gen,
-                         host_generator=trainer.host_gen)
+                         generator=trainer.sample_gen, host_generator=trainer.host_gen)
     return _backward(trainer, roll.losses, sync=True)
 
 
