@@ -61,8 +61,20 @@ def test_a_checkpoint_evaluates_to_the_numbers_training_logged(real_root, tmp_pa
     results = evaluate_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt", ["val_seen"], log=QUIET, max_episodes=6)
     assert results["val_seen"].metrics["sr"] == pytest.approx(summary["final"]["val_seen"]["sr"])
     assert results["val_seen"].shift == summary["final"]["val_seen"]["shift"]
-    out = tmp_path / "run" / "eval" / "last"
+    out = tmp_path / "run" / "eval" / "last_first6"
     assert {p.name for p in out.iterdir()} == {"trajectories_val_seen.json", "metrics_val_seen.json", "steps_val_seen.json"}
+
+
+def test_a_partial_or_sampled_evaluation_never_shares_the_whole_split_s_folder(tmp_path):
+    from fgr2r.eval.run import evaluation_dir
+
+    ckpt = tmp_path / "run" / "checkpoints" / "best_val_unseen_sr.pt"
+    whole = evaluation_dir(ckpt)
+    assert whole == tmp_path / "run" / "eval" / "best_val_unseen_sr"
+    assert evaluation_dir(ckpt, max_episodes=100).name == "best_val_unseen_sr_first100"
+    assert evaluation_dir(ckpt, feedback="sample").name == "best_val_unseen_sr_feedback-sample"
+    assert evaluation_dir(ckpt, oracle_shift=True, max_episodes=6).name == "best_val_unseen_sr_oracle_shift_first6"
+    assert evaluation_dir(ckpt, out_dir=tmp_path / "mine", max_episodes=6) == tmp_path / "mine"
 
 
 @pytest.mark.realdata
@@ -153,7 +165,7 @@ def test_evaluating_the_test_split_writes_a_valid_submission(real_root, tmp_path
                           extra=["iterations=1", "batch_size=6", "eval_every=1000"])
     train(compose(over), log=QUIET)
     results = evaluate_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt", ["test"], log=QUIET, max_episodes=6)
-    entries = json.loads((tmp_path / "run" / "eval" / "last" / "submission_test.json").read_text())
+    entries = json.loads((tmp_path / "run" / "eval" / "last_first6" / "submission_test.json").read_text())
     assert len(entries) == 6 and results["test"].metrics == {}
     from fgr2r.data.episodes import load_r2r
     from fgr2r.data.graph import NavGraph
@@ -174,7 +186,7 @@ def test_oracle_shifting_follows_the_truth_and_a_threshold_above_one_never_shift
                                  feedback="teacher")["val_seen"]
     never = evaluate_checkpoint(ckpt, ["val_seen"], log=QUIET, max_episodes=6, shift_threshold=1.01,
                                 feedback="teacher")["val_seen"]
-    assert (tmp_path / "run" / "eval" / "last_oracle_shift").is_dir()
+    assert (tmp_path / "run" / "eval" / "last_oracle_shift_feedback-teacher_first6").is_dir()
     moved = 0
     for steps in oracle.steps.values():
         for now, nxt in zip(steps, steps[1:]):
@@ -271,7 +283,7 @@ def test_a_threshold_sweep_reports_each_split_at_the_threshold_chosen_on_val_see
     thresholds = (0.0, 0.45, 0.55, 1.0)
     options = ThresholdSweepOptions(thresholds, "val_seen", "ndtw")
     swept = evaluate_checkpoint(ckpt, ["val_unseen"], log=QUIET, max_episodes=6, threshold_sweep=options)
-    record = json.loads((tmp_path / "run" / "eval" / "last_threshold-ndtw-val_seen" / "threshold_sweep.json").read_text())
+    record = json.loads((tmp_path / "run" / "eval" / "last_threshold-ndtw-val_seen_first6" / "threshold_sweep.json").read_text())
     # each threshold evaluated on its own, in a fresh process state
     alone = {t: evaluate_checkpoint(ckpt, ["val_seen", "val_unseen"], log=QUIET, max_episodes=6, shift_threshold=t,
                                     out_dir=tmp_path / f"alone{t}") for t in thresholds}

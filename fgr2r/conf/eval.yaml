@@ -9,7 +9,8 @@ splits: [val_seen, val_unseen]
 data_root: null            # where the data is on this machine (null: the run's data root)
 device: auto
 batch_size: 64
-max_episodes: null          # only the first N episodes of each split (a quick look; metrics over those)
+max_episodes: null          # only the first N episodes of each split (a quick look; metrics over those,
+                            # written to a folder of its own: eval/<checkpoint>..._first<N>)
 feedback: argmax
 oracle_shift: false        # move the sub-instruction pointer on the ground-truth shifts (a diagnostic)
 shift_threshold: null      # replace the trained p_shift threshold (null: the run's subinstr_module.threshold)

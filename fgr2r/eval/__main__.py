@@ -49,7 +49,8 @@ def main(cfg: DictConfig) -> None:
             if not r.metrics:
                 print(f"{s}: wrote a submission of {len(r.trajectories)} trajectories")
         out = evaluation_dir(cfg.ckpt, cfg.out_dir, cfg.oracle_shift, cfg.shift_threshold, pragmatic,
-                             module_options, cfg.eval_subinstr_dir, cfg.merge_single_viewpoint, sweep)
+                             module_options, cfg.eval_subinstr_dir, cfg.merge_single_viewpoint, sweep,
+                             feedback=cfg.feedback, max_episodes=cfg.max_episodes)
         written = sorted(p.name for p in out.iterdir() if any(p.name.endswith(f"_{s}.json") for s in splits))
         print(f"wrote {shown_path(out)}: {', '.join(written)}")
 

@@ -62,9 +62,11 @@ def evaluation_dir(ckpt_path: str | Path, out_dir: str | Path | None = None, ora
                    shift_threshold: float | None = None, pragmatic: PragmaticOptions | None = None,
                    module_options: dict | None = None, eval_subinstr_dir: str | None = None,
                    merge_single_viewpoint: bool = False,
-                   threshold_sweep: ThresholdSweepOptions | None = None) -> Path:
+                   threshold_sweep: ThresholdSweepOptions | None = None, *, feedback: str = "argmax",
+                   max_episodes: int | None = None) -> Path:
     """Where :func:`evaluate_checkpoint` writes: ``out_dir``, else ``<run>/eval/<checkpoint name>``
-    with the settings that change the rollout in the name."""
+    with the settings that change the rollout in the name, and ``_first<N>`` for an evaluation of
+    the first ``max_episodes`` only (so that a quick look never replaces the whole split's files)."""
     ckpt_path = Path(ckpt_path)
     if out_dir is not None:
         return Path(out_dir)
@@ -75,7 +77,9 @@ def evaluation_dir(ckpt_path: str | Path, out_dir: str | Path | None = None, ora
         (f"_subinstr-{Path(eval_subinstr_dir).name}" if eval_subinstr_dir else "") + \
         ("_merged" if merge_single_viewpoint else "") + \
         (threshold_sweep.folder_suffix() if threshold_sweep is not None else "") + \
-        (pragmatic.folder_suffix() if pragmatic is not None else "")
+        (pragmatic.folder_suffix() if pragmatic is not None else "") + \
+        (f"_feedback-{feedback}" if feedback != "argmax" else "") + \
+        (f"_first{max_episodes}" if max_episodes is not None else "")
     return ckpt_path.parent.parent / "eval" / name
 
 
@@ -121,7 +125,8 @@ def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root:
 
         exp.agent.subinstr.cfg = dataclasses.replace(exp.agent.subinstr.cfg, **module_options)
     out = evaluation_dir(ckpt_path, out_dir, oracle_shift, shift_threshold, pragmatic, module_options,
-                         eval_subinstr_dir, merge_single_viewpoint, threshold_sweep)
+                         eval_subinstr_dir, merge_single_viewpoint, threshold_sweep, feedback=feedback,
+                         max_episodes=max_episodes)
     env = exp.make_env()
     if threshold_sweep is not None:
         sweep = sweep_threshold(exp.agent, env, exp.eval_items[threshold_sweep.split], exp.features, threshold_sweep,

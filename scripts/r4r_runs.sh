@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# R4R val unseen with and without the sub-instruction module (FGR4R, both connector rules), for
+# Self-Monitoring and EnvDrop stage 1 at one fixed budget each (Self-Monitoring 500 updates,
+# EnvDrop 300: what finishes on a 2-core CPU machine in about 90 minutes; raise them with
+# SM_ITERATIONS, ED_ITERATIONS), one seed, on the real data. Training evaluates the fixed seeded
+# 2,000-instruction subset of each validation split (dataset.eval_subset); the whole split
+# (45,234 instructions on val unseen) is left to `python -m fgr2r.eval` on the best checkpoint
+# (FULL_EVAL=true runs it at the end of each run instead). Each run goes in the background with
+# its log in its run folder and resumes where it stopped when the script is started again; then
+# the runs' small records are kept under results/r4r and the table is written.
+#   DATA=../shared/data PARALLEL=2 bash scripts/r4r_runs.sh
+#   ONLY="sm-baseline sm-paper" bash scripts/r4r_runs.sh   # a subset
+set -euo pipefail
+DATA=${DATA:-data}
+THREADS=${THREADS:-1}
+OUT=${OUT:-runs/r4r}
+KEEP=${KEEP:-results/r4r}
+SEEDS=${SEEDS:-1}
+COMMON="dataset=r4r dataset.final_full_eval=${FULL_EVAL:-false}"
+SM="agent=selfmonitor iterations=${SM_ITERATIONS:-500} eval_every=${SM_EVAL_EVERY:-250}"
+ED="agent=envdrop iterations=${ED_ITERATIONS:-300} eval_every=${ED_EVAL_EVERY:-150}"
+# name | overrides. Ordered so that the two runs that start together generate different R4R files.
+RUNS=(
+  "sm-baseline|$SM subinstr=false"
+  "ed-paper|$ED subinstr=true dataset.rule=paper"
+  "sm-paper|$SM subinstr=true dataset.rule=paper"
+  "ed-baseline|$ED subinstr=false"
+  "ed-proposed|$ED subinstr=true dataset.rule=proposed"
+  "sm-proposed|$SM subinstr=true dataset.rule=proposed"
+)
+mkdir -p "$OUT"
+for entry in "${RUNS[@]}"; do
+  name=${entry%%|*}
+  overrides=${entry#*|}
+  if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]]; then continue; fi
+  for seed in $SEEDS; do
+    dir="$OUT/$name-seed$seed"
+    mkdir -p "$dir"
+    # shellcheck disable=SC2086
+    nohup nice -n "${NICE:-10}" python -m fgr2r.train $COMMON $overrides seed="$seed" data.root="$DATA" \
+      threads="$THREADS" progress=false tensorboard=false resume=auto run_dir="$dir" > "$dir/train.log" 2>&1 &
+    if [ "${PARALLEL:-2}" -le "$(jobs -rp | wc -l)" ]; then wait -n; fi
+  done
+done
+wait
+python -m fgr2r.results "$OUT"/*/ --keep-into "$KEEP" -o "$OUT/results.md"
