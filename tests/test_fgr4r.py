@@ -90,7 +90,8 @@ def test_proposed_rule_drops_the_stop_and_gives_the_connector_its_own_sub_instru
     assert one["instructions"][1] == "Go to the sofa, turn left. turn right and walk 1 meter. Go to the window."
     several, _ = _join(items, g, "proposed", 1, 4)
     assert several["chunk_view"] == [[[1, 4], [4, 7], [7, 7], [7, 8]], [[1, 3], [3, 4], [4, 7], [7, 7], [7, 8]]]
-    assert _subs(several)[0] == ["walk forward to the sofa", "walk forward 3 meter", "turn around", "walk to the bed"]
+    assert _subs(several)[0] == ["walk forward to the sofa", "walk forward 3 meters", "turn around", "walk to the bed"]
+    assert several["instructions"][0] == "walk forward to the sofa walk forward 3 meters. Turn around, walk to the bed."
 
 
 def test_a_dropped_stop_with_its_own_viewpoints_hands_them_to_the_sub_instruction_before(world):

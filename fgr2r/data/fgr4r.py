@@ -54,7 +54,8 @@ from fgr2r.text.spans import sub_instruction_spans
 from fgr2r.text.tokenizer import tokenize
 
 FGR4R_RULES = ("paper", "proposed")
-FGR4R_VERSION = 1  # bump when the joining rules change: cached files are keyed by it
+FGR4R_VERSION = 2  # bump when the joining rules change: cached files are keyed by it
+# (2: a connector's words say "meters" beyond one metre, as its text does)
 
 # "Describes stopping": after any leading connectives, the sub-instruction's first word is one of
 # these lemmas. In FGR2R val_unseen 576 final sub-instructions start with "stop", 400 with "wait",
@@ -119,11 +120,11 @@ def geometry_description(graph: NavGraph, connector: Connector) -> ConnectorText
     metres = max(1, round(float(np.sum(graph.edge_length(idx[:-1], idx[1:])))))
     unit = "meter" if metres == 1 else "meters"
     if abs(turn) < STRAIGHT:
-        text, words = f"walk forward {metres} {unit}.", ["walk", "forward", str(metres), "meter"]
+        text, words = f"walk forward {metres} {unit}.", ["walk", "forward", str(metres), unit]
     else:
         side = "around" if abs(turn) >= AROUND else ("right" if turn > 0 else "left")
         text = f"turn {side} and walk {metres} {unit}."
-        words = ["turn", side, "and", "walk", str(metres), "meter"]
+        words = ["turn", side, "and", "walk", str(metres), unit]
     return ConnectorText(text, tuple(words))
 
 
