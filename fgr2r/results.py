@@ -1,9 +1,12 @@
 """``python -m fgr2r.results RUN_DIR ... [--split val_unseen] [-o table.md] [--keep-into results/r2r]``:
-the with/without table of evaluated runs (mean ± std over seeds) beside the paper's Table 1 SR.
+the with/without table of evaluated runs (mean ± std over seeds) beside the paper's values
+(Table 1's SR for R2R, its appendix's SR and nDTW for R4R).
 
 ``--keep-into DIR`` first copies each run's small text records (config, run.json, overrides,
 metrics.jsonl, the evaluations' metrics; no checkpoints or trajectories) into ``DIR/<run name>``,
-where the same command regenerates the table without the runs."""
+where the same command regenerates the table without the runs. Every run is checked first: when
+one is not an evaluated training run (one still before its first evaluation, say), nothing is
+kept and the error names each such run."""
 
 from __future__ import annotations
 
@@ -11,8 +14,8 @@ import sys
 from pathlib import Path
 
 from fgr2r.atomic import write_text
-from fgr2r.errors import ArgumentParser, count, run_command
-from fgr2r.eval.results import keep_run_records, results_table
+from fgr2r.errors import ArgumentParser, DataError, count, run_command
+from fgr2r.eval.results import best_evaluation, keep_run_records, results_table
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,6 +34,15 @@ def main(argv: list[str] | None = None) -> int:
 
     def run() -> None:
         if args.keep_into:
+            refused = []
+            for r in args.runs:  # all or none: a half-kept list would regenerate another table
+                try:
+                    best_evaluation(Path(r))
+                except DataError as exc:
+                    refused.append(str(exc))
+            if refused:
+                raise DataError(f"--keep-into kept nothing: {len(refused)} of {len(args.runs)} runs cannot be kept: "
+                                + "; ".join(refused))
             for r in args.runs:
                 files = keep_run_records(r, Path(args.keep_into) / Path(r).resolve().name)
                 print(f"kept {len(files)} records of {r} in {Path(args.keep_into) / Path(r).resolve().name}")

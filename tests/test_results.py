@@ -9,12 +9,13 @@ from fgr2r.errors import DataError
 from fgr2r.eval.results import results_table
 
 
-def _run(root, seed, subinstr, evals):
-    run = root / f"run{seed}{subinstr}"
+def _run(root, seed, subinstr, evals, dataset=None):
+    run = root / f"run{seed}{subinstr}{dataset['rule'] if dataset else ''}"
     run.mkdir()
     (run / "config.yaml").write_text(
         f"agent: {{name: selfmonitor}}\nsubinstr: {str(subinstr).lower()}\nseed: {seed}\n"
-        "features: {kind: objects}\nselect: {split: val_unseen, metric: sr}\n")
+        "features: {kind: objects}\nselect: {split: val_unseen, metric: sr}\n"
+        + (f"dataset: {{name: {dataset['name']}, rule: {dataset['rule']}}}\n" if dataset else ""))
     with open(run / "metrics.jsonl", "w") as f:
         for it, m in evals.items():
             f.write(json.dumps({"iteration": it, "val_unseen/sr": m["sr"]}) + "\n")
@@ -39,6 +40,30 @@ def test_table_takes_each_runs_best_iteration_and_averages_seeds(tmp_path):
     assert "1000 (1500), 500 (1000)" in row_with and row_with.endswith("| 42.4 |")
     row_without = next(line for line in table.splitlines() if "| no |" in line)
     assert "| 25.0 |" in row_without and row_without.endswith("| 40.7 |")
+
+
+def test_r4r_runs_of_two_rules_are_two_rows_beside_the_appendix_values(tmp_path):
+    def m(sr):
+        return {**_m(sr, 0.4), "sdtw": sr / 4, "cls": 0.35}
+
+    paper = _run(tmp_path, 1, True, {500: m(0.20)}, {"name": "r4r", "rule": "paper"})
+    proposed = _run(tmp_path, 1, True, {500: m(0.10)}, {"name": "r4r", "rule": "proposed"})
+    baseline = _run(tmp_path, 1, False, {500: m(0.30)}, {"name": "r4r", "rule": "paper"})
+    lines = results_table([paper, proposed, baseline]).splitlines()
+    assert lines[0].startswith("| dataset | rule |") and "| SDTW | CLS |" in lines[0]
+    rows = {tuple(c.strip() for c in line.split("|")[2:5]): line for line in lines[2:]}
+    # not averaged as two seeds: each rule its own row, SR 20.0 and 10.0 (SDTW a quarter, CLS 35)
+    assert "| 20.0 | 10.0 | 40.0 | 5.0 | 35.0 |" in rows[("paper", "selfmonitor", "yes")]
+    assert "| 10.0 | 5.0 | 40.0 | 2.5 | 35.0 |" in rows[("proposed", "selfmonitor", "yes")]
+    # the rule does not apply without the module; the paper's R4R SR and nDTW, not Table 1's R2R SR
+    assert rows[("–", "selfmonitor", "no")].endswith("| 25.8 | 41 |")
+    assert rows[("paper", "selfmonitor", "yes")].endswith("| 27.4 | 42 |")
+
+
+def test_an_r2r_table_keeps_its_columns(tmp_path):
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40)})
+    head = results_table([a]).splitlines()[0]
+    assert head.startswith("| agent |") and "SDTW" not in head and head.endswith("| paper SR (val unseen) |")
 
 
 def test_max_iteration_compares_runs_at_one_budget(tmp_path):
@@ -80,6 +105,19 @@ def test_kept_records_regenerate_the_same_table_without_the_heavy_files(tmp_path
         f"{a.name}/eval/iter001000/metrics_val_unseen.json", f"{a.name}/metrics.jsonl",
         f"{b.name}/config.yaml", f"{b.name}/eval/iter000500/metrics_val_unseen.json", f"{b.name}/metrics.jsonl"])
     assert results_table([kept / a.name, kept / b.name]) == results_table([a, b])
+
+
+def test_keep_into_keeps_nothing_when_one_run_has_no_evaluation_and_names_each_such_run(tmp_path, capsys):
+    from fgr2r.results import main
+
+    done = _run(tmp_path, 1, True, {500: _m(0.30, 0.40)})
+    training = _run(tmp_path, 2, True, {})  # still before its first evaluation
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main([str(done), str(training), str(empty), "--keep-into", str(tmp_path / "kept")]) == 2
+    err = capsys.readouterr().err
+    assert "2 of 3 runs" in err and str(training / "metrics.jsonl") in err and str(empty / "config.yaml") in err
+    assert not (tmp_path / "kept").exists()
 
 
 def test_an_evaluation_name_takes_each_runs_folder_of_that_name(tmp_path):

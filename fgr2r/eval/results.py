@@ -3,7 +3,9 @@
 A run directory (written by training) holds ``config.yaml``, ``metrics.jsonl`` and
 ``eval/iterNNNNNN/metrics_<split>.json``. Each run contributes the evaluation at the iteration
 its selection metric was best (``select.split`` / ``select.metric`` of its config), as the
-official codes report; runs are grouped by (agent, subinstr, features) and averaged over seeds.
+official codes report; runs are grouped by (dataset, FGR4R rule, agent, subinstr, features) and
+averaged over seeds; a table with R4R runs names the dataset and rule of each row, adds SDTW and CLS
+and sets the paper's R4R values (its appendix) beside them.
 ``max_iteration`` compares runs at an equal training budget: evaluations after it are ignored, so
 a run trained longer contributes its best evaluation up to that iteration.
 """
@@ -15,6 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from omegaconf import OmegaConf
 
 from fgr2r.atomic import write_text
 from fgr2r.errors import DataError, read_json
@@ -24,7 +27,10 @@ from fgr2r.train.logger import read_metrics
 # Hong et al. 2020, Table 1, R2R val unseen SR (%), ResNet-152 features: (without, with) the module.
 PAPER_SR = {"seq2seq": (21.8, 22.9), "speaker_follower": (29.8, 34.7), "selfmonitor": (40.7, 42.4),
             "envdrop": (46.6, 46.7)}
+# Its appendix, R4R val unseen SR (%) and nDTW (%): (without, with) the module.
+PAPER_R4R = {"selfmonitor": ((25.8, 27.4), (41.0, 42.0)), "envdrop": ((31.2, 21.5), (39.0, 48.0))}
 COLUMNS = ("pl", "ne", "osr", "sr", "spl", "ndtw")
+R4R_COLUMNS = ("sdtw", "cls")  # path fidelity: R4R is judged by it, not by the goal alone
 
 
 def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str | None = None) -> dict:
@@ -54,31 +60,46 @@ def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str
                             f"writes it), found {len(found)}", file=str(run / "eval"))
         folder, iteration = found[0], found[0].name
     splits = {p.stem[len("metrics_"):]: read_json(p) for p in folder.glob("metrics_*.json")}
-    return {"agent": cfg.agent.name, "subinstr": bool(cfg.subinstr), "features": cfg.features.kind,
+    dataset = str(OmegaConf.select(cfg, "dataset.name", default="r2r"))  # runs before R4R training: R2R
+    rule = str(OmegaConf.select(cfg, "dataset.rule", default="–")) if dataset == "r4r" and cfg.subinstr else "–"
+    return {"dataset": dataset, "rule": rule,
+            "agent": cfg.agent.name, "subinstr": bool(cfg.subinstr), "features": cfg.features.kind,
             "seed": int(cfg.seed), "iteration": iteration, "last_evaluated": last, "splits": splits}
 
 
 def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
                   max_iteration: int | None = None, evaluation: str | None = None) -> str:
-    """Markdown: one row per (agent, subinstr, features), mean ± std over seeds (population std),
-    and the paper's val unseen SR (Table 1; the paper reports no val seen column for it). With
-    ``evaluation``, each run's evaluation folder of that name (:func:`best_evaluation`)."""
+    """Markdown: one row per (dataset, FGR4R rule, agent, subinstr, features), mean ± std over
+    seeds (population std), and the paper's val unseen SR (Table 1 for R2R, its appendix for R4R;
+    the paper reports no val seen column). With ``evaluation``, each run's evaluation folder of that
+    name (:func:`best_evaluation`). The dataset and rule columns, SDTW, CLS and the paper's R4R
+    nDTW appear when an R4R run is in the table."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for run in runs:
         r = best_evaluation(Path(run), max_iteration, evaluation)
-        groups[(r["agent"], r["subinstr"], r["features"])].append(r)
-    head = ["agent", "module", "features", "seeds", "best iter (of)"] + [c.upper() for c in COLUMNS] + ["paper SR (val unseen)"]
+        groups[(r["dataset"], r["rule"], r["agent"], r["subinstr"], r["features"])].append(r)
+    r4r = any(key[0] == "r4r" for key in groups)
+    columns = COLUMNS + (R4R_COLUMNS if r4r else ())
+    head = (["dataset", "rule"] if r4r else []) + ["agent", "module", "features", "seeds", "best iter (of)"] + \
+        [c.upper() for c in columns] + ["paper SR (val unseen)"] + (["paper nDTW"] if r4r else [])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for (agent, sub, feats), rs in sorted(groups.items()):
-        cells = [agent, "yes" if sub else "no", feats, ",".join(str(r["seed"]) for r in rs),
-                 ", ".join(f"{r['iteration']} ({r['last_evaluated']})" for r in rs)]
-        for c in COLUMNS:
-            vals = np.array([r["splits"][split][c] for r in rs if split in r["splits"]], dtype=float)
+    for (dataset, rule, agent, sub, feats), rs in sorted(groups.items()):
+        cells = ([dataset.upper(), rule] if r4r else []) + \
+            [agent, "yes" if sub else "no", feats, ",".join(str(r["seed"]) for r in rs),
+             ", ".join(f"{r['iteration']} ({r['last_evaluated']})" for r in rs)]
+        for c in columns:
+            vals = np.array([r["splits"][split][c] for r in rs if split in r["splits"] and c in r["splits"][split]],
+                            dtype=float)
             scale = 1.0 if c in ("pl", "ne") else 100.0  # rates as percentages, like the paper
             cells.append(f"{scale * vals.mean():.1f} ± {scale * vals.std():.1f}" if len(vals) > 1
                          else f"{scale * vals.mean():.1f}" if len(vals) else "–")
-        paper = PAPER_SR.get(agent)
-        cells.append(f"{paper[1 if sub else 0]:.1f}" if paper else "–")
+        if dataset == "r4r":
+            paper = PAPER_R4R.get(agent)
+            cells += [f"{paper[0][sub]:.1f}", f"{paper[1][sub]:.0f}"] if paper else ["–", "–"]
+        else:
+            paper = PAPER_SR.get(agent)
+            cells.append(f"{paper[1 if sub else 0]:.1f}" if paper else "–")
+            cells += ["–"] if r4r else []
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
