@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # R4R val unseen with and without the sub-instruction module (FGR4R, both connector rules), for
-# Self-Monitoring and EnvDrop stage 1 at one fixed budget each (Self-Monitoring 500 updates,
-# EnvDrop 300: what finishes on a 2-core CPU machine in about 90 minutes; raise them with
+# Self-Monitoring and EnvDrop stage 1 at one fixed budget each (Self-Monitoring 400 updates,
+# EnvDrop 300: what finishes on a 2-core CPU machine in about two hours; raise them with
 # SM_ITERATIONS, ED_ITERATIONS), one seed, on the real data. Training evaluates the fixed seeded
 # 2,000-instruction subset of each validation split (dataset.eval_subset); the whole split
 # (45,234 instructions on val unseen) is left to `python -m fgr2r.eval` on the best checkpoint
@@ -17,7 +17,7 @@ OUT=${OUT:-runs/r4r}
 KEEP=${KEEP:-results/r4r}
 SEEDS=${SEEDS:-1}
 COMMON="dataset=r4r dataset.final_full_eval=${FULL_EVAL:-false}"
-SM="agent=selfmonitor iterations=${SM_ITERATIONS:-500} eval_every=${SM_EVAL_EVERY:-250}"
+SM="agent=selfmonitor iterations=${SM_ITERATIONS:-400} eval_every=${SM_EVAL_EVERY:-200}"
 ED="agent=envdrop iterations=${ED_ITERATIONS:-300} eval_every=${ED_EVAL_EVERY:-150}"
 # name | overrides. Ordered so that the two runs that start together generate different R4R files.
 RUNS=(

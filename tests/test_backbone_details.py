@@ -32,13 +32,13 @@ def test_seq2seq_concatenates_the_same_dropped_h_t_its_attention_queries_with():
     assert torch.allclose(seen["x"][:, 6:], 0.5 * out.h)
 
 
-def _progress_losses(t: int) -> dict:
-    bb = SelfMonitor(SelfMonitorConfig(word_embedding=8, hidden=6, projection=8, max_length=10, angle_repeat=2),
-                     vocab_size=10, feature_dim=4).train()
+def _progress_losses(t: int, d0=(10.0, 8.0), dt=(5.0, 2.0), floor=None) -> dict:
+    bb = SelfMonitor(SelfMonitorConfig(word_embedding=8, hidden=6, projection=8, max_length=10, angle_repeat=2,
+                                       progress_floor=floor), vocab_size=10, feature_dim=4).train()
     out = StepOutput(torch.zeros(2, 3), torch.zeros(2, 6), torch.zeros(2, 6), torch.zeros(2, 6), torch.zeros(2, 10),
                      None, {"progress": torch.tensor([0.5, 0.0])})
-    first = type("Obs", (), {"distance_to_goal": np.array([10.0, 8.0])})()
-    now = type("Obs", (), {"distance_to_goal": np.array([5.0, 2.0])})()
+    first = type("Obs", (), {"distance_to_goal": np.array(d0)})()
+    now = type("Obs", (), {"distance_to_goal": np.array(dt)})()
     return bb.auxiliary_losses(out, now, first, torch.tensor([True, True]), torch.tensor(2.0), t)
 
 
@@ -50,3 +50,13 @@ def test_self_monitoring_progress_loss_from_the_second_step_on():
     # targets: (10 - 5) / 10 = 0.5, and 1 within 3 m; estimates 0.5 and 0: squared errors 0 and 1, over 2 agents
     got = _progress_losses(1)
     assert set(got) == {"progress"} and float(got["progress"]) == 0.5
+
+
+def test_self_monitoring_progress_target_is_bounded_below_by_its_floor_on_a_goal_beside_the_start():
+    # an R4R path whose goal is its start (d0 = 0), the agent 10 m away; and d0 = 4 m, the agent 6 m away
+    d0, dt = (0.0, 4.0), (10.0, 6.0)
+    unbounded = float(_progress_losses(1, d0, dt)["progress"])
+    assert unbounded > 1e12  # (0 - 10) / 1e-6 = -1e7: what the official target gives
+    # floor -1: targets -1 and max(-1, (4 - 6) / 4) = -0.5; estimates 0.5 and 0: (1.5^2 + 0.5^2) / 2
+    assert float(_progress_losses(1, d0, dt, floor=-1.0)["progress"]) == 1.25
+

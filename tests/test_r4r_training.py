@@ -46,6 +46,12 @@ def test_r4r_doubles_the_agent_s_decoding_steps_and_widens_its_instructions(tmp_
     assert cfg.agent.params.max_steps == 15
 
 
+def test_r4r_bounds_self_monitoring_s_progress_target_and_r2r_leaves_it_unbounded(tmp_path):
+    r4r = derive(compose(_overrides(tmp_path / "a", False)), log=QUIET)
+    r2r = derive(compose([o for o in _overrides(tmp_path / "b", False) if not o.startswith("dataset")]), log=QUIET)
+    assert r4r.agent.params.progress_floor == -1.0 and r2r.agent.params.progress_floor is None
+
+
 @pytest.mark.parametrize("bad,message", [("dataset.rule=papr", "dataset.rule=papr; known: paper, proposed"),
                                          ("dataset.speaker=s.pt", "set dataset.rule=proposed")])
 def test_an_invalid_r4r_option_is_a_clear_error(tmp_path, bad, message):

@@ -12,7 +12,10 @@ Facts from the official code (``shared/docs/agents.md`` §3):
   h_{t-1} over g(candidates); LSTMCell([g(u_{t-1}); v_hat; c_hat]); action logits
   g(u_k) . W_a [c_hat; dropout(h_t)];
 - progress monitor: p_t = tanh(w [alpha_t; dropout(sigmoid(W [h_{t-1}; v_hat]) * tanh(c_t))]),
-  target (d_0 - d_t) / d_0 (1 within 3 m), MSE, from the second step on (none at t = 0). The official loss is (1 - l) CE + l MSE with
+  target (d_0 - d_t) / d_0 (1 within 3 m), MSE, from the second step on (none at t = 0); on R4R,
+  whose goal can be beside its start (d_0 < 1 m for 6 % of R4R train paths, 0 for 1,155), the
+  target is bounded below by ``progress_floor`` = -1 (``dataset.progress_floor``), the tanh's
+  own bound, where it would otherwise reach -1e7. The official loss is (1 - l) CE + l MSE with
   l = 0.5; here CE + ``progress_weight`` MSE with ``progress_weight = l / (1 - l) = 1``, the
   same up to a factor that Adam does not see.
 
@@ -58,6 +61,7 @@ class SelfMonitorConfig:
     progress_monitor: bool = True  # removed automatically with subinstr=true
     progress_weight: float = 1.0
     success_distance: float = 3.0  # metres: progress target is 1 within it
+    progress_floor: float | None = None  # lowest target; None: unbounded, as the official code
 
 
 class SelfMonitor(Backbone):
@@ -157,5 +161,7 @@ class SelfMonitor(Backbone):
         d0 = to_device(first_obs.distance_to_goal.astype(np.float32), active.device)
         dt = to_device(obs.distance_to_goal.astype(np.float32), active.device)
         target = torch.where(dt <= self.cfg.success_distance, torch.ones_like(dt), (d0 - dt) / d0.clamp_min(1e-6))
+        if self.cfg.progress_floor is not None:  # R4R: a goal beside the start (d0 ~ 0) has no bound below
+            target = target.clamp_min(self.cfg.progress_floor)
         mse = F.mse_loss(out.extra["progress"][active], target[active], reduction="sum") / denom
         return {"progress": self.cfg.progress_weight * mse}

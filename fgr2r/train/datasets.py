@@ -32,8 +32,9 @@ def dataset_name(cfg: DictConfig) -> str:
 
 
 def derive_dataset(cfg: DictConfig, log: Callable = print) -> None:
-    """The dataset's part of the one derivation step (``cfg`` open): R4R's instruction positions
-    and decoding steps replace the agent's R2R ones."""
+    """The dataset's part of the one derivation step (``cfg`` open): R4R's instruction positions,
+    decoding steps and, for an agent with a progress monitor, the progress target's floor replace
+    the agent's R2R ones."""
     name = dataset_name(cfg)
     if name not in ("r2r", "r4r"):
         raise ValueError(f"dataset={name}; known: r2r, r4r")
@@ -52,6 +53,9 @@ def derive_dataset(cfg: DictConfig, log: Callable = print) -> None:
     log(f"R4R: agent.params.max_length {params.max_length} -> {ds.max_length}, max_steps {params.max_steps} -> "
         f"{steps} (dataset.max_length, dataset.max_steps)")
     params.max_length, params.max_steps = int(ds.max_length), steps
+    if "progress_floor" in params and ds.progress_floor is not None:
+        log(f"R4R: agent.params.progress_floor {params.progress_floor} -> {ds.progress_floor} (dataset.progress_floor)")
+        params.progress_floor = float(ds.progress_floor)
 
 
 def r4r_split(cfg: DictConfig, split: str, graph: NavGraph, fgr2r_source: str | Path | None = None,

@@ -12,6 +12,8 @@ params:                   # fgr2r.agents.selfmonitor.SelfMonitorConfig
   progress_monitor: true   # removed automatically with subinstr=true (as in the paper)
   progress_weight: 1.0     # = l / (1 - l) for the official l = 0.5
   success_distance: 3.0    # [m] the progress target is 1 within it
+  progress_floor: null     # the lowest progress target; null: unbounded, as the official (d_0 - d_t) / d_0
+                           # (dataset=r4r sets dataset.progress_floor)
 batch_size: 64
 iterations: 60000          # 300 epochs x 200 iterations (the official schedule without augmentation)
 eval_every: 1000           # every 5 epochs of 200 iterations

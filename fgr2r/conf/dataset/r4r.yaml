@@ -9,6 +9,9 @@ max_length: 160            # replaces agent.params.max_length [instruction posit
                            # on average, 99 % at most 106
 max_steps: null            # replaces agent.params.max_steps [decoding steps]; null: twice the agent's
                            # (R4R val_unseen paths: 12.1 viewpoints on average, at most 16; R2R's 6.0)
+progress_floor: -1.0       # replaces agent.params.progress_floor (Self-Monitoring's progress target): an R4R
+                           # goal can be beside its start (d_0 < 1 m for 6 % of train paths), where the
+                           # official (d_0 - d_t) / d_0 reaches -1e7; -1 is the monitor's tanh bound
 eval_subset: 2000          # instructions of each evaluation split while training: the fixed subset of
                            # fgr2r.train.datasets.eval_subset; null: the whole split (45,234 on val_unseen)
 eval_subset_seed: 0        # the subset's seed
