@@ -33,7 +33,7 @@ def test_a_tiny_r4r_run_evaluates_a_subset_then_the_whole_split(tmp_path, subins
     n_full = sum(len(o["instructions"]) for o in joins)  # 9 per join
     run = tmp_path / "run"
     during = json.loads((run / "eval" / "iter000002" / "trajectories_val_seen.json").read_text())
-    after = json.loads((run / "eval" / "full_best_val_seen_sr" / "trajectories_val_seen.json").read_text())
+    after = json.loads((run / "eval" / "best_val_seen_sr_full" / "trajectories_val_seen.json").read_text())
     assert len(during) == 20 and len(after) == n_full == 9 * len(joins)
     assert {"ndtw", "sdtw", "cls", "sr", "spl"} <= set(summary["full"]["val_seen"])
     assert ("shift" in summary["full"]["val_seen"]) is subinstr

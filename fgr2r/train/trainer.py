@@ -279,7 +279,8 @@ def evaluate_and_select(trainer: Trainer, losses: dict[str, float]) -> None:
 def full_evaluation(trainer: Trainer) -> dict:
     """R4R evaluated on a subset while training (``dataset.eval_subset``): with
     ``dataset.final_full_eval``, the best checkpoint on the whole evaluation splits, written to
-    ``eval/full_<checkpoint>/`` -> ``{"full": {split: metrics}}`` (nothing otherwise)."""
+    ``eval/<checkpoint>_full/`` (``python -m fgr2r.results ... --evaluation full`` tables it)
+    -> ``{"full": {split: metrics}}`` (nothing otherwise)."""
     cfg = trainer.cfg
     if OmegaConf.select(cfg, "dataset.eval_subset", default=None) is None or not cfg.dataset.final_full_eval:
         return {}
@@ -287,7 +288,7 @@ def full_evaluation(trainer: Trainer) -> dict:
 
     ckpt = trainer.run_dir / "checkpoints" / f"best_{cfg.select.split}_{cfg.select.metric}.pt"
     results = evaluate_checkpoint(ckpt, list(cfg.eval_splits), cfg.data.root, cfg.device,
-                                  trainer.run_dir / "eval" / f"full_{ckpt.stem}", max(cfg.batch_size, 64),
+                                  trainer.run_dir / "eval" / f"{ckpt.stem}_full", max(cfg.batch_size, 64),
                                   cfg.agent.eval_feedback, cfg.progress, trainer.log)
     full = {split: {**r.metrics, **({"shift": r.shift} if r.shift else {})} for split, r in results.items()}
     trainer.log(format_metrics(f"{ckpt.name} on the whole splits", full))

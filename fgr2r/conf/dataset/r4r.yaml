@@ -15,4 +15,4 @@ progress_floor: -1.0       # replaces agent.params.progress_floor (Self-Monitori
 eval_subset: 2000          # instructions of each evaluation split while training: the fixed subset of
                            # fgr2r.train.datasets.eval_subset; null: the whole split (45,234 on val_unseen)
 eval_subset_seed: 0        # the subset's seed
-final_full_eval: true      # after training, the best checkpoint on the whole evaluation splits (eval/full_<ckpt>/)
+final_full_eval: true      # after training, the best checkpoint on the whole evaluation splits (eval/<ckpt>_full/)
