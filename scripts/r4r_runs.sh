@@ -3,9 +3,11 @@
 # Self-Monitoring and EnvDrop stage 1 at one fixed budget each (Self-Monitoring 400 updates,
 # EnvDrop 300: what finishes on a 2-core CPU machine in about two hours; raise them with
 # SM_ITERATIONS, ED_ITERATIONS), one seed, on the real data. Training evaluates the fixed seeded
-# 2,000-instruction subset of each validation split (dataset.eval_subset); the whole split
-# (45,234 instructions on val unseen) is left to `python -m fgr2r.eval` on the best checkpoint
-# (FULL_EVAL=true runs it at the end of each run instead). Each run goes in the background with
+# 2,000-instruction subset of each validation split (dataset.eval_subset: all of R4R val seen's
+# 1,035); then the best checkpoint is evaluated on the whole splits (45,234 instructions on val
+# unseen) into eval/best_val_unseen_sr_full (FULL_EVAL=false leaves that out; the same evaluation
+# later: python -m fgr2r.eval ckpt=RUN/checkpoints/best_val_unseen_sr.pt splits=[val_unseen]
+# out_dir=RUN/eval/best_val_unseen_sr_full). Each run goes in the background with
 # its log in its run folder and resumes where it stopped when the script is started again; then
 # the runs' small records are kept under results/r4r and the table is written.
 #   DATA=../shared/data PARALLEL=2 bash scripts/r4r_runs.sh
@@ -16,7 +18,7 @@ THREADS=${THREADS:-1}
 OUT=${OUT:-runs/r4r}
 KEEP=${KEEP:-results/r4r}
 SEEDS=${SEEDS:-1}
-COMMON="dataset=r4r dataset.final_full_eval=${FULL_EVAL:-false}"
+COMMON="dataset=r4r dataset.final_full_eval=${FULL_EVAL:-true}"
 SM="agent=selfmonitor iterations=${SM_ITERATIONS:-400} eval_every=${SM_EVAL_EVERY:-200}"
 ED="agent=envdrop iterations=${ED_ITERATIONS:-300} eval_every=${ED_EVAL_EVERY:-150}"
 # name | overrides. Ordered so that the two runs that start together generate different R4R files.
@@ -44,3 +46,4 @@ for entry in "${RUNS[@]}"; do
 done
 wait
 python -m fgr2r.results "$OUT"/*/ --keep-into "$KEEP" -o "$OUT/results.md"
+if [ "${FULL_EVAL:-true}" = true ]; then python -m fgr2r.results "$OUT"/*/ --evaluation full -o "$OUT/results_full.md"; fi
