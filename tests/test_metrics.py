@@ -63,6 +63,16 @@ def test_spl_uses_the_shortest_distance_not_the_reference_length(grid):
     assert m["spl"] == pytest.approx(2.0 / 4.0)
 
 
+def test_spl_of_a_goal_at_the_start_is_one_for_staying_and_zero_for_a_walk_back(grid):
+    g, ix = grid
+    start = ix([(0, 0)])
+    loop = ix([(0, 0), (1, 0), (0, 0)])  # R4R: a path joined back to its start, l = 0
+    stay = M.episode_metrics(g, start, loop)
+    assert stay["sr"] == 1.0 and stay["pl"] == 0.0 and stay["spl"] == 1.0
+    back = M.episode_metrics(g, loop, loop)
+    assert back["sr"] == 1.0 and back["pl"] == pytest.approx(2.0) and back["spl"] == 0.0
+
+
 def test_ndtw_of_staying_is_exp_of_summed_distances(grid):
     g, ix = grid
     ref = ix([(0, 0), (1, 0), (2, 0)])

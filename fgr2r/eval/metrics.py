@@ -8,7 +8,8 @@ The one place that decides the conventions that differ between codebases:
 
 - success: final distance to the goal **< 3.0 m** (strict, the official R2R evaluator);
 - OSR: the nearest visited viewpoint is < 3.0 m from the goal;
-- SPL = S * d(start, goal) / max(PL, d(start, goal)) with the **shortest-path** distance;
+- SPL = S * d(start, goal) / max(PL, d(start, goal)) with the **shortest-path** distance (1 for a
+  successful walk of length 0 to a goal at its start, where the ratio is 0 / 0);
 - nDTW = exp(-DTW / (3.0 * |R|)), SDTW counts success with final distance **<= 3.0 m**
   (google-research r4r), CLS after Jain et al. 2019;
 - consecutive repeated viewpoints (turning in place) are removed before DTW and CLS.
@@ -59,8 +60,13 @@ def success(nav_error: float) -> float:
 
 
 def spl(succeeded: float, shortest: float, length: float) -> float:
-    """Success weighted by path length: S * l / max(p, l), l the shortest start-goal distance."""
-    return succeeded * shortest / max(length, shortest) if succeeded else 0.0
+    """Success weighted by path length: S * l / max(p, l), l the shortest start-goal distance
+    [m], p the walk's length [m], written as S * (1 if p <= l else l / p): the same value for every
+    l > 0, and 1 for a successful walk that stays at a goal equal to its start (l = p = 0, an R4R
+    join that returns to its start), where l / max(p, l) is 0 / 0."""
+    if not succeeded:
+        return 0.0
+    return succeeded * (1.0 if length <= shortest else shortest / length)
 
 
 def _pairwise(graph: NavGraph, a: Sequence[int], b: Sequence[int]) -> np.ndarray:
