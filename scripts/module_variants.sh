@@ -42,7 +42,7 @@ for entry in "${VARIANTS[@]}"; do
     # shellcheck disable=SC2086
     nohup nice -n "${NICE:-10}" python -m fgr2r.train $overrides seed="$seed" data.root="$DATA" \
       threads="$THREADS" progress=false resume=auto run_dir="$dir" > "$dir/train.log" 2>&1 &
-    if [ "${PARALLEL:-2}" -le "$(jobs -rp | wc -l)" ]; then wait -n; fi
+    if [ "${PARALLEL:-2}" -le "$(jobs -rp | wc -l)" ]; then wait -n || true; fi  # a failed run stops no other
   done
 done
 wait

@@ -41,9 +41,10 @@ for entry in "${RUNS[@]}"; do
     # shellcheck disable=SC2086
     nohup nice -n "${NICE:-10}" python -m fgr2r.train $COMMON $overrides seed="$seed" data.root="$DATA" \
       threads="$THREADS" progress=false tensorboard=false resume=auto run_dir="$dir" > "$dir/train.log" 2>&1 &
-    if [ "${PARALLEL:-2}" -le "$(jobs -rp | wc -l)" ]; then wait -n; fi
+    # a run that fails (its log says why) does not stop the others
+    if [ "${PARALLEL:-2}" -le "$(jobs -rp | wc -l)" ]; then wait -n || true; fi
   done
 done
-wait
+wait || true
 python -m fgr2r.results "$OUT"/*/ --keep-into "$KEEP" -o "$OUT/results.md"
 if [ "${FULL_EVAL:-true}" = true ]; then python -m fgr2r.results "$OUT"/*/ --evaluation full -o "$OUT/results_full.md"; fi
