@@ -1,6 +1,7 @@
 """The results table: best evaluation per run by its selection metric, mean ± std over seeds."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -136,3 +137,23 @@ def test_a_missing_evaluation_folder_names_the_run(tmp_path):
     with pytest.raises(DataError, match=r"eval/\*_oracle_shift") as err:
         results_table([a], evaluation="oracle_shift")
     assert str(a / "eval") in str(err.value)
+
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize("pattern,options", [
+    ("r2r/[se][md]-baseline-seed*", ["--max-iteration", "1000"]),
+    ("r2r/[se][md]-paper-seed*", ["--max-iteration", "1000"]),
+    ("r4r/*", ["--evaluation", "full"]),
+])
+def test_the_readme_s_results_tables_regenerate_from_the_committed_records(pattern, options, capsys):
+    from fgr2r.results import main
+
+    runs = sorted(str(p) for p in (REPO / "results").glob(pattern))
+    assert runs, pattern
+    assert main([*runs, *options]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "---" not in line]
+    readme = (REPO / "README.md").read_text()
+    for row in rows[1:]:  # each row as the README prints it
+        assert row in readme, row
