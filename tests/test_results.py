@@ -132,6 +132,14 @@ def test_an_evaluation_name_takes_each_runs_folder_of_that_name(tmp_path):
     assert "| 30.0 ± 4.0 |" in row and "last_min_steps-2 (1000)" in row
 
 
+def test_an_evaluation_without_the_split_s_metrics_names_the_run_instead_of_a_row_of_dashes(tmp_path):
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40)})
+    (a / "eval" / "best_val_unseen_sr_full").mkdir()  # an evaluation still running: no metrics yet
+    with pytest.raises(DataError, match="no metrics_val_unseen.json in the evaluation best_val_unseen_sr_full") as err:
+        results_table([a], evaluation="full")
+    assert str(a / "eval") in str(err.value)
+
+
 def test_a_missing_evaluation_folder_names_the_run(tmp_path):
     a = _run(tmp_path, 1, True, {1000: _m(0.30, 0.40)})
     with pytest.raises(DataError, match=r"eval/\*_oracle_shift") as err:

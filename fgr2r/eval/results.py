@@ -77,6 +77,9 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for run in runs:
         r = best_evaluation(Path(run), max_iteration, evaluation)
+        if split not in r["splits"]:  # an evaluation still running, or one of other splits: not a row of dashes
+            raise DataError(f"no metrics_{split}.json in the evaluation {r['iteration']} (found: "
+                            f"{', '.join(sorted(r['splits'])) or 'none'})", file=str(Path(run) / "eval"))
         groups[(r["dataset"], r["rule"], r["agent"], r["subinstr"], r["features"])].append(r)
     r4r = any(key[0] == "r4r" for key in groups)
     columns = COLUMNS + (R4R_COLUMNS if r4r else ())
