@@ -8,8 +8,8 @@
 #   DATA=../shared/data PARALLEL=2 bash scripts/module_variants.sh
 #   ONLY="sm-paper sm-baseline" SEEDS=1 bash scripts/module_variants.sh   # a subset
 set -euo pipefail
+source "$(dirname "$0")/queue.sh"
 DATA=${DATA:-data}
-THREADS=${THREADS:-1}
 OUT=${OUT:-runs/module_variants}
 KEEP=${KEEP:-results/r2r}
 SM="agent=selfmonitor iterations=${SM_ITERATIONS:-1000} eval_every=500"
@@ -37,12 +37,8 @@ for entry in "${VARIANTS[@]}"; do
   overrides=${entry#*|}
   if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]]; then continue; fi
   for seed in ${SEEDS:-1 2 3}; do
-    dir="$OUT/$name-seed$seed"
-    mkdir -p "$dir"
     # shellcheck disable=SC2086
-    nohup nice -n "${NICE:-10}" python -m fgr2r.train $overrides seed="$seed" data.root="$DATA" \
-      threads="$THREADS" progress=false resume=auto run_dir="$dir" > "$dir/train.log" 2>&1 &
-    if [ "${PARALLEL:-2}" -le "$(jobs -rp | wc -l)" ]; then wait -n || true; fi  # a failed run stops no other
+    launch "$OUT/$name-seed$seed" $overrides seed="$seed"
   done
 done
 wait

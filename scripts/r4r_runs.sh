@@ -13,8 +13,8 @@
 #   DATA=../shared/data PARALLEL=2 bash scripts/r4r_runs.sh
 #   ONLY="sm-baseline sm-paper" bash scripts/r4r_runs.sh   # a subset
 set -euo pipefail
+source "$(dirname "$0")/queue.sh"
 DATA=${DATA:-data}
-THREADS=${THREADS:-1}
 OUT=${OUT:-runs/r4r}
 KEEP=${KEEP:-results/r4r}
 SEEDS=${SEEDS:-1}
@@ -36,15 +36,10 @@ for entry in "${RUNS[@]}"; do
   overrides=${entry#*|}
   if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]]; then continue; fi
   for seed in $SEEDS; do
-    dir="$OUT/$name-seed$seed"
-    mkdir -p "$dir"
     # shellcheck disable=SC2086
-    nohup nice -n "${NICE:-10}" python -m fgr2r.train $COMMON $overrides seed="$seed" data.root="$DATA" \
-      threads="$THREADS" progress=false tensorboard=false resume=auto run_dir="$dir" > "$dir/train.log" 2>&1 &
-    # a run that fails (its log says why) does not stop the others
-    if [ "${PARALLEL:-2}" -le "$(jobs -rp | wc -l)" ]; then wait -n || true; fi
+    launch "$OUT/$name-seed$seed" $COMMON $overrides seed="$seed" tensorboard=false
   done
 done
-wait || true
+wait
 python -m fgr2r.results "$OUT"/*/ --keep-into "$KEEP" -o "$OUT/results.md"
 if [ "${FULL_EVAL:-true}" = true ]; then python -m fgr2r.results "$OUT"/*/ --evaluation full -o "$OUT/results_full.md"; fi

@@ -5,19 +5,16 @@
 # Each run goes in the background with its log in its run directory; runs resume if restarted
 # (resume=auto: from the folder's checkpoint when there is one, else a new run).
 set -euo pipefail
+source "$(dirname "$0")/queue.sh"
+NICE=${NICE:-0}  # these runs at normal priority
 DATA=${DATA:-data}
 ITERATIONS=${ITERATIONS:-}
-THREADS=${THREADS:-1}
 OUT=${OUT:-runs/table}
 for agent in ${AGENTS:-selfmonitor seq2seq speaker_follower envdrop}; do
   for subinstr in false true; do
     for seed in ${SEEDS:-1 2 3}; do
-      dir="$OUT/$agent-subinstr_$subinstr-seed$seed"
-      mkdir -p "$dir"
-      nohup python -m fgr2r.train agent="$agent" subinstr="$subinstr" seed="$seed" \
-        data.root="$DATA" threads="$THREADS" progress=false resume=auto run_dir="$dir" \
-        ${ITERATIONS:+iterations=$ITERATIONS} > "$dir/train.log" 2>&1 &
-      if [ "${PARALLEL:-2}" -le "$(jobs -rp | wc -l)" ]; then wait -n; fi
+      launch "$OUT/$agent-subinstr_$subinstr-seed$seed" agent="$agent" subinstr="$subinstr" seed="$seed" \
+        ${ITERATIONS:+iterations=$ITERATIONS}
     done
   done
 done

@@ -91,8 +91,7 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
             [agent, "yes" if sub else "no", feats, ",".join(str(r["seed"]) for r in rs),
              ", ".join(f"{r['iteration']} ({r['last_evaluated']})" for r in rs)]
         for c in columns:
-            vals = np.array([r["splits"][split][c] for r in rs if split in r["splits"] and c in r["splits"][split]],
-                            dtype=float)
+            vals = np.array([r["splits"][split][c] for r in rs if c in r["splits"][split]], dtype=float)
             scale = 1.0 if c in ("pl", "ne") else 100.0  # rates as percentages, like the paper
             cells.append(f"{scale * vals.mean():.1f} ± {scale * vals.std():.1f}" if len(vals) > 1
                          else f"{scale * vals.mean():.1f}" if len(vals) else "–")
