@@ -7,6 +7,7 @@
 # results/r2r (python -m fgr2r.results --keep-into) and the table is written.
 #   DATA=../shared/data PARALLEL=2 bash scripts/module_variants.sh
 #   ONLY="sm-paper sm-baseline" SEEDS=1 bash scripts/module_variants.sh   # a subset
+#   ONLY="ed-paper ed-baseline-seed3" bash scripts/module_variants.sh      # a variant's seeds, or one run
 set -euo pipefail
 source "$(dirname "$0")/queue.sh"
 DATA=${DATA:-data}
@@ -35,8 +36,8 @@ mkdir -p "$OUT"
 for entry in "${VARIANTS[@]}"; do
   name=${entry%%|*}
   overrides=${entry#*|}
-  if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]]; then continue; fi
   for seed in ${SEEDS:-1 2 3}; do
+    if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* && " $ONLY " != *" $name-seed$seed "* ]]; then continue; fi
     # shellcheck disable=SC2086
     launch "$OUT/$name-seed$seed" $overrides seed="$seed"
   done
