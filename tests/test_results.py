@@ -129,7 +129,31 @@ def test_an_evaluation_name_takes_each_runs_folder_of_that_name(tmp_path):
         folder.mkdir()
         (folder / "metrics_val_unseen.json").write_text(json.dumps(_m(sr, 0.5)))
     row = next(line for line in results_table([a, b], evaluation="min_steps-2").splitlines() if "| yes |" in line)
-    assert "| 30.0 ± 4.0 |" in row and "last_min_steps-2 (1000)" in row
+    assert "| 30.0 ± 4.0 |" in row and "1000 (1000), 1000 (1000)" in row  # last: the last logged iteration
+
+
+def test_an_evaluation_s_row_names_the_iteration_of_the_checkpoint_it_evaluated(tmp_path):
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40), 1000: _m(0.20, 0.30)})
+    b = _run(tmp_path, 2, True, {500: _m(0.10, 0.40), 1000: _m(0.20, 0.30)})
+    for run, name in ((a, "best_val_unseen_sr_full"), (b, "iter000500_full")):  # folders named, no checkpoint.json
+        (run / "eval" / name).mkdir()
+        (run / "eval" / name / "metrics_val_unseen.json").write_text(json.dumps(_m(0.25, 0.5)))
+    row = next(line for line in results_table([a, b], evaluation="full").splitlines() if "| yes |" in line)
+    assert "| 500 (1000), 500 (1000) |" in row  # a's best is at 500; b's folder says 500
+    (b / "eval" / "iter000500_full" / "checkpoint.json").write_text(json.dumps({"iteration": 700}))
+    row = next(line for line in results_table([a, b], evaluation="full").splitlines() if "| yes |" in line)
+    assert "| 500 (1000), 700 (1000) |" in row  # the file the evaluation wrote wins over the name
+
+
+def test_an_evaluation_of_a_checkpoint_after_the_budget_is_an_error(tmp_path):
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40), 1000: _m(0.20, 0.30)})
+    (a / "eval" / "last_oracle_shift").mkdir()
+    (a / "eval" / "last_oracle_shift" / "metrics_val_unseen.json").write_text(json.dumps(_m(0.25, 0.5)))
+    (a / "eval" / "last_oracle_shift" / "checkpoint.json").write_text(json.dumps({"iteration": 1000}))
+    assert "| 25.0 |" in results_table([a], max_iteration=1000, evaluation="oracle_shift")
+    with pytest.raises(DataError, match="iteration 1000, after --max-iteration 500") as err:
+        results_table([a], max_iteration=500, evaluation="oracle_shift")
+    assert str(a / "eval" / "last_oracle_shift") in str(err.value)
 
 
 def test_an_evaluation_without_the_split_s_metrics_names_the_run_instead_of_a_row_of_dashes(tmp_path):

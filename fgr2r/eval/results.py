@@ -12,6 +12,7 @@ a run trained longer contributes its best evaluation up to that iteration.
 
 from __future__ import annotations
 
+import re
 from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
@@ -58,13 +59,37 @@ def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str
         if len(found) != 1:
             raise DataError(f"expected one evaluation folder eval/*_{evaluation} (python -m fgr2r.eval ckpt=... "
                             f"writes it), found {len(found)}", file=str(run / "eval"))
-        folder, iteration = found[0], found[0].name
+        folder, iteration = found[0], evaluated_iteration(found[0], run, key, lower)
+        if max_iteration is not None and iteration is not None and iteration > max_iteration:
+            raise DataError(f"the evaluation {folder.name} is of the checkpoint at iteration {iteration}, after "
+                            f"--max-iteration {max_iteration}: not a run at that budget", file=str(folder))
     splits = {p.stem[len("metrics_"):]: read_json(p) for p in folder.glob("metrics_*.json")}
     dataset = str(OmegaConf.select(cfg, "dataset.name", default="r2r"))  # runs before R4R training: R2R
     rule = str(OmegaConf.select(cfg, "dataset.rule", default="–")) if dataset == "r4r" and cfg.subinstr else "–"
     return {"dataset": dataset, "rule": rule,
             "agent": cfg.agent.name, "subinstr": bool(cfg.subinstr), "features": cfg.features.kind,
-            "seed": int(cfg.seed), "iteration": iteration, "last_evaluated": last, "splits": splits}
+            "seed": int(cfg.seed), "iteration": iteration, "last_evaluated": last, "evaluation": folder.name,
+            "splits": splits}
+
+
+def evaluated_iteration(folder: Path, run: Path, key: str, lower: bool) -> int | None:
+    """The training iteration of the checkpoint an evaluation folder evaluated: its
+    ``checkpoint.json``, else read from the folder's name (``iterNNNNNN``; ``best_*``: the run's
+    best evaluation by ``key``; ``last``: the run's last logged iteration); None when neither says."""
+    if (folder / "checkpoint.json").is_file():
+        iteration = read_json(folder / "checkpoint.json").get("iteration")
+        if isinstance(iteration, int):
+            return iteration
+    name = folder.name
+    if re.match(r"iter\d{6}(_|$)", name):
+        return int(name[4:10])
+    rows = read_metrics(run / "metrics.jsonl")
+    if name.startswith("best_"):
+        evaluated = [r for r in rows if key in r]
+        return (min if lower else max)(evaluated, key=lambda r: r[key])["iteration"] if evaluated else None
+    if name == "last" or name.startswith("last_"):
+        return max((r["iteration"] for r in rows if "iteration" in r), default=None)
+    return None
 
 
 def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
@@ -78,7 +103,7 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
     for run in runs:
         r = best_evaluation(Path(run), max_iteration, evaluation)
         if split not in r["splits"]:  # an evaluation still running, or one of other splits: not a row of dashes
-            raise DataError(f"no metrics_{split}.json in the evaluation {r['iteration']} (found: "
+            raise DataError(f"no metrics_{split}.json in the evaluation {r['evaluation']} (found: "
                             f"{', '.join(sorted(r['splits'])) or 'none'})", file=str(Path(run) / "eval"))
         groups[(r["dataset"], r["rule"], r["agent"], r["subinstr"], r["features"])].append(r)
     r4r = any(key[0] == "r4r" for key in groups)
@@ -89,7 +114,7 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
     for (dataset, rule, agent, sub, feats), rs in sorted(groups.items()):
         cells = ([dataset.upper(), rule] if r4r else []) + \
             [agent, "yes" if sub else "no", feats, ",".join(str(r["seed"]) for r in rs),
-             ", ".join(f"{r['iteration']} ({r['last_evaluated']})" for r in rs)]
+             ", ".join(f"{'?' if r['iteration'] is None else r['iteration']} ({r['last_evaluated']})" for r in rs)]
         for c in columns:
             vals = np.array([r["splits"][split][c] for r in rs if c in r["splits"][split]], dtype=float)
             scale = 1.0 if c in ("pl", "ne") else 100.0  # rates as percentages, like the paper
@@ -109,7 +134,8 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
 # The small text records of a run that regenerate its rows of the table (no checkpoints, no
 # trajectories, no per-step records): what ``keep_run_records`` copies.
 RECORD_FILES = ("config.yaml", "run.json", "metrics.jsonl", ".hydra/overrides.yaml")
-RECORD_GLOBS = ("eval/*/metrics_*.json", "eval/*/shifts_*.json", "eval/*/pointer_*.json", "eval/*/threshold_sweep.json")
+RECORD_GLOBS = ("eval/*/metrics_*.json", "eval/*/shifts_*.json", "eval/*/pointer_*.json", "eval/*/threshold_sweep.json",
+                "eval/*/checkpoint.json")
 
 
 def keep_run_records(run: str | Path, dest: str | Path) -> list[Path]:

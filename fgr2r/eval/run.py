@@ -55,6 +55,8 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
         raise DataError(f"the run's config lacks or mistypes {key} ({type(exc).__name__})", file=str(ckpt_path),
                         field=f"config.{key}") from None
     load_weights(exp.agent, ckpt["model"], ckpt_path)
+    iteration = ckpt.get("iteration")
+    exp.checkpoint_iteration = iteration if isinstance(iteration, int) else None
     return exp
 
 
@@ -93,7 +95,8 @@ def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root:
                         merge_single_viewpoint: bool = False,
                         threshold_sweep: ThresholdSweepOptions | None = None) -> dict[str, EvalResult]:
     """Evaluate and write, per split, ``trajectories_<split>.json`` (leaderboard format),
-    ``metrics_<split>.json`` and ``steps_<split>.json``; the test split writes
+    ``metrics_<split>.json`` and ``steps_<split>.json``, and ``checkpoint.json`` (the checkpoint's
+    path and training iteration); the test split writes
     ``submission_test.json`` instead of metrics. ``oracle_shift`` moves the pointer on the
     ground-truth shifts; ``shift_threshold`` replaces the trained p_shift threshold (both for
     agents with the module; the default output folder names them), as ``module_options`` replaces
@@ -128,10 +131,11 @@ def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root:
                          eval_subinstr_dir, merge_single_viewpoint, threshold_sweep, feedback=feedback,
                          max_episodes=max_episodes)
     env = exp.make_env()
+    out.mkdir(parents=True, exist_ok=True)  # which checkpoint this folder evaluated, for the results table
+    write_json(out / "checkpoint.json", {"checkpoint": str(ckpt_path), "iteration": exp.checkpoint_iteration})
     if threshold_sweep is not None:
         sweep = sweep_threshold(exp.agent, env, exp.eval_items[threshold_sweep.split], exp.features, threshold_sweep,
                                 batch_size, feedback, progress, log)
-        out.mkdir(parents=True, exist_ok=True)
         write_json(out / "threshold_sweep.json", sweep.as_dict())
         log(f"threshold {sweep.chosen:g}: the best {sweep.metric} on {sweep.split}")
     speaker = pragmatic.load(exp) if pragmatic is not None else None

@@ -36,6 +36,7 @@ class Experiment:
     eval_items: dict[str, list[EncodedEpisode]] = field(default_factory=dict)
     augment_items: list[EncodedEpisode] = field(default_factory=list)  # speaker-generated (augment.file)
     train_subinstr_file: str | None = None  # the FGR2R-format file the training sub-instructions came from
+    checkpoint_iteration: int | None = None  # an evaluation's: the training iteration of the checkpoint it loaded
 
     @property
     def device(self) -> torch.device:
