@@ -1,6 +1,7 @@
 """``python -m fgr2r.results RUN_DIR ... [--split val_unseen] [-o table.md] [--keep-into results/r2r]``:
 the with/without table of evaluated runs (mean ± std over seeds) beside the paper's values
-(Table 1's SR for R2R, its appendix's SR and nDTW for R4R).
+(Table 1's SR for R2R, its appendix's SR and nDTW for R4R). Runs whose command lines set other
+options (``subinstr_module.span=adjacent``) are rows of their own, named in a settings column.
 
 ``--keep-into DIR`` first copies each run's small text records (config, run.json, overrides,
 metrics.jsonl, the evaluations' metrics; no checkpoints or trajectories) into ``DIR/<run name>``,

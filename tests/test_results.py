@@ -12,7 +12,7 @@ from fgr2r.eval.results import results_table
 
 def _run(root, seed, subinstr, evals, dataset=None):
     run = root / f"run{seed}{subinstr}{dataset['rule'] if dataset else ''}"
-    run.mkdir()
+    run.mkdir(parents=True)
     (run / "config.yaml").write_text(
         f"agent: {{name: selfmonitor}}\nsubinstr: {str(subinstr).lower()}\nseed: {seed}\n"
         "features: {kind: objects}\nselect: {split: val_unseen, metric: sr}\n"
@@ -130,6 +130,38 @@ def test_an_evaluation_name_takes_each_runs_folder_of_that_name(tmp_path):
         (folder / "metrics_val_unseen.json").write_text(json.dumps(_m(sr, 0.5)))
     row = next(line for line in results_table([a, b], evaluation="min_steps-2").splitlines() if "| yes |" in line)
     assert "| 30.0 ± 4.0 |" in row and "1000 (1000), 1000 (1000)" in row  # last: the last logged iteration
+
+
+def _set(run, overrides, config=""):
+    """The run's command-line overrides (run.json) and the config lines they resolved to."""
+    (run / "run.json").write_text(json.dumps({"overrides": ["agent=selfmonitor", *overrides, "seed=1"]}))
+    with open(run / "config.yaml", "a") as f:
+        f.write(config)
+
+
+def test_runs_of_two_settings_are_two_rows_named_by_what_differs_from_the_defaults(tmp_path):
+    adjacent = [_run(tmp_path / "a", seed, True, {1000: _m(sr, 0.4)}) for seed, sr in ((1, 0.30), (2, 0.40))]
+    paper = [_run(tmp_path / "p", seed, True, {1000: _m(sr, 0.4)}) for seed, sr in ((1, 0.10), (2, 0.20))]
+    for run in adjacent:
+        _set(run, ["subinstr_module.span=adjacent"], "subinstr_module: {span: adjacent}\n")
+    for run in paper:
+        _set(run, [], "subinstr_module: {span: current}\n")
+    lines = results_table(adjacent + paper).splitlines()
+    assert "| settings |" in lines[0]
+    rows = [line for line in lines if "| yes |" in line]
+    assert len(rows) == 2  # not one row of four "seeds"
+    assert any("| `subinstr_module.span=adjacent` | 1,2 |" in r and "| 35.0 ± 5.0 |" in r for r in rows)
+    assert any("| – | 1,2 |" in r and "| 15.0 ± 5.0 |" in r for r in rows)
+
+
+def test_a_default_spelled_out_or_missing_from_an_older_config_is_the_same_setting(tmp_path):
+    old = _run(tmp_path / "o", 1, True, {1000: _m(0.30, 0.4)})  # from before the option existed
+    new = _run(tmp_path / "n", 2, True, {1000: _m(0.40, 0.4)})
+    _set(old, [])
+    _set(new, ["subinstr_module.span=current"], "subinstr_module: {span: current}\n")  # the default
+    lines = results_table([old, new]).splitlines()
+    assert "settings" not in lines[0]
+    assert "| 1,2 |" in next(line for line in lines if "| yes |" in line)
 
 
 def test_an_evaluation_s_row_names_the_iteration_of_the_checkpoint_it_evaluated(tmp_path):

@@ -4,7 +4,9 @@ A run directory (written by training) holds ``config.yaml``, ``metrics.jsonl`` a
 ``eval/iterNNNNNN/metrics_<split>.json``. Each run contributes the evaluation at the iteration
 its selection metric was best (``select.split`` / ``select.metric`` of its config), as the
 official codes report; runs are grouped by (dataset, FGR4R rule, agent, subinstr, features) and
-averaged over seeds; a table with R4R runs names the dataset and rule of each row, adds SDTW and CLS
+averaged over seeds; runs whose overrides set something else (``subinstr_module.span=adjacent``,
+``agent.params.progress_monitor=false``) are rows of their own, named in a settings column, never
+averaged as if they were seeds; a table with R4R runs names the dataset and rule of each row, adds SDTW and CLS
 and sets the paper's R4R values (its appendix) beside them.
 ``max_iteration`` compares runs at an equal training budget: evaluations after it are ignored, so
 a run trained longer contributes its best evaluation up to that iteration.
@@ -12,6 +14,7 @@ a run trained longer contributes its best evaluation up to that iteration.
 
 from __future__ import annotations
 
+import functools
 import re
 from collections import defaultdict
 from collections.abc import Sequence
@@ -22,7 +25,7 @@ from omegaconf import OmegaConf
 
 from fgr2r.atomic import write_text
 from fgr2r.errors import DataError, read_json
-from fgr2r.train.config import read_run_config
+from fgr2r.train.config import compose, read_run_config
 from fgr2r.train.logger import read_metrics
 
 # Hong et al. 2020, Table 1, R2R val unseen SR (%), ResNet-152 features: (without, with) the module.
@@ -32,6 +35,23 @@ PAPER_SR = {"seq2seq": (21.8, 22.9), "speaker_follower": (29.8, 34.7), "selfmoni
 PAPER_R4R = {"selfmonitor": ((25.8, 27.4), (41.0, 42.0)), "envdrop": ((31.2, 21.5), (39.0, 48.0))}
 COLUMNS = ("pl", "ne", "osr", "sr", "spl", "ndtw")
 R4R_COLUMNS = ("sdtw", "cls")  # path fidelity: R4R is judged by it, not by the goal alone
+# Overrides that make no other experiment: the seed (averaged over), where and how the run ran,
+# its budget (``max_iteration`` compares runs at one), and what the table's columns already show.
+NOT_SETTINGS = frozenset({"seed", "run_dir", "data.root", "threads", "progress", "resume", "tensorboard", "device",
+                          "iterations", "eval_every", "log_every", "dataset.final_full_eval",
+                          "agent", "subinstr", "features", "features.kind", "dataset", "dataset.name", "dataset.rule"})
+
+
+def overridden_keys(run: Path) -> list[str]:
+    """The dotted keys a run's command line set (``run.json``'s overrides, else Hydra's
+    ``.hydra/overrides.yaml``; none when neither is kept), less :data:`NOT_SETTINGS`."""
+    overrides = []
+    if (run / "run.json").is_file():
+        overrides = read_json(run / "run.json").get("overrides") or []
+    elif (run / ".hydra" / "overrides.yaml").is_file():
+        overrides = OmegaConf.load(run / ".hydra" / "overrides.yaml") or []
+    keys = {str(o).split("=", 1)[0].lstrip("+~") for o in overrides}
+    return sorted(keys - NOT_SETTINGS)
 
 
 def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str | None = None) -> dict:
@@ -66,7 +86,7 @@ def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str
     splits = {p.stem[len("metrics_"):]: read_json(p) for p in folder.glob("metrics_*.json")}
     dataset = str(OmegaConf.select(cfg, "dataset.name", default="r2r"))  # runs before R4R training: R2R
     rule = str(OmegaConf.select(cfg, "dataset.rule", default="–")) if dataset == "r4r" and cfg.subinstr else "–"
-    return {"dataset": dataset, "rule": rule,
+    return {"dataset": dataset, "rule": rule, "config": cfg, "overridden": overridden_keys(run),
             "agent": cfg.agent.name, "subinstr": bool(cfg.subinstr), "features": cfg.features.kind,
             "seed": int(cfg.seed), "iteration": iteration, "last_evaluated": last, "evaluation": folder.name,
             "splits": splits}
@@ -92,6 +112,30 @@ def evaluated_iteration(folder: Path, run: Path, key: str, lower: bool) -> int |
     return None
 
 
+@functools.lru_cache(maxsize=None)
+def default_config(agent: str, dataset: str):
+    """Today's composed defaults for an agent and dataset (Hydra, no data read)."""
+    return compose([f"agent={agent}", f"dataset={dataset}"])
+
+
+def setting_value(r: dict, key: str) -> str:
+    """``key``'s value in a run's config; a key its config lacks is an option added after the run,
+    which ran as that option's default (options are added off by default)."""
+    value = OmegaConf.select(r["config"], key, default=_ABSENT)
+    return default_value(r, key) if value is _ABSENT else str(value)
+
+
+def default_value(r: dict, key: str) -> str:
+    """``key``'s default today for the run's agent and dataset ("–" where there is none)."""
+    try:
+        return str(OmegaConf.select(default_config(r["agent"], r["dataset"]), key, default="–"))
+    except DataError:  # an agent or dataset this version does not know
+        return "–"
+
+
+_ABSENT = object()
+
+
 def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
                   max_iteration: int | None = None, evaluation: str | None = None) -> str:
     """Markdown: one row per (dataset, FGR4R rule, agent, subinstr, features), mean ± std over
@@ -99,21 +143,33 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
     the paper reports no val seen column). With ``evaluation``, each run's evaluation folder of that
     name (:func:`best_evaluation`). The dataset and rule columns, SDTW, CLS and the paper's R4R
     nDTW appear when an R4R run is in the table."""
-    groups: dict[tuple, list[dict]] = defaultdict(list)
+    evaluated = []
     for run in runs:
         r = best_evaluation(Path(run), max_iteration, evaluation)
         if split not in r["splits"]:  # an evaluation still running, or one of other splits: not a row of dashes
             raise DataError(f"no metrics_{split}.json in the evaluation {r['evaluation']} (found: "
                             f"{', '.join(sorted(r['splits'])) or 'none'})", file=str(Path(run) / "eval"))
-        groups[(r["dataset"], r["rule"], r["agent"], r["subinstr"], r["features"])].append(r)
+        evaluated.append(r)
+    # every key some run's command line set, by its value in each run's resolved config (a default
+    # spelled out equals the default); the keys whose values differ name the rows' settings
+    keys = sorted({k for r in evaluated for k in r["overridden"]})
+    values = [tuple(setting_value(r, k) for k in keys) for r in evaluated]
+    varying = [i for i, k in enumerate(keys) if len({v[i] for v in values}) > 1]
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r, v in zip(evaluated, values):  # named by what differs from the defaults ("–": none)
+        setting = " ".join(f"{keys[i]}={v[i]}" for i in varying if v[i] != default_value(r, keys[i])) or "–"
+        groups[(r["dataset"], r["rule"], r["agent"], r["subinstr"], r["features"], setting,
+                tuple(v[i] for i in varying))].append(r)
     r4r = any(key[0] == "r4r" for key in groups)
     columns = COLUMNS + (R4R_COLUMNS if r4r else ())
-    head = (["dataset", "rule"] if r4r else []) + ["agent", "module", "features", "seeds", "best iter (of)"] + \
-        [c.upper() for c in columns] + ["paper SR (val unseen)"] + (["paper nDTW"] if r4r else [])
+    head = (["dataset", "rule"] if r4r else []) + ["agent", "module", "features"] + (["settings"] if varying else []) + \
+        ["seeds", "best iter (of)"] + [c.upper() for c in columns] + ["paper SR (val unseen)"] + \
+        (["paper nDTW"] if r4r else [])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for (dataset, rule, agent, sub, feats), rs in sorted(groups.items()):
-        cells = ([dataset.upper(), rule] if r4r else []) + \
-            [agent, "yes" if sub else "no", feats, ",".join(str(r["seed"]) for r in rs),
+    for (dataset, rule, agent, sub, feats, setting, _), rs in sorted(groups.items()):
+        cells = ([dataset.upper(), rule] if r4r else []) + [agent, "yes" if sub else "no", feats] + \
+            ([f"`{setting}`" if setting != "–" else setting] if varying else []) + \
+            [",".join(str(r["seed"]) for r in rs),
              ", ".join(f"{'?' if r['iteration'] is None else r['iteration']} ({r['last_evaluated']})" for r in rs)]
         for c in columns:
             vals = np.array([r["splits"][split][c] for r in rs if c in r["splits"][split]], dtype=float)
