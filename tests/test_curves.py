@@ -54,6 +54,15 @@ def test_the_table_has_a_row_per_iteration_and_a_column_per_run(tmp_path):
     assert rows[3] == "| gain over the last 500 | +10.0 | – |"
 
 
+def test_two_settings_of_one_agent_and_seed_are_named_by_their_run_folders(tmp_path):
+    paper = learning_curve(_run(tmp_path, "sm-paper-seed1", {500: 0.1}, subinstr=True))
+    adjacent = learning_curve(_run(tmp_path, "sm-span-adjacent-seed1", {500: 0.2}, subinstr=True))
+    rows = [line for line in curves_table([paper, adjacent]).splitlines() if line.startswith("| ")]
+    assert rows[0] == "| iteration | sm-paper-seed1 | sm-span-adjacent-seed1 |"
+    legend = [t.get_text() for t in plot_curves([paper, adjacent]).axes[0].get_legend().get_texts()]
+    assert sorted(legend) == ["sm-paper-seed1", "sm-span-adjacent-seed1"]
+
+
 def test_metres_are_not_scaled_to_percent(tmp_path):
     curve = learning_curve(_run(tmp_path, "a", {500: 0.1}), metric="ne")
     assert "| 500 | 5.0 |" in curves_table([curve])

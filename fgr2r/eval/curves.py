@@ -77,6 +77,13 @@ def learning_curve(run: str | Path, split: str = "val_unseen", metric: str = "sr
                  split, metric, its, np.array([by_iteration[i] for i in its.tolist()], dtype=float))
 
 
+def curve_labels(curves: Sequence[Curve], short: bool = False) -> list[str]:
+    """A name per curve: agent, module and seed, or each run folder's name where two curves
+    would share one (two settings of one agent and seed)."""
+    names = [f"{c.agent} {'+' if c.subinstr else '−'}module s{c.seed}" if short else c.label for c in curves]
+    return names if len(set(names)) == len(names) else [Path(c.run).name for c in curves]
+
+
 def curves_table(curves: Sequence[Curve], last: int = 1000) -> str:
     """Markdown: one row per evaluated iteration, one column per run (rates in %), and a last row
     with each run's gain over its last ``last`` iterations."""
@@ -84,7 +91,7 @@ def curves_table(curves: Sequence[Curve], last: int = 1000) -> str:
         raise ValueError("no runs")
     scale = 100.0 if curves[0].metric in PERCENT else 1.0
     its = sorted({int(i) for c in curves for i in c.iterations})
-    head = ["iteration"] + [f"{c.agent} {'+' if c.subinstr else '−'}module s{c.seed}" for c in curves]
+    head = ["iteration"] + curve_labels(curves, short=True)
     lines = [f"{curves[0].split} {curves[0].metric.upper()}" + (" (%)" if scale == 100 else ""), "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for it in its:
@@ -116,11 +123,12 @@ def plot_curves(curves: Sequence[Curve], ax=None):
     colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     markers = "os^Dv<>"
     scale = 100.0 if curves and curves[0].metric in PERCENT else 1.0
+    labels = dict(zip(map(id, curves), curve_labels(curves)))
     for g, ((agent, sub), members) in enumerate(sorted(groups.items())):
         for m, c in enumerate(sorted(members, key=lambda c: c.seed)):
             ax.plot(c.iterations, scale * c.values, color=colours[g % len(colours)],
                     marker=markers[m % len(markers)], markersize=4, linewidth=1.2,
-                    linestyle="-" if sub else "--", label=c.label)
+                    linestyle="-" if sub else "--", label=labels[id(c)])
     if curves:
         ax.set_xlabel("iteration")
         ax.set_ylabel(f"{curves[0].split} {curves[0].metric.upper()}" + (" (%)" if scale == 100 else ""))
