@@ -131,11 +131,10 @@ def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root:
                          eval_subinstr_dir, merge_single_viewpoint, threshold_sweep, feedback=feedback,
                          max_episodes=max_episodes)
     env = exp.make_env()
-    out.mkdir(parents=True, exist_ok=True)  # which checkpoint this folder evaluated, for the results table
-    write_json(out / "checkpoint.json", {"checkpoint": str(ckpt_path), "iteration": exp.checkpoint_iteration})
     if threshold_sweep is not None:
         sweep = sweep_threshold(exp.agent, env, exp.eval_items[threshold_sweep.split], exp.features, threshold_sweep,
                                 batch_size, feedback, progress, log)
+        out.mkdir(parents=True, exist_ok=True)
         write_json(out / "threshold_sweep.json", sweep.as_dict())
         log(f"threshold {sweep.chosen:g}: the best {sweep.metric} on {sweep.split}")
     speaker = pragmatic.load(exp) if pragmatic is not None else None
@@ -151,4 +150,7 @@ def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root:
             episodes = [it.episode for it in exp.eval_items[split]]
             write_submission(out / "submission_test.json", exp.graph, episodes, result.trajectories)
         results[split] = result
+    if results:  # which checkpoint the folder's files evaluated, for the results table
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "checkpoint.json", {"checkpoint": str(ckpt_path), "iteration": exp.checkpoint_iteration})
     return results
