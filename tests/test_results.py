@@ -221,3 +221,11 @@ def test_the_readme_s_results_tables_regenerate_from_the_committed_records(patte
     readme = (REPO / "README.md").read_text()
     for row in rows[1:]:  # each row as the README prints it
         assert row in readme, row
+
+
+def test_overrides_that_are_not_a_list_name_the_file_and_the_field(tmp_path):
+    run = _run(tmp_path, 1, True, {1000: _m(0.30, 0.4)})
+    (run / "run.json").write_text(json.dumps({"overrides": "subinstr_module.span=adjacent"}))
+    with pytest.raises(DataError, match="field 'overrides'") as err:
+        results_table([run])
+    assert str(run / "run.json") in str(err.value)

@@ -6,8 +6,8 @@ its selection metric was best (``select.split`` / ``select.metric`` of its confi
 official codes report; runs are grouped by (dataset, FGR4R rule, agent, subinstr, features) and
 averaged over seeds; runs whose overrides set something else (``subinstr_module.span=adjacent``,
 ``agent.params.progress_monitor=false``) are rows of their own, named in a settings column, never
-averaged as if they were seeds; a table with R4R runs names the dataset and rule of each row, adds SDTW and CLS
-and sets the paper's R4R values (its appendix) beside them.
+averaged as if they were seeds; a table with R4R runs names the dataset and rule of each row, adds
+SDTW and CLS and sets the paper's R4R values (its appendix) beside them.
 ``max_iteration`` compares runs at an equal training budget: evaluations after it are ignored, so
 a run trained longer contributes its best evaluation up to that iteration.
 """
@@ -40,16 +40,21 @@ R4R_COLUMNS = ("sdtw", "cls")  # path fidelity: R4R is judged by it, not by the 
 NOT_SETTINGS = frozenset({"seed", "run_dir", "data.root", "threads", "progress", "resume", "tensorboard", "device",
                           "iterations", "eval_every", "log_every", "dataset.final_full_eval",
                           "agent", "subinstr", "features", "features.kind", "dataset", "dataset.name", "dataset.rule"})
+_ABSENT = object()
 
 
 def overridden_keys(run: Path) -> list[str]:
     """The dotted keys a run's command line set (``run.json``'s overrides, else Hydra's
     ``.hydra/overrides.yaml``; none when neither is kept), less :data:`NOT_SETTINGS`."""
-    overrides = []
-    if (run / "run.json").is_file():
-        overrides = read_json(run / "run.json").get("overrides") or []
+    overrides, source = [], run / "run.json"
+    if source.is_file():
+        info = read_json(source)
+        overrides = (info.get("overrides") if isinstance(info, dict) else None) or []
     elif (run / ".hydra" / "overrides.yaml").is_file():
-        overrides = OmegaConf.load(run / ".hydra" / "overrides.yaml") or []
+        source = run / ".hydra" / "overrides.yaml"
+        overrides = OmegaConf.to_container(OmegaConf.load(source)) or []
+    if not isinstance(overrides, list):
+        raise DataError("expected the overrides as a list of key=value strings", file=str(source), field="overrides")
     keys = {str(o).split("=", 1)[0].lstrip("+~") for o in overrides}
     return sorted(keys - NOT_SETTINGS)
 
@@ -133,8 +138,6 @@ def default_value(r: dict, key: str) -> str:
         return "–"
 
 
-_ABSENT = object()
-
 
 def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
                   max_iteration: int | None = None, evaluation: str | None = None) -> str:
@@ -154,7 +157,7 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
     # spelled out equals the default); the keys whose values differ name the rows' settings
     keys = sorted({k for r in evaluated for k in r["overridden"]})
     values = [tuple(setting_value(r, k) for k in keys) for r in evaluated]
-    varying = [i for i, k in enumerate(keys) if len({v[i] for v in values}) > 1]
+    varying = [i for i in range(len(keys)) if len({v[i] for v in values}) > 1]
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r, v in zip(evaluated, values):  # named by what differs from the defaults ("–": none)
         setting = " ".join(f"{keys[i]}={v[i]}" for i in varying if v[i] != default_value(r, keys[i])) or "–"
