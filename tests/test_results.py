@@ -229,3 +229,17 @@ def test_overrides_that_are_not_a_list_name_the_file_and_the_field(tmp_path):
     with pytest.raises(DataError, match="field 'overrides'") as err:
         results_table([run])
     assert str(run / "run.json") in str(err.value)
+
+
+def test_a_setting_is_spelled_as_on_the_command_line(tmp_path):
+    monitor = _run(tmp_path / "m", 1, False, {1000: _m(0.30, 0.4)})
+    none = _run(tmp_path / "n", 1, False, {1000: _m(0.20, 0.4)})
+    for run, on in ((monitor, "true"), (none, "false")):
+        config = run / "config.yaml"
+        config.write_text(config.read_text().replace("agent: {name: selfmonitor}",
+                                                     f"agent: {{name: selfmonitor, params: {{progress_monitor: {on}}}}}"))
+    _set(monitor, [])
+    _set(none, ["agent.params.progress_monitor=false"])
+    rows = [line for line in results_table([monitor, none]).splitlines() if "| no |" in line]
+    assert any("| `agent.params.progress_monitor=false` | 1 |" in r and "| 20.0 |" in r for r in rows)
+    assert any("| – | 1 |" in r and "| 30.0 |" in r for r in rows)

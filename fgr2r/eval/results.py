@@ -127,13 +127,18 @@ def setting_value(r: dict, key: str) -> str:
     """``key``'s value in a run's config; a key its config lacks is an option added after the run,
     which ran as that option's default (options are added off by default)."""
     value = OmegaConf.select(r["config"], key, default=_ABSENT)
-    return default_value(r, key) if value is _ABSENT else str(value)
+    return default_value(r, key) if value is _ABSENT else as_override(value)
+
+
+def as_override(value) -> str:
+    """A config value as the command line spells it (``false``, not Python's ``False``)."""
+    return str(value).lower() if isinstance(value, bool) else str(value)
 
 
 def default_value(r: dict, key: str) -> str:
     """``key``'s default today for the run's agent and dataset ("–" where there is none)."""
     try:
-        return str(OmegaConf.select(default_config(r["agent"], r["dataset"]), key, default="–"))
+        return as_override(OmegaConf.select(default_config(r["agent"], r["dataset"]), key, default="–"))
     except DataError:  # an agent or dataset this version does not know
         return "–"
 
