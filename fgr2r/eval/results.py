@@ -69,14 +69,15 @@ def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str
     cfg = read_run_config(run / "config.yaml", ("select.split", "select.metric", "agent.name", "subinstr",
                                                 "features.kind", "seed"))
     key = f"{cfg.select.split}/{cfg.select.metric}"
-    rows = [r for r in read_metrics(run / "metrics.jsonl") if key in r]
+    history = read_metrics(run / "metrics.jsonl")
+    rows = [r for r in history if key in r]
     if max_iteration is not None:
         rows = [r for r in rows if r["iteration"] <= max_iteration]
     if not rows:
         bound = f" at or before iteration {max_iteration}" if max_iteration is not None else ""
         raise DataError(f"no evaluation logged for {key}{bound}", file=str(run / "metrics.jsonl"))
     lower = cfg.select.metric in ("ne", "pl")
-    best = min(rows, key=lambda r: r[key]) if lower else max(rows, key=lambda r: r[key])
+    best = (min if lower else max)(rows, key=lambda r: r[key])
     last = max(r["iteration"] for r in rows)
     folder, iteration = run / "eval" / f"iter{best['iteration']:06d}", best["iteration"]
     if evaluation is not None:
@@ -84,7 +85,7 @@ def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str
         if len(found) != 1:
             raise DataError(f"expected one evaluation folder eval/*_{evaluation} (python -m fgr2r.eval ckpt=... "
                             f"writes it), found {len(found)}", file=str(run / "eval"))
-        folder, iteration = found[0], evaluated_iteration(found[0], run, key, lower)
+        folder, iteration = found[0], evaluated_iteration(found[0], history, key, lower)
         if max_iteration is not None and iteration is not None and iteration > max_iteration:
             raise DataError(f"the evaluation {folder.name} is of the checkpoint at iteration {iteration}, after "
                             f"--max-iteration {max_iteration}: not a run at that budget", file=str(folder))
@@ -97,10 +98,11 @@ def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str
             "splits": splits}
 
 
-def evaluated_iteration(folder: Path, run: Path, key: str, lower: bool) -> int | None:
+def evaluated_iteration(folder: Path, history: list[dict], key: str, lower: bool) -> int | None:
     """The training iteration of the checkpoint an evaluation folder evaluated: its
-    ``checkpoint.json``, else read from the folder's name (``iterNNNNNN``; ``best_*``: the run's
-    best evaluation by ``key``; ``last``: the run's last logged iteration); None when neither says."""
+    ``checkpoint.json``, else read from the folder's name (``iterNNNNNN``; ``best_*``: the best
+    evaluation by ``key`` in the run's whole ``history``, its metrics.jsonl rows; ``last``: the last
+    logged iteration); None when neither says."""
     if (folder / "checkpoint.json").is_file():
         iteration = read_json(folder / "checkpoint.json").get("iteration")
         if isinstance(iteration, int):
@@ -108,12 +110,11 @@ def evaluated_iteration(folder: Path, run: Path, key: str, lower: bool) -> int |
     name = folder.name
     if re.match(r"iter\d{6}(_|$)", name):
         return int(name[4:10])
-    rows = read_metrics(run / "metrics.jsonl")
     if name.startswith("best_"):
-        evaluated = [r for r in rows if key in r]
+        evaluated = [r for r in history if key in r]
         return (min if lower else max)(evaluated, key=lambda r: r[key])["iteration"] if evaluated else None
     if name == "last" or name.startswith("last_"):
-        return max((r["iteration"] for r in rows if "iteration" in r), default=None)
+        return max((r["iteration"] for r in history if "iteration" in r), default=None)
     return None
 
 
@@ -141,7 +142,6 @@ def default_value(r: dict, key: str) -> str:
         return as_override(OmegaConf.select(default_config(r["agent"], r["dataset"]), key, default="–"))
     except DataError:  # an agent or dataset this version does not know
         return "–"
-
 
 
 def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
