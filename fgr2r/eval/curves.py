@@ -117,18 +117,18 @@ def plot_curves(curves: Sequence[Curve], ax=None):
         fig, ax = plt.subplots(figsize=(7, 4.2))
     else:
         fig = ax.figure
-    groups: dict[tuple, list[Curve]] = defaultdict(list)
-    for c in curves:
-        groups[(c.agent, c.subinstr)].append(c)
+    labels = curve_labels(curves)
+    groups: dict[tuple, list[int]] = defaultdict(list)  # (agent, module) -> indices into curves
+    for i, c in enumerate(curves):
+        groups[(c.agent, c.subinstr)].append(i)
     colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     markers = "os^Dv<>"
     scale = 100.0 if curves and curves[0].metric in PERCENT else 1.0
-    labels = dict(zip(map(id, curves), curve_labels(curves)))
     for g, ((agent, sub), members) in enumerate(sorted(groups.items())):
-        for m, c in enumerate(sorted(members, key=lambda c: c.seed)):
-            ax.plot(c.iterations, scale * c.values, color=colours[g % len(colours)],
+        for m, i in enumerate(sorted(members, key=lambda i: curves[i].seed)):
+            ax.plot(curves[i].iterations, scale * curves[i].values, color=colours[g % len(colours)],
                     marker=markers[m % len(markers)], markersize=4, linewidth=1.2,
-                    linestyle="-" if sub else "--", label=labels[id(c)])
+                    linestyle="-" if sub else "--", label=labels[i])
     if curves:
         ax.set_xlabel("iteration")
         ax.set_ylabel(f"{curves[0].split} {curves[0].metric.upper()}" + (" (%)" if scale == 100 else ""))
