@@ -31,6 +31,7 @@ VARIANTS=(
   "ed-shift-sampling|$ED subinstr=true subinstr_module.shift_sampling=0.5"
   "ed-span-next|$ED subinstr=true subinstr_module.span=current_next"
   "ed-span-adjacent|$ED subinstr=true subinstr_module.span=adjacent"
+  "ed-span-eos|$ED subinstr=true subinstr_module.span=current_eos"
 )
 mkdir -p "$OUT"
 for entry in "${VARIANTS[@]}"; do
