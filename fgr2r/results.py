@@ -3,11 +3,12 @@ the with/without table of evaluated runs (mean ± std over seeds) beside the pap
 (Table 1's SR for R2R, its appendix's SR and nDTW for R4R). Runs whose command lines set other
 options (``subinstr_module.span=adjacent``) are rows of their own, named in a settings column.
 
-``--keep-into DIR`` first copies each run's small text records (config, run.json, overrides,
+``--keep-into DIR`` also copies each run's small text records (config, run.json, overrides,
 metrics.jsonl, the evaluations' metrics; no checkpoints or trajectories) into ``DIR/<run name>``,
-where the same command regenerates the table without the runs. Every run is checked first: when
-one is not an evaluated training run (one still before its first evaluation, say), nothing is
-kept and the error names each such run."""
+where the same command regenerates the table without the runs. The table and every run are
+checked first: when the table cannot be made (a run without the named evaluation, say) or a run
+is not an evaluated training run (one still before its first evaluation), nothing is kept and the
+error names each such run."""
 
 from __future__ import annotations
 
@@ -44,10 +45,13 @@ def main(argv: list[str] | None = None) -> int:
             if refused:
                 raise DataError(f"--keep-into kept nothing: {len(refused)} of {len(args.runs)} runs cannot be kept: "
                                 + "; ".join(refused))
+        # the table before any record is kept: one it refuses (a run without the named evaluation)
+        # keeps nothing, so what is kept always regenerates the table printed beside it
+        table = results_table(args.runs, args.split, args.max_iteration, args.evaluation)
+        if args.keep_into:
             for r in args.runs:
                 files = keep_run_records(r, Path(args.keep_into) / Path(r).resolve().name)
                 print(f"kept {len(files)} records of {r} in {Path(args.keep_into) / Path(r).resolve().name}")
-        table = results_table(args.runs, args.split, args.max_iteration, args.evaluation)
         print(table)
         if args.output:
             write_text(args.output, table + "\n")

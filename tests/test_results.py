@@ -243,3 +243,19 @@ def test_a_setting_is_spelled_as_on_the_command_line(tmp_path):
     rows = [line for line in results_table([monitor, none]).splitlines() if "| no |" in line]
     assert any("| `agent.params.progress_monitor=false` | 1 |" in r and "| 20.0 |" in r for r in rows)
     assert any("| – | 1 |" in r and "| 30.0 |" in r for r in rows)
+
+
+def test_keep_into_keeps_nothing_when_the_table_refuses_a_run(tmp_path, capsys):
+    from fgr2r.results import main
+
+    a = _run(tmp_path, 1, True, {1000: _m(0.30, 0.40)})
+    b = _run(tmp_path, 2, True, {1000: _m(0.20, 0.30)})
+    folder = a / "eval" / "last_min_steps-2"  # only seed 1 evaluated again with min_steps=2
+    folder.mkdir()
+    (folder / "metrics_val_unseen.json").write_text(json.dumps(_m(0.34, 0.5)))
+    kept = tmp_path / "kept"
+    assert main([str(a), str(b), "--evaluation", "min_steps-2", "--keep-into", str(kept)]) == 2
+    assert "min_steps-2" in capsys.readouterr().err
+    assert not kept.exists()
+    assert main([str(a), "--evaluation", "min_steps-2", "--keep-into", str(kept)]) == 0
+    assert (kept / a.name / "eval" / "last_min_steps-2" / "metrics_val_unseen.json").exists()
