@@ -1,5 +1,7 @@
-"""``python -m fgr2r.convert --from seq2seq|speaker_follower|selfmonitor|envdrop [--speaker]
-FILE [FILE] --vocab VOCAB.txt -o CKPT``: an official checkpoint as an fgr2r checkpoint.
+"""Convert an official checkpoint into an fgr2r checkpoint.
+
+``python -m fgr2r.convert --from seq2seq|speaker_follower|selfmonitor|envdrop [--speaker]
+FILE [FILE] --vocab VOCAB.txt -o CKPT [key=value ...]``
 
 The files are those the official run saved (Seq2Seq and Speaker-Follower: the encoder's then the
 decoder's; Self-Monitoring and EnvDrop: the one file), ``--vocab`` the official vocabulary file
