@@ -1,14 +1,23 @@
 """Seq2Seq (Anderson et al., CVPR 2018): the low-level action space, attention with h_t.
 
-Facts from the official code (``shared/docs/agents.md`` §1):
+What the official code computes (Matterport3DSimulator ``tasks/R2R``: ``model.py``
+``EncoderLSTM``, ``AttnDecoderLSTM``, ``SoftDotAttention``; ``agent.py`` ``Seq2SeqAgent``), and
+this module too (``tests/parity/test_parity_seq2seq.py`` checks it step by step, to 1e-5):
 
 - instruction: reversed words + ``<EOS>``, 80 positions; Embedding 256 -> dropout -> LSTM 512
-  -> dropout; decoder starts from h_0 = tanh(W h_T), c_0 = c_T;
+  -> dropout; decoder starts from h_0 = tanh(W h_T), c_0 = c_T (bidirectional: two 256-d
+  directions, h_T and c_T as [backward; forward], the context as [forward; backward]);
 - step t: x_t = dropout([Emb_a(a_{t-1}) (32); f_t]), f_t the feature of the view the agent
   faces; (h_t, c_t) = LSTMCell(x_t); attention with dropout(h_t) over the context;
-  h_tilde = tanh(W_out [c_t; dropout(h_t)]) (the same dropped h_t as the attention's query); logits = Linear(h_tilde) over left, right, up, down,
-  forward, stop; ``forward`` is masked when nothing is in view;
-- a_0 = ``<start>``; 20 steps; student forcing (sampling) in training.
+  h_tilde = tanh(W_out [c_t; dropout(h_t)]) (the same dropped h_t as the attention's query);
+  logits = Linear(h_tilde) over left, right, up, down, forward, stop; ``forward`` is masked when
+  nothing is in view;
+- a_0 = ``<start>``; 20 steps; student forcing (sampling) in training; the imitation loss is,
+  per step, the cross entropy mean over the agents not yet ended, summed over the steps.
+
+One difference, without effect on any output that is read: officially the action embedding
+has an eighth row, ``<ignore>``, which teacher feedback feeds to agents that have ended; here
+an ended agent is fed STOP, and the converter (``fgr2r.official.seq2seq``) drops that row.
 
 With ``subinstr``, v^a_t is f_t (the low-level agent acts in the direction it faces) and
 x_hat is the attended context c_t.
@@ -48,6 +57,12 @@ class Seq2SeqConfig:
     bidirectional: bool = False
 
 
+def _backward_first(x: torch.Tensor) -> torch.Tensor:
+    """(B, H) [forward; backward] halves -> [backward; forward]."""
+    forward, backward = x.chunk(2, dim=-1)
+    return torch.cat([backward, forward], -1)
+
+
 class Seq2Seq(Backbone):
     action_space = "lowlevel"
 
@@ -70,8 +85,13 @@ class Seq2Seq(Backbone):
 
     def encode(self, batch: Batch):
         enc = self.encoder(batch.ids, batch.lengths)
+        h, c = enc.h, enc.c
+        if self.cfg.bidirectional:
+            # the official EncoderLSTM puts the backward direction's final state first
+            # ([h_bwd; h_fwd], model.py), the context's directions stay [fwd; bwd]
+            h, c = _backward_first(h), _backward_first(c)
         prev = torch.full((len(batch),), START_ACTION, dtype=torch.long, device=batch.ids.device)
-        return enc, (torch.tanh(self.init_h(enc.h)), enc.c, prev)
+        return enc, (torch.tanh(self.init_h(h)), c, prev)
 
     def observe(self, obs, features: FeatureTable) -> StepInput:
         device = features.device
