@@ -10,6 +10,7 @@ outputs are in its length-sorted batch order (``perm``: official row j is agent 
 from __future__ import annotations
 
 import base64
+import dataclasses
 import csv
 import sys
 from pathlib import Path
@@ -29,7 +30,7 @@ from fgr2r.data.features.store import InMemoryFeatureStore, allocate_features, v
 from fgr2r.data.features.tsv import load_tsv  # noqa: E402
 from fgr2r.official import VocabOrder, build_follower, get_layout  # noqa: E402
 from fgr2r.sim.lowlevel import FORWARD, STOP  # noqa: E402
-from fgr2r.text.tokenizer import EncodingScheme, Vocab, tokenize  # noqa: E402
+from fgr2r.text.tokenizer import Vocab, tokenize  # noqa: E402
 
 pytestmark = pytest.mark.parity
 CASES = ("unidirectional", "bidirectional")
@@ -239,7 +240,9 @@ def test_tokens_and_encoding_match_the_official_tokenizer(fixture):
     -> <UNK>) are the official Tokenizer's split_sentence and encode_sentence."""
     inp, out = fixture["inputs"], fixture["outputs"]
     vocab = Vocab(list(inp["tokenizer_vocab"]))
-    scheme = EncodingScheme(reverse=True, start=None, eos="<EOS>", max_length=inp["tokenizer_length"])
+    # the backbone's own scheme, at the official Tokenizer's encoding length of the fixture
+    scheme = dataclasses.replace(converted(fixture, "unidirectional").backbone.scheme,
+                                 max_length=inp["tokenizer_length"])
     for sentence, split, encoded in zip(inp["sentences"], out["split"], out["encoded"]):
         assert tokenize(sentence) == split
         assert np.array_equal(scheme.encode(tokenize(sentence), vocab)[0], encoded.numpy())
