@@ -106,6 +106,7 @@ class _Simulator:
 
 
 def install_shims(official: Path):
+    sys.dont_write_bytecode = True  # leave the official checkout as it is (no __pycache__)
     sys.modules["MatterSim"] = types.SimpleNamespace(Simulator=_Simulator)
     sys.path.insert(0, str(official / "tasks" / "R2R"))
     torch.Tensor.cuda = lambda self, *args, **kwargs: self

@@ -108,3 +108,14 @@ def test_a_random_state_dict_is_refused_in_one_line(official_run, tmp_path, caps
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1
     assert str(other) in err and "missing embedding.weight" in err and "extra fc.bias, fc.weight" in err
+
+
+def test_a_vocabulary_of_another_size_is_refused_in_one_line(official_run, tmp_path, capsys):
+    enc, dec, vocab_file, state = official_run
+    short = tmp_path / "vocab.txt"
+    short.write_text("".join(f"{w}\n" for w in vocab_file.read_text().split("\n")[:-2]))  # one word fewer
+    code = convert_main(["--from", "seq2seq", str(enc), str(dec), "--vocab", str(short), "-o", str(tmp_path / "out.pt")])
+    err = capsys.readouterr().err.strip()
+    rows = state["encoder.embedding.weight"].shape[0]
+    assert code == 2 and len(err.splitlines()) == 1
+    assert f"{rows} rows" in err and f"{rows - 1} words" in err

@@ -55,8 +55,18 @@ def official_state(fixture, case: str) -> dict[str, torch.Tensor]:
     return state
 
 
+_CONVERTED: dict[str, Agent] = {}
+
+
 def converted(fixture, case: str) -> Agent:
-    """The Agent ``--from seq2seq`` converts the case's official weights into, in eval mode."""
+    """The Agent ``--from seq2seq`` converts the case's official weights into, in eval mode
+    (built once per case: no test changes it)."""
+    if case not in _CONVERTED:
+        _CONVERTED[case] = _convert(fixture, case)
+    return _CONVERTED[case]
+
+
+def _convert(fixture, case: str) -> Agent:
     layout = get_layout("seq2seq")
     state = official_state(fixture, case)
     vocab = official_words(state["encoder.embedding.weight"].shape[0])
