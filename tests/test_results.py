@@ -99,11 +99,16 @@ def test_kept_records_regenerate_the_same_table_without_the_heavy_files(tmp_path
         (run / "checkpoints" / "last.pt").write_bytes(b"weights")
         (run / "eval" / "iter000500" / "trajectories_val_unseen.json").write_text("[]")
         (run / "eval" / "iter000500" / "steps_val_unseen.json").write_text("{}")
+    # and what they must carry: the run's metadata, which checkpoint an evaluation is of, its episodes
+    (a / "run.json").write_text(json.dumps({"overrides": ["seed=1"]}))
+    (a / "eval" / "iter001000" / "checkpoint.json").write_text(json.dumps({"iteration": 1000}))
+    (a / "eval" / "iter001000" / "episodes_val_unseen.csv").write_text("instr_id,sr,ndtw,spl,ne,pl\n1_0,1,1,1,0,5\n")
     kept = tmp_path / "results" / "r2r"
     written = keep_run_records(a, kept / a.name) + keep_run_records(b, kept / b.name)
     assert sorted(str(p.relative_to(kept)) for p in written) == sorted([
-        f"{a.name}/config.yaml", f"{a.name}/eval/iter000500/metrics_val_unseen.json",
-        f"{a.name}/eval/iter001000/metrics_val_unseen.json", f"{a.name}/metrics.jsonl",
+        f"{a.name}/config.yaml", f"{a.name}/run.json", f"{a.name}/eval/iter000500/metrics_val_unseen.json",
+        f"{a.name}/eval/iter001000/metrics_val_unseen.json", f"{a.name}/eval/iter001000/checkpoint.json",
+        f"{a.name}/eval/iter001000/episodes_val_unseen.csv", f"{a.name}/metrics.jsonl",
         f"{b.name}/config.yaml", f"{b.name}/eval/iter000500/metrics_val_unseen.json", f"{b.name}/metrics.jsonl"])
     assert results_table([kept / a.name, kept / b.name]) == results_table([a, b])
 

@@ -1,5 +1,5 @@
-"""Evaluating an agent on a split: trajectories, the eight metrics, per-step shift records and
-the shift confusion counts (TP, TN, FP, FN of predicted vs ground-truth shifts)."""
+"""Evaluating an agent on a split: trajectories, the eight metrics, per-episode outcomes, per-step
+shift records and the shift confusion counts (TP, TN, FP, FN of predicted vs ground-truth shifts)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import torch
 from fgr2r.atomic import write_json
 from fgr2r.agents.base import Agent
 from fgr2r.agents.batch import EncodedEpisode, collate
+from fgr2r.eval.records import episodes_file, write_episodes
 from fgr2r.eval.score import score
 
 
@@ -49,12 +50,18 @@ class EvalResult:
     trajectories: list[dict]  # leaderboard format
     shift: dict[str, float] | None = None
     steps: dict[str, list[dict]] = field(default_factory=dict)  # instr_id -> per-step records
+    shifts: dict[str, int] = field(default_factory=dict)  # instr_id -> the module's predicted shifts (with the module)
 
     def save(self, out_dir: str | os.PathLike) -> None:
+        """``trajectories_<split>.json``, and where the split has goals ``metrics_<split>.json``
+        and the per-episode ``episodes_<split>.csv`` (:mod:`fgr2r.eval.records`); with step
+        records, ``steps_<split>.json``."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         _write(out / f"trajectories_{self.split}.json", self.trajectories)
         _write(out / f"metrics_{self.split}.json", {**self.metrics, **({"shift": self.shift} if self.shift else {})})
+        if self.per_episode:
+            write_episodes(out / episodes_file(self.split), self.per_episode, self.shifts or None)
         if self.steps:
             _write(out / f"steps_{self.split}.json", self.steps)
 
@@ -76,6 +83,7 @@ def evaluate(agent: Agent, env, items: Sequence[EncodedEpisode], features, split
     trajectories: dict[str, list] = {}
     steps: dict[str, list[dict]] = {}
     stats = ShiftStats() if agent.uses_sub_instructions else None
+    shifts: dict[str, int] = {}
     chunks = range(0, len(items), batch_size)
     if progress:
         from tqdm import tqdm
@@ -91,6 +99,12 @@ def evaluate(agent: Agent, env, items: Sequence[EncodedEpisode], features, split
             for rec in roll.steps:
                 v = rec["shift_valid"]
                 stats.add(rec["shift_pred"][v], rec["shift_gt"][v] > 0)
+            # a shift is predicted only where the pointer can move (an active episode, a later
+            # sub-instruction left): counted over the steps the episode was still running
+            moves = sum((rec["shift_pred"].astype(bool) & rec["active"]).astype(int) for rec in roll.steps) \
+                if roll.steps else np.zeros(len(chunk), dtype=int)
+            for b, it in enumerate(chunk):
+                shifts[it.episode.instr_id] = int(moves[b])
         if record_steps:
             for b, it in enumerate(chunk):
                 steps[it.episode.instr_id] = [_step_record(rec, b, env.graph.viewpoints) for rec in roll.steps
@@ -102,8 +116,8 @@ def evaluate(agent: Agent, env, items: Sequence[EncodedEpisode], features, split
         return EvalResult(split, {}, {}, board, None, steps)
     vps = {iid: [s[0] for s in t] for iid, t in trajectories.items()}
     result = score(env.graph, episodes, vps, f"<{split} rollout>")
-    return EvalResult(split, result.summary, result.per_episode, board,
-                      stats.as_dict() if stats is not None else None, steps)
+    return EvalResult(split, result.summary, {e.instr_id: result.per_episode[e.instr_id] for e in episodes}, board,
+                      stats.as_dict() if stats is not None else None, steps, shifts)
 
 
 def _step_record(rec: dict, b: int, viewpoint_ids: Sequence[str]) -> dict:

@@ -196,10 +196,11 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
 
 
 # The small text records of a run that regenerate its rows of the table (no checkpoints, no
-# trajectories, no per-step records): what ``keep_run_records`` copies.
+# trajectories, no per-step records; the per-episode outcomes, for paired comparisons): what
+# ``keep_run_records`` copies.
 RECORD_FILES = ("config.yaml", "run.json", "metrics.jsonl", ".hydra/overrides.yaml")
-RECORD_GLOBS = ("eval/*/metrics_*.json", "eval/*/shifts_*.json", "eval/*/pointer_*.json", "eval/*/threshold_sweep.json",
-                "eval/*/checkpoint.json")
+RECORD_GLOBS = ("eval/*/metrics_*.json", "eval/*/episodes_*.csv", "eval/*/shifts_*.json", "eval/*/pointer_*.json",
+                "eval/*/threshold_sweep.json", "eval/*/checkpoint.json")
 
 
 def keep_run_records(run: str | Path, dest: str | Path) -> list[Path]:
