@@ -264,3 +264,93 @@ def test_keep_into_keeps_nothing_when_the_table_refuses_a_run(tmp_path, capsys):
     assert not kept.exists()
     assert main([str(a), "--evaluation", "min_steps-2", "--keep-into", str(kept)]) == 0
     assert (kept / a.name / "eval" / "last_min_steps-2" / "metrics_val_unseen.json").exists()
+
+
+# ------------------------------------------------------------------ what the table reads, checked
+def test_a_nan_evaluation_takes_no_part_in_the_best_checkpoint_selection(tmp_path):
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40), 1000: _m(0.20, 0.30)})
+    lines = [json.loads(line) for line in (a / "metrics.jsonl").read_text().splitlines()]
+    lines[0]["val_unseen/sr"] = float("nan")  # iteration 500 diverged: NaN is first, and max() would keep it
+    (a / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in lines) + "\n")
+    row = next(line for line in results_table([a]).splitlines() if "| yes |" in line)
+    assert "| 1000 (1000) |" in row and "| 20.0 |" in row
+
+
+def test_the_same_run_given_twice_or_through_a_symlink_or_as_a_copy_is_refused(tmp_path):
+    import shutil
+
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40)})
+    with pytest.raises(DataError, match="the same run as"):
+        results_table([a, a])
+    (tmp_path / "link").symlink_to(a)
+    with pytest.raises(DataError, match="given twice or through a symlink") as err:
+        results_table([a, tmp_path / "link"])
+    assert str(tmp_path / "link") in str(err.value)
+    shutil.copytree(a, tmp_path / "kept" / a.name)  # kept records of the same run
+    with pytest.raises(DataError, match="a copy of it"):
+        results_table([a, tmp_path / "kept" / a.name])
+    b = _run(tmp_path, 2, True, {500: _m(0.30, 0.40)})  # another run, its config recording where it ran
+    for run in (a, b):
+        with open(run / "config.yaml", "a") as f:
+            f.write(f"run_dir: /elsewhere/{run.name}\n")
+    assert "| 1,2 |" in results_table([a, b])
+    copy = tmp_path / "kept" / a.name  # a copy taken later: the run logged more since, its record is the same
+    (copy / "config.yaml").write_text((a / "config.yaml").read_text())
+    with open(copy / "metrics.jsonl", "a") as f:
+        f.write(json.dumps({"iteration": 600, "train/loss/total": 1.0}) + "\n")
+    with pytest.raises(DataError, match=f"both record run_dir /elsewhere/{a.name}, seed 1"):
+        results_table([a, copy, b])
+
+
+@pytest.mark.parametrize("content,field", [
+    ([0.3, 0.4], None),  # a list, not the object of metrics
+    ({**_m(0.30, 0.40), "sr": "0.3"}, "sr"),
+    ({**_m(0.30, 0.40), "ndtw": float("nan")}, "ndtw"),
+])
+def test_an_evaluation_s_metrics_that_are_not_finite_numbers_are_refused_naming_the_file(tmp_path, content, field):
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40)})
+    path = a / "eval" / "iter000500" / "metrics_val_unseen.json"
+    path.write_text(json.dumps(content))
+    with pytest.raises(DataError) as err:
+        results_table([a])
+    assert str(path) in str(err.value) and (field is None or f"field '{field}'" in str(err.value))
+
+
+def test_a_selection_value_that_is_a_string_names_the_file_iteration_and_key(tmp_path):
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40)})
+    (a / "metrics.jsonl").write_text(json.dumps({"iteration": 500, "val_unseen/sr": "0.3"}) + "\n")
+    with pytest.raises(DataError, match="item iteration 500: field 'val_unseen/sr'") as err:
+        results_table([a])
+    assert str(a / "metrics.jsonl") in str(err.value)
+
+
+@pytest.mark.parametrize("line,field", [("seed: 1.5", "seed"), ("seed: one", "seed"), ("subinstr: maybe", "subinstr")])
+def test_a_config_value_of_the_wrong_type_names_the_file_and_key(tmp_path, line, field):
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40)})
+    config = a / "config.yaml"
+    key = line.split(":")[0]
+    config.write_text("\n".join(line if ln.startswith(f"{key}:") else ln for ln in config.read_text().splitlines()))
+    with pytest.raises(DataError, match=f"field '{field}'") as err:
+        results_table([a])
+    assert str(config) in str(err.value)
+
+
+def test_a_checkpoint_record_that_is_a_list_names_the_file_and_field(tmp_path):
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40)})
+    folder = a / "eval" / "last_full"
+    folder.mkdir()
+    (folder / "metrics_val_unseen.json").write_text(json.dumps(_m(0.25, 0.5)))
+    (folder / "checkpoint.json").write_text(json.dumps([500]))
+    with pytest.raises(DataError, match="field 'iteration'") as err:
+        results_table([a], evaluation="full")
+    assert str(folder / "checkpoint.json") in str(err.value)
+
+
+def test_the_command_refuses_bad_records_in_one_line(tmp_path, capsys):
+    from fgr2r.results import main
+
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40)})
+    (a / "eval" / "iter000500" / "metrics_val_unseen.json").write_text("[1, 2]")
+    assert main([str(a)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("error: ") and "metrics_val_unseen.json" in err

@@ -15,6 +15,8 @@ a run trained longer contributes its best evaluation up to that iteration.
 from __future__ import annotations
 
 import functools
+import hashlib
+import math
 import re
 from collections import defaultdict
 from collections.abc import Sequence
@@ -41,6 +43,96 @@ NOT_SETTINGS = frozenset({"seed", "run_dir", "data.root", "threads", "progress",
                           "iterations", "eval_every", "log_every", "dataset.final_full_eval",
                           "agent", "subinstr", "features", "features.kind", "dataset", "dataset.name", "dataset.rule"})
 _ABSENT = object()
+# what a reader of finished runs takes from config.yaml, and the type each must have
+RUN_KEYS = {"agent.name": str, "subinstr": bool, "features.kind": str, "seed": int}
+SELECT_KEYS = {"select.split": str, "select.metric": str}
+
+
+def checked_settings(cfg, path: Path, keys: dict[str, type]) -> None:
+    """Each of ``keys`` in a run's config has its type (an integer seed, not ``1.5`` or ``"one"``;
+    a boolean ``subinstr``): else one :class:`DataError` naming the file and the key."""
+    for key, kind in keys.items():
+        value = OmegaConf.select(cfg, key)
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            name = {str: "a string", bool: "true or false", int: "an integer"}[kind]
+            raise DataError(f"{value!r} is not {name}", file=str(path), field=key)
+
+
+def finite_number(value, file: Path | str, field: str) -> float:
+    """``value`` as a float, when it is a finite number (not a string, a boolean, NaN or inf);
+    else one :class:`DataError` naming the file and the field."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise DataError(f"{value!r} is not a number", file=str(file), field=field)
+    if not math.isfinite(value):
+        raise DataError(f"{value!r} is not a finite number", file=str(file), field=field)
+    return float(value)
+
+
+def logged_values(history: list[dict], key: str, file: Path) -> list[dict]:
+    """The rows of a run's ``metrics.jsonl`` that logged ``key`` with a finite value. A value that
+    is not a number is refused (naming the file, the iteration and the key); a NaN or infinite one
+    (a diverged evaluation) takes no part in a selection, as in training's own, where NaN is never
+    better than anything."""
+    rows = []
+    for r in history:
+        if key not in r:
+            continue
+        value = r[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise DataError(f"{value!r} is not a number", file=str(file), item=f"iteration {r['iteration']}",
+                            field=key)
+        if math.isfinite(value):
+            rows.append(r)
+    return rows
+
+
+def read_metrics_file(path: Path, columns: Sequence[str] = ()) -> dict:
+    """An evaluation's ``metrics_<split>.json``: a JSON object whose ``columns`` present are finite
+    numbers; else one :class:`DataError` naming the file and the field."""
+    metrics = read_json(path)
+    if not isinstance(metrics, dict):
+        raise DataError(f"expected a JSON object of metrics, found a {type(metrics).__name__}", file=str(path))
+    for c in columns:
+        if c in metrics:
+            finite_number(metrics[c], path, c)
+    return metrics
+
+
+def run_identity(run: Path) -> tuple[str, str | None]:
+    """What makes two run folders one run: the resolved path, and the run's own record of itself
+    (the ``run_dir`` its config.yaml recorded when it ran, with the seed; else the content of its
+    metrics.jsonl), which a copy of the folder (kept records, a copied run) shares."""
+    cfg = read_run_config(run / "config.yaml")
+    recorded = OmegaConf.select(cfg, "run_dir", default=None)
+    if isinstance(recorded, str) and recorded:
+        return str(run.resolve()), f"run_dir {recorded}, seed {OmegaConf.select(cfg, 'seed', default=None)}"
+    digest = hashlib.sha256((run / "metrics.jsonl").read_bytes()).hexdigest()[:12]
+    return str(run.resolve()), f"metrics.jsonl sha256 {digest}"
+
+
+def distinct_runs(runs: Sequence[str | Path]) -> list[Path]:
+    """The run folders, refusing one given twice: by its resolved path (the same folder, or one
+    through a symlink) or by its record of itself (:func:`run_identity`; a copy of a run), which
+    would otherwise be averaged as two seeds."""
+    seen_paths: dict[str, Path] = {}
+    seen_ids: dict[str, Path] = {}
+    out = []
+    for run in map(Path, runs):
+        if not (run / "config.yaml").is_file() or not (run / "metrics.jsonl").is_file():
+            out.append(run)  # not a run: best_evaluation names the missing file
+            continue
+        path, record = run_identity(run)
+        if path in seen_paths:
+            raise DataError(f"the same run as {seen_paths[path]} (one folder, given twice or through a symlink): "
+                            "each run counts once", file=str(run))
+        if record is not None and record in seen_ids:
+            raise DataError(f"the same run as {seen_ids[record]} (both record {record}: a copy of it): "
+                            "each run counts once", file=str(run))
+        seen_paths[path] = run
+        if record is not None:
+            seen_ids[record] = run
+        out.append(run)
+    return out
 
 
 def overridden_keys(run: Path) -> list[str]:
@@ -66,16 +158,17 @@ def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str
     for name in ("config.yaml", "metrics.jsonl"):
         if not (run / name).is_file():
             raise DataError("not a training run directory (missing file)", file=str(run / name))
-    cfg = read_run_config(run / "config.yaml", ("select.split", "select.metric", "agent.name", "subinstr",
-                                                "features.kind", "seed"))
+    cfg = read_run_config(run / "config.yaml", (*SELECT_KEYS, *RUN_KEYS))
+    checked_settings(cfg, run / "config.yaml", {**SELECT_KEYS, **RUN_KEYS})
     key = f"{cfg.select.split}/{cfg.select.metric}"
     history = read_metrics(run / "metrics.jsonl")
-    rows = [r for r in history if key in r]
+    rows = logged_values(history, key, run / "metrics.jsonl")
     if max_iteration is not None:
         rows = [r for r in rows if r["iteration"] <= max_iteration]
     if not rows:
         bound = f" at or before iteration {max_iteration}" if max_iteration is not None else ""
-        raise DataError(f"no evaluation logged for {key}{bound}", file=str(run / "metrics.jsonl"))
+        raise DataError(f"no evaluation logged for {key}{bound} (with a finite value)", file=str(run / "metrics.jsonl"),
+                        field=key)
     lower = cfg.select.metric in ("ne", "pl")
     best = (min if lower else max)(rows, key=lambda r: r[key])
     last = max(r["iteration"] for r in rows)
@@ -89,7 +182,8 @@ def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str
         if max_iteration is not None and iteration is not None and iteration > max_iteration:
             raise DataError(f"the evaluation {folder.name} is of the checkpoint at iteration {iteration}, after "
                             f"--max-iteration {max_iteration}: not a run at that budget", file=str(folder))
-    splits = {p.stem[len("metrics_"):]: read_json(p) for p in folder.glob("metrics_*.json")}
+    splits = {p.stem[len("metrics_"):]: read_metrics_file(p, COLUMNS + R4R_COLUMNS)
+              for p in sorted(folder.glob("metrics_*.json"))}
     dataset = str(OmegaConf.select(cfg, "dataset.name", default="r2r"))  # runs before R4R training: R2R
     rule = str(OmegaConf.select(cfg, "dataset.rule", default="–")) if dataset == "r4r" and cfg.subinstr else "–"
     return {"dataset": dataset, "rule": rule, "config": cfg, "overridden": overridden_keys(run),
@@ -104,14 +198,20 @@ def evaluated_iteration(folder: Path, history: list[dict], key: str, lower: bool
     evaluation by ``key`` in the run's whole ``history``, its metrics.jsonl rows; ``last``: the last
     logged iteration); None when neither says."""
     if (folder / "checkpoint.json").is_file():
-        iteration = read_json(folder / "checkpoint.json").get("iteration")
-        if isinstance(iteration, int):
+        record = read_json(folder / "checkpoint.json")
+        if not isinstance(record, dict):
+            raise DataError(f"expected a JSON object with the checkpoint's iteration, found a {type(record).__name__}",
+                            file=str(folder / "checkpoint.json"), field="iteration")
+        iteration = record.get("iteration")
+        if isinstance(iteration, int) and not isinstance(iteration, bool):
             return iteration
+        if iteration is not None:  # null: a checkpoint that did not record it, read from the name below
+            raise DataError(f"{iteration!r} is not an integer", file=str(folder / "checkpoint.json"), field="iteration")
     name = folder.name
     if re.match(r"iter\d{6}(_|$)", name):
         return int(name[4:10])
     if name.startswith("best_"):
-        evaluated = [r for r in history if key in r]
+        evaluated = logged_values(history, key, folder.parent.parent / "metrics.jsonl")
         return (min if lower else max)(evaluated, key=lambda r: r[key])["iteration"] if evaluated else None
     if name == "last" or name.startswith("last_"):
         return max((r["iteration"] for r in history if "iteration" in r), default=None)
@@ -152,7 +252,7 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
     name (:func:`best_evaluation`). The dataset and rule columns, SDTW, CLS and the paper's R4R
     nDTW appear when an R4R run is in the table."""
     evaluated = []
-    for run in runs:
+    for run in distinct_runs(runs):
         r = best_evaluation(Path(run), max_iteration, evaluation)
         if split not in r["splits"]:  # an evaluation still running, or one of other splits: not a row of dashes
             raise DataError(f"no metrics_{split}.json in the evaluation {r['evaluation']} (found: "
