@@ -6,9 +6,13 @@ from __future__ import annotations
 
 import sys
 
+from pathlib import Path
+
 from fgr2r.atomic import save_figure
-from fgr2r.errors import ArgumentParser, count, run_command
-from fgr2r.eval.curves import METRICS, curves_table, learning_curve, plot_curves
+from fgr2r.errors import ArgumentParser, DataError, count, run_command
+from fgr2r.eval.curves import METRICS, curves_table, learning_curves, plot_curves
+
+PICTURES = (".png", ".pdf", ".svg")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,7 +26,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def run() -> None:
-        curves = [learning_curve(r, args.split, args.metric) for r in args.runs]
+        if args.output and Path(args.output).suffix.lower() not in PICTURES:  # before reading any run
+            raise DataError(f"cannot draw a picture in {Path(args.output).suffix or 'a file without an extension'}; "
+                            f"give a name ending in {', '.join(PICTURES)}", file=args.output)
+        curves = learning_curves(args.runs, args.split, args.metric)
         print(curves_table(curves, args.last))
         if args.output:
             save_figure(plot_curves(curves), args.output, dpi=130)

@@ -95,3 +95,52 @@ def test_a_corrupt_metrics_line_names_the_line(tmp_path):
     run = _run(tmp_path, "a", {500: 0.1}, extra_lines=['{"iteration": 600, "val_unseen/sr": '])
     with pytest.raises(DataError, match="line 3"):
         learning_curve(run)
+
+
+def test_a_nan_evaluation_is_no_point_of_the_curve_and_is_never_printed_as_nan(tmp_path):
+    nan = json.dumps({"iteration": 1500, "val_unseen/sr": float("nan")})
+    curve = learning_curve(_run(tmp_path, "a", {500: 0.1, 1000: 0.2}, extra_lines=[nan]))
+    assert curve.iterations.tolist() == [500, 1000] and curve.not_finite == (1500,)
+    table = curves_table([curve], last=500)
+    assert not any("nan" in line.lower() for line in table.splitlines() if line.startswith("| "))
+    assert "| 1500 | – |" in table and "| gain over the last 500 | +10.0 |" in table  # 1000 -> 500, finite points
+
+
+def test_a_run_of_nan_evaluations_only_is_a_clear_error(tmp_path):
+    nan = json.dumps({"iteration": 500, "val_unseen/sr": float("nan")})
+    with pytest.raises(DataError, match="finite value"):
+        learning_curve(_run(tmp_path, "a", {}, extra_lines=[nan]))
+
+
+def test_a_string_where_a_number_belongs_names_the_file_iteration_and_key(tmp_path, capsys):
+    bad = json.dumps({"iteration": 700, "val_unseen/sr": "0.2"})
+    run = _run(tmp_path, "a", {500: 0.1}, extra_lines=[bad])
+    assert main([str(run)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(run / "metrics.jsonl") in err and "item iteration 700: field 'val_unseen/sr'" in err
+
+
+@pytest.mark.parametrize("seed", ["1.5", "one"])
+def test_a_non_integer_seed_names_the_config_and_the_key(tmp_path, capsys, seed):
+    run = _run(tmp_path, "a", {500: 0.1})
+    config = run / "config.yaml"
+    config.write_text(config.read_text().replace("seed: 1", f"seed: {seed}"))
+    assert main([str(run)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(config) in err and "field 'seed'" in err
+
+
+def test_the_same_run_twice_or_through_a_symlink_is_refused(tmp_path, capsys):
+    run = _run(tmp_path, "a", {500: 0.1})
+    (tmp_path / "link").symlink_to(run)
+    for argv in ([str(run), str(run)], [str(run), str(tmp_path / "link")]):
+        assert main(argv) == 2
+        assert "the same run as" in capsys.readouterr().err
+
+
+def test_a_picture_in_an_unsupported_format_is_one_line_before_any_run_is_read(tmp_path, capsys):
+    run = _run(tmp_path, "a", {500: 0.1})
+    assert main([str(run), "-o", str(tmp_path / "x.txt")]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and "x.txt" in captured.err and ".png" in captured.err
+    assert captured.out == "" and not (tmp_path / "x.txt").exists()

@@ -6,7 +6,8 @@ A run directory (written by training) holds ``config.yaml`` (agent, module, feat
 ``metrics.jsonl`` (one JSON object per log line; evaluation lines carry ``<split>/<metric>``
 keys). A resumed run drops what its killed process logged after the last checkpoint
 (fgr2r.train.runs); in a run resumed by an older version an iteration may appear twice, and the
-later line wins.
+later line wins. A NaN or infinite value (a diverged evaluation) is no point of the curve: the
+table shows "–" there, and the gain and the picture leave it out.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from fgr2r.errors import DataError
+from fgr2r.eval.results import RUN_KEYS, checked_settings, distinct_runs
 from fgr2r.train.config import read_run_config
 from fgr2r.train.logger import read_metrics
 
@@ -38,7 +40,8 @@ class Curve:
     split: str
     metric: str
     iterations: np.ndarray  # (E,) int
-    values: np.ndarray  # (E,) float, as logged (fractions for rates, metres for pl and ne)
+    values: np.ndarray  # (E,) float, as logged (fractions for rates, metres for pl and ne), all finite
+    not_finite: tuple[int, ...] = ()  # iterations that logged NaN or infinity, left out of the curve
 
     @property
     def label(self) -> str:
@@ -61,20 +64,30 @@ def learning_curve(run: str | Path, split: str = "val_unseen", metric: str = "sr
     for name in ("config.yaml", "metrics.jsonl"):
         if not (run / name).is_file():
             raise DataError("not a training run directory (missing file)", file=str(run / name))
-    cfg = read_run_config(run / "config.yaml", ("agent.name", "subinstr", "features.kind", "seed"))
+    cfg = read_run_config(run / "config.yaml", tuple(RUN_KEYS))
+    checked_settings(cfg, run / "config.yaml", RUN_KEYS)
     key = f"{split}/{metric}"
     by_iteration: dict[int, float] = {}
     for row in read_metrics(run / "metrics.jsonl"):
         if key not in row:
             continue
         if not isinstance(row[key], (int, float)) or isinstance(row[key], bool):
-            raise DataError(f"iteration {row['iteration']}: {key} is not a number", file=str(run / "metrics.jsonl"))
+            raise DataError(f"{row[key]!r} is not a number", file=str(run / "metrics.jsonl"),
+                            item=f"iteration {row['iteration']}", field=key)
         by_iteration[row["iteration"]] = float(row[key])  # a rerun iteration: the later wins
-    if not by_iteration:
-        raise DataError(f"no evaluation logged for {key}", file=str(run / "metrics.jsonl"))
-    its = np.array(sorted(by_iteration), dtype=np.int64)
+    finite = sorted(i for i, v in by_iteration.items() if np.isfinite(v))
+    if not finite:
+        raise DataError(f"no evaluation logged for {key} (with a finite value)", file=str(run / "metrics.jsonl"),
+                        field=key)
     return Curve(str(run), str(cfg.agent.name), bool(cfg.subinstr), str(cfg.features.kind), int(cfg.seed),
-                 split, metric, its, np.array([by_iteration[i] for i in its.tolist()], dtype=float))
+                 split, metric, np.array(finite, dtype=np.int64), np.array([by_iteration[i] for i in finite]),
+                 tuple(sorted(i for i, v in by_iteration.items() if not np.isfinite(v))))
+
+
+def learning_curves(runs: Sequence[str | Path], split: str = "val_unseen", metric: str = "sr") -> list[Curve]:
+    """:func:`learning_curve` of each run, each run once (a run given twice, through a symlink or
+    as a copy of its folder is refused: it would be drawn as two seeds)."""
+    return [learning_curve(r, split, metric) for r in distinct_runs(runs)]
 
 
 def curve_labels(curves: Sequence[Curve], short: bool = False) -> list[str]:
@@ -90,7 +103,7 @@ def curves_table(curves: Sequence[Curve], last: int = 1000) -> str:
     if not curves:
         raise ValueError("no runs")
     scale = 100.0 if curves[0].metric in PERCENT else 1.0
-    its = sorted({int(i) for c in curves for i in c.iterations})
+    its = sorted({int(i) for c in curves for i in (*c.iterations.tolist(), *c.not_finite)})
     head = ["iteration"] + curve_labels(curves, short=True)
     lines = [f"{curves[0].split} {curves[0].metric.upper()}" + (" (%)" if scale == 100 else ""), "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -98,11 +111,13 @@ def curves_table(curves: Sequence[Curve], last: int = 1000) -> str:
         cells = [str(it)]
         for c in curves:
             hit = np.flatnonzero(c.iterations == it)
-            cells.append(f"{scale * c.values[hit[0]]:.1f}" if hit.size else "")
+            cells.append(f"{scale * c.values[hit[0]]:.1f}" if hit.size else "–" if it in c.not_finite else "")
         lines.append("| " + " | ".join(cells) + " |")
     gains = [c.gain_over_last(last) for c in curves]
     lines.append("| " + " | ".join([f"gain over the last {last}"] +
                                    [f"{scale * g:+.1f}" if g is not None else "–" for g in gains]) + " |")
+    if any(c.not_finite for c in curves):
+        lines += ["", "–: the run logged NaN or infinity there (left out of its curve and its gain)"]
     return "\n".join(lines)
 
 
