@@ -6,9 +6,10 @@ options (``subinstr_module.span=adjacent``) are rows of their own, named in a se
 ``--keep-into DIR`` also copies each run's small text records (config, run.json, overrides,
 metrics.jsonl, the evaluations' metrics; no checkpoints or trajectories) into ``DIR/<run name>``,
 where the same command regenerates the table without the runs. The table and every run are
-checked first: when the table cannot be made (a run without the named evaluation, say) or a run
-is not an evaluated training run (one still before its first evaluation), nothing is kept and the
-error names each such run."""
+checked first: when the table cannot be made (a run without the named evaluation, say), a run is
+not an evaluated training run (one still before its first evaluation), two runs have one folder
+name (two experiments' ``seed1``) or ``DIR/<run name>`` holds another run's records, nothing is
+kept and the error names each such run."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from pathlib import Path
 
 from fgr2r.atomic import write_text
 from fgr2r.errors import ArgumentParser, DataError, count, run_command
-from fgr2r.eval.results import best_evaluation, keep_run_records, results_table
+from fgr2r.eval.results import plan_keeping, results_table, write_records
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,23 +36,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     def run() -> None:
-        if args.keep_into:
-            refused = []
-            for r in args.runs:  # all or none: a half-kept list would regenerate another table
-                try:
-                    best_evaluation(Path(r))
-                except DataError as exc:
-                    refused.append(str(exc))
-            if refused:
-                raise DataError(f"--keep-into kept nothing: {len(refused)} of {len(args.runs)} runs cannot be kept: "
-                                + "; ".join(refused))
-        # the table before any record is kept: one it refuses (a run without the named evaluation)
-        # keeps nothing, so what is kept always regenerates the table printed beside it
+        # every run checked and read before anything is kept, and the table made: a refusal
+        # anywhere keeps nothing, so what is kept always regenerates the table printed beside it
+        plan = plan_keeping(args.runs, args.keep_into) if args.keep_into else []
         table = results_table(args.runs, args.split, args.max_iteration, args.evaluation)
-        if args.keep_into:
-            for r in args.runs:
-                files = keep_run_records(r, Path(args.keep_into) / Path(r).resolve().name)
-                print(f"kept {len(files)} records of {r} in {Path(args.keep_into) / Path(r).resolve().name}")
+        for run_dir, dest, records in plan:
+            files = write_records(dest, records)
+            print(f"kept {len(files)} records of {run_dir} in {dest}")
         print(table)
         if args.output:
             write_text(args.output, table + "\n")

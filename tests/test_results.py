@@ -354,3 +354,39 @@ def test_the_command_refuses_bad_records_in_one_line(tmp_path, capsys):
     assert main([str(a)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("error: ") and "metrics_val_unseen.json" in err
+
+
+def test_keep_into_refuses_two_runs_of_one_name_and_keeps_nothing(tmp_path, capsys):
+    from fgr2r.results import main
+
+    first = _run(tmp_path / "exp-a", 1, True, {1000: _m(0.30, 0.40)})
+    second = _run(tmp_path / "exp-b", 2, True, {1000: _m(0.20, 0.30)})
+    other = _run(tmp_path / "exp-c", 3, False, {1000: _m(0.25, 0.30)})
+    second.rename(second.parent / first.name)  # two experiments' folders of one name
+    second = second.parent / first.name
+    kept = tmp_path / "kept"
+    assert main([str(other), str(first), str(second), "--keep-into", str(kept)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(second) in err and str(first) in err
+    assert not kept.exists()  # not even the first two runs
+
+
+def test_keep_into_never_replaces_another_run_s_records_but_updates_its_own(tmp_path, capsys):
+    from fgr2r.results import main
+
+    first = _run(tmp_path / "exp-a", 1, True, {1000: _m(0.30, 0.40)})
+    second = _run(tmp_path / "exp-b", 1, True, {1000: _m(0.20, 0.30)})
+    for run in (first, second):  # where each ran, as training records it
+        with open(run / "config.yaml", "a") as f:
+            f.write(f"run_dir: {run.parent.name}/seed1\n")
+    first, second = first.rename(first.parent / "seed1"), second.rename(second.parent / "seed1")
+    kept = tmp_path / "kept"
+    assert main([str(first), "--keep-into", str(kept)]) == 0
+    before = (kept / "seed1" / "metrics.jsonl").read_text()
+    assert main([str(second), "--keep-into", str(kept)]) == 2  # a later command, the same name
+    assert "holds the records of another run" in capsys.readouterr().err
+    assert (kept / "seed1" / "metrics.jsonl").read_text() == before
+    with open(first / "metrics.jsonl", "a") as f:  # the first run logged more: kept again, updated
+        f.write(json.dumps({"iteration": 1100, "train/loss/total": 1.0}) + "\n")
+    assert main([str(first), "--keep-into", str(kept)]) == 0
+    assert (kept / "seed1" / "metrics.jsonl").read_text() == (first / "metrics.jsonl").read_text() != before

@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
-from fgr2r.atomic import write_text
-from fgr2r.errors import DataError, read_json
+from fgr2r.atomic import atomic_path
+from fgr2r.errors import DataError, os_error, read_json
 from fgr2r.train.config import compose, read_run_config
 from fgr2r.train.logger import read_metrics
 
@@ -303,19 +303,67 @@ RECORD_GLOBS = ("eval/*/metrics_*.json", "eval/*/episodes_*.csv", "eval/*/shifts
                 "eval/*/threshold_sweep.json", "eval/*/checkpoint.json")
 
 
-def keep_run_records(run: str | Path, dest: str | Path) -> list[Path]:
-    """Copy a run's records (``RECORD_FILES``, ``RECORD_GLOBS``) into ``dest``, keeping their
-    relative paths, so that :func:`results_table` gives the same rows from ``dest``. Each file is
-    written safely (:mod:`fgr2r.atomic`). -> the files written."""
-    run, dest = Path(run), Path(dest)
-    best_evaluation(run)  # refuses what is not an evaluated training run
-    if dest.resolve() == run.resolve():
-        raise DataError("the records' destination is the run itself", file=str(dest))
+def run_records(run: str | Path) -> dict[str, bytes]:
+    """A run's records (``RECORD_FILES``, ``RECORD_GLOBS``) by their path relative to the run, read
+    into memory; refuses what is not an evaluated training run."""
+    run = Path(run)
+    best_evaluation(run)
     names = [n for n in RECORD_FILES if (run / n).is_file()] + \
         sorted(str(p.relative_to(run)) for g in RECORD_GLOBS for p in run.glob(g))
+    try:
+        return {name: (run / name).read_bytes() for name in names}
+    except OSError as exc:
+        raise os_error(exc) from None
+
+
+def write_records(dest: str | Path, records: dict[str, bytes]) -> list[Path]:
+    """Write ``records`` (:func:`run_records`) under ``dest``, each file safely
+    (:mod:`fgr2r.atomic`) -> the files written."""
     written = []
-    for name in names:
-        target = dest / name
-        target.parent.mkdir(parents=True, exist_ok=True)
-        written.append(write_text(target, (run / name).read_text()))
+    for name, data in records.items():
+        with atomic_path(Path(dest) / name) as tmp:
+            tmp.write_bytes(data)
+        written.append(Path(dest) / name)
     return written
+
+
+def keep_run_records(run: str | Path, dest: str | Path) -> list[Path]:
+    """Copy a run's records (``RECORD_FILES``, ``RECORD_GLOBS``) into ``dest``, keeping their
+    relative paths, so that :func:`results_table` gives the same rows from ``dest``. -> the files
+    written."""
+    return write_records(dest, plan_keeping([run], Path(dest).parent, [Path(dest).name])[0][2])
+
+
+def plan_keeping(runs: Sequence[str | Path], into: str | Path,
+                 names: Sequence[str] | None = None) -> list[tuple[Path, Path, dict[str, bytes]]]:
+    """What ``--keep-into`` writes, checked and read before anything is: (run, destination
+    ``into/<name>``, its records) per run, ``name`` the run folder's name (or ``names``). Refused
+    together, in one :class:`DataError` naming each run: a run that is not an evaluated training
+    run; two runs of one name (two experiments' ``seed1``: the second would replace the first); a
+    destination that is the run itself, or that holds another run's records (by :func:`run_identity`;
+    the same run kept again is updated)."""
+    runs = [Path(r) for r in runs]
+    names = [r.resolve().name for r in runs] if names is None else list(names)
+    problems, plan, by_name = [], [], {}
+    for run, name in zip(runs, names):
+        dest = Path(into) / name
+        try:
+            if name in by_name:
+                raise DataError(f"has the name of {by_name[name]}, which is kept as {dest} too: rename one of "
+                                "the run folders (say, after its experiment), or keep them in two places",
+                                file=str(run))
+            by_name[name] = run
+            records = run_records(run)
+            if dest.resolve() == run.resolve():
+                raise DataError("the records' destination is the run itself", file=str(dest))
+            if (dest / "config.yaml").is_file() and (dest / "metrics.jsonl").is_file() \
+                    and run_identity(dest)[1] != run_identity(run)[1]:
+                raise DataError(f"{dest} holds the records of another run ({run_identity(dest)[1]}; this run: "
+                                f"{run_identity(run)[1]}): not replaced", file=str(run))
+            plan.append((run, dest, records))
+        except DataError as exc:
+            problems.append(str(exc))
+    if problems:
+        raise DataError(f"--keep-into kept nothing: {len(problems)} of {len(runs)} runs cannot be kept: "
+                        + "; ".join(problems))
+    return plan
