@@ -3,6 +3,11 @@ the with/without table of evaluated runs (mean ± std over seeds) beside the pap
 (Table 1's SR for R2R, its appendix's SR and nDTW for R4R). Runs whose command lines set other
 options (``subinstr_module.span=adjacent``) are rows of their own, named in a settings column.
 
+``--against RUN_DIR ...`` prints instead ΔSR, ΔnDTW and ΔSPL of each row of the runs against
+the one setting of the ``--against`` runs (A − B, points), with 95 % intervals of a hierarchical
+bootstrap over seeds and episodes, paired by instr_id where both sides evaluated the same
+episodes (:mod:`fgr2r.eval.compare`), and the number of comparisons the table holds.
+
 ``--keep-into DIR`` also copies each run's small text records (config, run.json, overrides,
 metrics.jsonl, the evaluations' metrics; no checkpoints or trajectories) into ``DIR/<run name>``,
 where the same command regenerates the table without the runs. The table and every run are
@@ -17,7 +22,8 @@ import sys
 from pathlib import Path
 
 from fgr2r.atomic import write_text
-from fgr2r.errors import ArgumentParser, DataError, count, run_command
+from fgr2r.errors import ArgumentParser, count, number, run_command
+from fgr2r.eval.compare import comparison_table
 from fgr2r.eval.results import plan_keeping, results_table, write_records
 
 
@@ -30,6 +36,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--evaluation", default=None, metavar="NAME",
                         help="each run's evaluation folder eval/*_NAME (e.g. min_steps-2, oracle_shift) "
                              "instead of its best training evaluation")
+    parser.add_argument("--against", nargs="+", default=None, metavar="RUN_DIR",
+                        help="compare each row of the runs with these runs (one setting, its seeds): differences "
+                             "with bootstrap intervals")
+    parser.add_argument("--resamples", type=count(100), default=10000, help="bootstrap resamples (default 10000)")
+    parser.add_argument("--bootstrap-seed", type=count(0), default=0, help="the bootstrap's generator seed (default 0)")
+    parser.add_argument("--level", type=number(above=0, maximum=0.9999), default=0.95,
+                        help="the intervals' coverage (default 0.95)")
     parser.add_argument("-o", "--output", default=None)
     parser.add_argument("--keep-into", default=None, metavar="DIR",
                         help="copy each run's records into DIR/<run name> (regenerates the table without the runs)")
@@ -38,8 +51,13 @@ def main(argv: list[str] | None = None) -> int:
     def run() -> None:
         # every run checked and read before anything is kept, and the table made: a refusal
         # anywhere keeps nothing, so what is kept always regenerates the table printed beside it
-        plan = plan_keeping(args.runs, args.keep_into) if args.keep_into else []
-        table = results_table(args.runs, args.split, args.max_iteration, args.evaluation)
+        runs = [*args.runs, *(args.against or [])]
+        plan = plan_keeping(runs, args.keep_into) if args.keep_into else []
+        if args.against:
+            table = comparison_table(args.runs, args.against, args.split, args.max_iteration, args.evaluation,
+                                     args.resamples, args.bootstrap_seed, args.level)
+        else:
+            table = results_table(args.runs, args.split, args.max_iteration, args.evaluation)
         for run_dir, dest, records in plan:
             files = write_records(dest, records)
             print(f"kept {len(files)} records of {run_dir} in {dest}")

@@ -244,6 +244,38 @@ def default_value(r: dict, key: str) -> str:
         return "–"
 
 
+def evaluated_runs(runs: Sequence[str | Path], split: str, max_iteration: int | None = None,
+                   evaluation: str | None = None) -> list[dict]:
+    """:func:`best_evaluation` of each run (each run once: :func:`distinct_runs`), refusing one
+    whose evaluation has no metrics of ``split``. Each carries its ``run`` path too."""
+    evaluated = []
+    for run in distinct_runs(runs):
+        r = best_evaluation(Path(run), max_iteration, evaluation)
+        if split not in r["splits"]:  # an evaluation still running, or one of other splits: not a row of dashes
+            raise DataError(f"no metrics_{split}.json in the evaluation {r['evaluation']} (found: "
+                            f"{', '.join(sorted(r['splits'])) or 'none'})", file=str(Path(run) / "eval"))
+        evaluated.append({**r, "run": Path(run)})
+    return evaluated
+
+
+def grouped_rows(evaluated: Sequence[dict]) -> tuple[dict[tuple, list[dict]], list[int]]:
+    """The table's rows: evaluated runs grouped by (dataset, rule, agent, subinstr, features,
+    setting, the setting's values), the setting named by what differs from the defaults ("–":
+    none); and the indices of the overridden keys whose values differ (a settings column when
+    any)."""
+    # every key some run's command line set, by its value in each run's resolved config (a default
+    # spelled out equals the default); the keys whose values differ name the rows' settings
+    keys = sorted({k for r in evaluated for k in r["overridden"]})
+    values = [tuple(setting_value(r, k) for k in keys) for r in evaluated]
+    varying = [i for i in range(len(keys)) if len({v[i] for v in values}) > 1]
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r, v in zip(evaluated, values):
+        setting = " ".join(f"{keys[i]}={v[i]}" for i in varying if v[i] != default_value(r, keys[i])) or "–"
+        groups[(r["dataset"], r["rule"], r["agent"], r["subinstr"], r["features"], setting,
+                tuple(v[i] for i in varying))].append(r)
+    return groups, varying
+
+
 def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
                   max_iteration: int | None = None, evaluation: str | None = None) -> str:
     """Markdown: one row per (dataset, FGR4R rule, agent, subinstr, features), mean ± std over
@@ -251,23 +283,7 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
     the paper reports no val seen column). With ``evaluation``, each run's evaluation folder of that
     name (:func:`best_evaluation`). The dataset and rule columns, SDTW, CLS and the paper's R4R
     nDTW appear when an R4R run is in the table."""
-    evaluated = []
-    for run in distinct_runs(runs):
-        r = best_evaluation(Path(run), max_iteration, evaluation)
-        if split not in r["splits"]:  # an evaluation still running, or one of other splits: not a row of dashes
-            raise DataError(f"no metrics_{split}.json in the evaluation {r['evaluation']} (found: "
-                            f"{', '.join(sorted(r['splits'])) or 'none'})", file=str(Path(run) / "eval"))
-        evaluated.append(r)
-    # every key some run's command line set, by its value in each run's resolved config (a default
-    # spelled out equals the default); the keys whose values differ name the rows' settings
-    keys = sorted({k for r in evaluated for k in r["overridden"]})
-    values = [tuple(setting_value(r, k) for k in keys) for r in evaluated]
-    varying = [i for i in range(len(keys)) if len({v[i] for v in values}) > 1]
-    groups: dict[tuple, list[dict]] = defaultdict(list)
-    for r, v in zip(evaluated, values):  # named by what differs from the defaults ("–": none)
-        setting = " ".join(f"{keys[i]}={v[i]}" for i in varying if v[i] != default_value(r, keys[i])) or "–"
-        groups[(r["dataset"], r["rule"], r["agent"], r["subinstr"], r["features"], setting,
-                tuple(v[i] for i in varying))].append(r)
+    groups, varying = grouped_rows(evaluated_runs(runs, split, max_iteration, evaluation))
     r4r = any(key[0] == "r4r" for key in groups)
     columns = COLUMNS + (R4R_COLUMNS if r4r else ())
     head = (["dataset", "rule"] if r4r else []) + ["agent", "module", "features"] + (["settings"] if varying else []) + \
