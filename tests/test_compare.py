@@ -194,3 +194,17 @@ def test_per_episode_records_that_are_not_of_the_evaluation_are_refused(tmp_path
     with pytest.raises(DataError, match="field 'sr'") as err:
         comparison_table([a], [b])
     assert "episodes_val_unseen.csv" in str(err.value)
+
+
+def test_unpaired_each_drawn_seed_draws_its_own_episodes(tmp_path):
+    # two seeds with the same outcomes against a constant side: where each drawn seed draws its
+    # own episodes the side's mean has the variance of 2E draws, var/(2E) (a draw shared by the
+    # seeds would give var/E)
+    sr = (np.random.default_rng(4).random(300) < 0.4).astype(float)
+    a = [_run(tmp_path, f"a{s}", s, {"sr": sr}) for s in (1, 2)]
+    b = _run(tmp_path, "b", 1, {"sr": np.zeros(300)}, subinstr=False, ids=[f"x{k}_0" for k in range(300)])
+    (cell, _, _), how = _cells(comparison_table(a, [b], resamples=20000))
+    assert how == "episodes, unpaired"
+    estimate, low, high = _interval(cell)
+    assert estimate == pytest.approx(100 * sr.mean(), abs=0.05)
+    assert (high - low) / 2 == pytest.approx(1.96 * 100 * np.sqrt(sr.var() / (2 * sr.size)), rel=0.05)
