@@ -5,7 +5,6 @@ and, with ``-o``, a picture."""
 from __future__ import annotations
 
 import sys
-
 from pathlib import Path
 
 from fgr2r.atomic import save_figure

@@ -19,7 +19,6 @@ kept and the error names each such run."""
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 from fgr2r.atomic import write_text
 from fgr2r.errors import ArgumentParser, count, number, run_command

@@ -14,6 +14,7 @@ from fgr2r.eval.records import format_episodes, read_episodes
 @pytest.mark.parametrize("subinstr", [True, False])
 def test_an_evaluation_writes_each_episode_s_outcome_beside_its_metrics(real_root, tmp_path, subinstr):
     from agent_fixtures import tiny_experiment
+
     from fgr2r.eval.evaluate import evaluate
 
     _, exp = tiny_experiment(real_root, "selfmonitor", subinstr, tmp_path / "run", episodes=8)

@@ -161,10 +161,10 @@ def comparison_table(runs: Sequence[str | Path], against: Sequence[str | Path], 
     tail = (1 - level) / 2
     head = ["agent", "module", "features"] + (["settings"] if varying else []) + \
         ["seeds", "against seeds", "compared", "ΔSR", "ΔnDTW", "ΔSPL"]
-    lines = [f"{split}: A − B in points, each A a row, B = {describe(b_key)}, seeds "
+    title = (f"{split}: A − B in points, each A a row, B = {describe(b_key)}, seeds "
              f"{','.join(map(str, b_side.seeds))}; [{100 * level:g} % interval] of a hierarchical bootstrap, "
-             f"{resamples} resamples, numpy default_rng([{seed}, crc32 of the row's name])", "",
-             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+             f"{resamples} resamples, numpy default_rng([{seed}, crc32 of the row's name])")
+    lines = [title, "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     notes, one_seed = [], False
     for key, a_runs in rows:
         a_side = side(describe(key), a_runs, split)
@@ -189,10 +189,11 @@ def comparison_table(runs: Sequence[str | Path], against: Sequence[str | Path], 
                          f"{points(e)} [{points(lo)}, {points(hi)}]" + ("*" if lo > 0 or hi < 0 else ""))
         lines.append("| " + " | ".join(cells) + " |")
     count = len(rows) * len(DELTAS)
-    lines += ["", f"{count} comparisons ({len(rows)} row{'s' * (len(rows) != 1)} × {len(DELTAS)} metrics); * marks an "
+    family = (f"{count} comparisons ({len(rows)} row{'s' * (len(rows) != 1)} × {len(DELTAS)} metrics); * marks an "
               f"interval that excludes zero. Where nothing differs, each does so with probability about "
               f"{1 - level:.2g}: about {count * (1 - level):.2g} of these by chance alone (a level of "
-              f"1 − {1 - level:.2g}/{count} = {1 - (1 - level) / count:.4g} holds for the whole table)."]
+              f"1 − {1 - level:.2g}/{count} = {1 - (1 - level) / count:.4g} holds for the whole table).")
+    lines += ["", family]
     for run, name in lost.items():
         notes.append(f"{run}: no per-episode records ({name}; an evaluation from before they were kept): "
                      "its rows are compared seed-level (seeds drawn, each run's mean as is; no episode draw)")

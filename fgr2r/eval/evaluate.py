@@ -4,16 +4,16 @@ shift records and the shift confusion counts (TP, TN, FP, FN of predicted vs gro
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
 
-from fgr2r.atomic import write_json
 from fgr2r.agents.base import Agent
 from fgr2r.agents.batch import EncodedEpisode, collate
+from fgr2r.atomic import write_json
 from fgr2r.eval.records import episodes_file, write_episodes
 from fgr2r.eval.score import score
 

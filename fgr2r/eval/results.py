@@ -218,7 +218,7 @@ def evaluated_iteration(folder: Path, history: list[dict], key: str, lower: bool
     return None
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def default_config(agent: str, dataset: str):
     """Today's composed defaults for an agent and dataset (Hydra, no data read)."""
     return compose([f"agent={agent}", f"dataset={dataset}"])
