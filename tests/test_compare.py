@@ -38,7 +38,12 @@ def _cells(table):
     """The first data row's ΔSR, ΔnDTW, ΔSPL cells and its 'compared' cell."""
     row = [line for line in table.splitlines() if line.startswith("| ")][1]
     cells = [c.strip() for c in row.strip("|").split("|")]
-    return cells[-3:], cells[-4]
+    return cells[-4:-1], cells[-5]
+
+
+def _welch(table):
+    row = [line for line in table.splitlines() if line.startswith("| ")][1]
+    return row.strip("|").split("|")[-1].strip()
 
 
 def _interval(cell):
@@ -86,6 +91,7 @@ def test_seed_level_records_are_bootstrapped_over_seeds_and_named_in_one_line_ea
     table = comparison_table(a, [b], resamples=2000)
     (sr, _, _), compared = _cells(table)
     assert compared == "seed-level" and _interval(sr) == (15.0, 10.0, 20.0)
+    assert _welch(table) == "–"  # one seed on B: no variance to estimate
     named = [line for line in table.splitlines() if "no per-episode records" in line]
     assert [line.split(":")[0] for line in named] == [str(r) for r in (*a, b)]
 
@@ -208,3 +214,13 @@ def test_unpaired_each_drawn_seed_draws_its_own_episodes(tmp_path):
     estimate, low, high = _interval(cell)
     assert estimate == pytest.approx(100 * sr.mean(), abs=0.05)
     assert (high - low) / 2 == pytest.approx(1.96 * 100 * np.sqrt(sr.var() / (2 * sr.size)), rel=0.05)
+
+
+def test_the_welch_column_is_the_t_interval_worked_out_by_hand(tmp_path):
+    # SR 0.3, 0.4 against 0.1, 0.2: difference 20 points, each side's variance of its mean 0.0025,
+    # standard error sqrt(0.005), Welch-Satterthwaite degrees of freedom 2, t(0.975, 2) = 4.3027
+    a = [_run(tmp_path, f"a{s}", s, means={"sr": sr, "ndtw": 0.5, "spl": 0.2}) for s, sr in ((1, 0.3), (2, 0.4))]
+    b = [_run(tmp_path, f"b{s}", s, means={"sr": sr, "ndtw": 0.5, "spl": 0.2}, subinstr=False)
+         for s, sr in ((1, 0.1), (2, 0.2))]
+    half = 100 * 4.302653 * np.sqrt(0.005)
+    assert _welch(comparison_table(a, b, resamples=200)) == f"[{20 - half:+.1f}, {20 + half:+.1f}]"

@@ -160,7 +160,7 @@ def comparison_table(runs: Sequence[str | Path], against: Sequence[str | Path], 
     b_side = side(describe(b_key), b_runs, split)
     tail = (1 - level) / 2
     head = ["agent", "module", "features"] + (["settings"] if varying else []) + \
-        ["seeds", "against seeds", "compared", "ΔSR", "ΔnDTW", "ΔSPL"]
+        ["seeds", "against seeds", "compared", "ΔSR", "ΔnDTW", "ΔSPL", "ΔSR, Welch t on seeds"]
     title = (f"{split}: A − B in points, each A a row, B = {describe(b_key)}, seeds "
              f"{','.join(map(str, b_side.seeds))}; [{100 * level:g} % interval] of a hierarchical bootstrap, "
              f"{resamples} resamples, numpy default_rng([{seed}, crc32 of the row's name])")
@@ -187,13 +187,21 @@ def comparison_table(runs: Sequence[str | Path], against: Sequence[str | Path], 
         for e, lo, hi in zip(estimate, low, high):
             cells.append(f"{points(e)} (no interval)" if degenerate else
                          f"{points(e)} [{points(lo)}, {points(hi)}]" + ("*" if lo > 0 or hi < 0 else ""))
+        welch = welch_interval(100 * np.array([x[0].mean() for x in arrays[0]]),
+                               100 * np.array([x[0].mean() for x in arrays[1]]), level)
+        cells.append("–" if welch is None else f"[{points(welch[0])}, {points(welch[1])}]"
+                     + ("*" if welch[0] > 0 or welch[1] < 0 else ""))
         lines.append("| " + " | ".join(cells) + " |")
     count = len(rows) * len(DELTAS)
     family = (f"{count} comparisons ({len(rows)} row{'s' * (len(rows) != 1)} × {len(DELTAS)} metrics); * marks an "
               f"interval that excludes zero. Where nothing differs, each does so with probability about "
               f"{1 - level:.2g}: about {count * (1 - level):.2g} of these by chance alone (a level of "
               f"1 − {1 - level:.2g}/{count} = {1 - (1 - level) / count:.4g} holds for the whole table).")
-    lines += ["", family]
+    small = ("ΔSR, Welch t on seeds: Welch's t interval of the seeds' SR at the same level (– with one seed a "
+             "side). With few seeds it is the wider one and the one to read: a bootstrap draws seeds as if the seen "
+             "ones were all there are, so with three a side its seed term is about 0.8 of the usual estimate and has "
+             "no t quantile (a seed-level interval of 3 against 3 is about half of Welch's or less).")
+    lines += ["", family, small]
     for run, name in lost.items():
         notes.append(f"{run}: no per-episode records ({name}; an evaluation from before they were kept): "
                      "its rows are compared seed-level (seeds drawn, each run's mean as is; no episode draw)")
@@ -202,6 +210,22 @@ def comparison_table(runs: Sequence[str | Path], against: Sequence[str | Path], 
                      + ("; seed-level with one seed a side: no interval" if any(
                          "(no interval)" in line for line in lines) else ""))
     return "\n".join(lines + notes)
+
+
+def welch_interval(a: np.ndarray, b: np.ndarray, level: float) -> tuple[float, float] | None:
+    """Welch's t interval of mean(a) − mean(b) at ``level`` (unequal variances, Welch–Satterthwaite
+    degrees of freedom); None with fewer than two values a side."""
+    from scipy import stats
+
+    if len(a) < 2 or len(b) < 2:
+        return None
+    d = float(a.mean() - b.mean())
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    if va + vb == 0:
+        return d, d
+    df = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+    half = float(stats.t.ppf(0.5 + level / 2, df) * np.sqrt(va + vb))
+    return d - half, d + half
 
 
 def points(x: float) -> str:
