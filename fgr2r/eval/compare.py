@@ -65,8 +65,9 @@ def bootstrap_differences(a: Sequence[np.ndarray], b: Sequence[np.ndarray], pair
                 total = np.zeros((r, k))
                 for _ in range(len(runs)):  # each drawn seed with episodes of its own draw
                     drawn = rng.integers(0, len(runs), r)
-                    means = np.stack([x @ (episode_counts(rng, r, x.shape[1]) / x.shape[1]).T for x in runs])  # (seeds, K, r)
-                    total += means[drawn, :, np.arange(r)]
+                    for i, x in enumerate(runs):  # the resamples whose seed is run i draw episodes of run i
+                        where = np.flatnonzero(drawn == i)
+                        total[where] += episode_counts(rng, where.size, x.shape[1]) @ x.T / x.shape[1]  # (drawn, K)
                 sides.append(total / len(runs))
         out[start:start + r] = sides[0] - sides[1]
     return out
