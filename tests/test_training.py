@@ -63,7 +63,7 @@ def test_a_checkpoint_evaluates_to_the_numbers_training_logged(real_root, tmp_pa
     assert results["val_seen"].shift == summary["final"]["val_seen"]["shift"]
     out = tmp_path / "run" / "eval" / "last_first6"
     assert {p.name for p in out.iterdir()} == {"trajectories_val_seen.json", "metrics_val_seen.json", "steps_val_seen.json",
-                                               "checkpoint.json"}
+                                               "episodes_val_seen.csv", "checkpoint.json"}
     assert json.loads((out / "checkpoint.json").read_text())["iteration"] == 2 == load_checkpoint(
         tmp_path / "run" / "checkpoints" / "last.pt")["iteration"]
 
