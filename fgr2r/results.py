@@ -9,7 +9,8 @@ bootstrap over seeds and episodes, paired by instr_id where both sides evaluated
 episodes (:mod:`fgr2r.eval.compare`), and the number of comparisons the table holds.
 
 ``--keep-into DIR`` also copies each run's small text records (config, run.json, overrides,
-metrics.jsonl, the evaluations' metrics; no checkpoints or trajectories) into ``DIR/<run name>``,
+metrics.jsonl, the evaluations' metrics, the per-episode outcomes of the evaluation the table
+reports; no checkpoints or trajectories) into ``DIR/<run name>``,
 where the same command regenerates the table without the runs. The table and every run are
 checked first: when the table cannot be made (a run without the named evaluation, say), a run is
 not an evaluated training run (one still before its first evaluation), two runs have one folder
@@ -51,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         # every run checked and read before anything is kept, and the table made: a refusal
         # anywhere keeps nothing, so what is kept always regenerates the table printed beside it
         runs = [*args.runs, *(args.against or [])]
-        plan = plan_keeping(runs, args.keep_into) if args.keep_into else []
+        plan = plan_keeping(runs, args.keep_into, None, args.max_iteration, args.evaluation) if args.keep_into else []
         if args.against:
             table = comparison_table(args.runs, args.against, args.split, args.max_iteration, args.evaluation,
                                      args.resamples, args.bootstrap_seed, args.level)

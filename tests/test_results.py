@@ -102,7 +102,8 @@ def test_kept_records_regenerate_the_same_table_without_the_heavy_files(tmp_path
     # and what they must carry: the run's metadata, which checkpoint an evaluation is of, its episodes
     (a / "run.json").write_text(json.dumps({"overrides": ["seed=1"]}))
     (a / "eval" / "iter001000" / "checkpoint.json").write_text(json.dumps({"iteration": 1000}))
-    (a / "eval" / "iter001000" / "episodes_val_unseen.csv").write_text("instr_id,sr,ndtw,spl,ne,pl\n1_0,1,1,1,0,5\n")
+    for it in (500, 1000):  # the per-episode outcomes of the reported (best) evaluation only
+        (a / "eval" / f"iter{it:06d}" / "episodes_val_unseen.csv").write_text("instr_id,sr,ndtw,spl,ne,pl\n1_0,1,1,1,0,5\n")
     kept = tmp_path / "results" / "r2r"
     written = keep_run_records(a, kept / a.name) + keep_run_records(b, kept / b.name)
     assert sorted(str(p.relative_to(kept)) for p in written) == sorted([
@@ -390,3 +391,14 @@ def test_keep_into_never_replaces_another_run_s_records_but_updates_its_own(tmp_
         f.write(json.dumps({"iteration": 1100, "train/loss/total": 1.0}) + "\n")
     assert main([str(first), "--keep-into", str(kept)]) == 0
     assert (kept / "seed1" / "metrics.jsonl").read_text() == (first / "metrics.jsonl").read_text() != before
+
+
+def test_keep_into_keeps_the_per_episode_records_of_the_evaluation_the_table_reports(tmp_path, capsys):
+    from fgr2r.results import main
+
+    a = _run(tmp_path, 1, True, {500: _m(0.30, 0.40), 1000: _m(0.42, 0.50)})
+    for it in (500, 1000):
+        (a / "eval" / f"iter{it:06d}" / "episodes_val_unseen.csv").write_text("instr_id,sr,ndtw,spl,ne,pl\n1_0,1,1,1,0,5\n")
+    kept = tmp_path / "kept"
+    assert main([str(a), "--max-iteration", "500", "--keep-into", str(kept)]) == 0
+    assert sorted(p.parent.name for p in kept.rglob("episodes_*.csv")) == ["iter000500"]  # at that budget, 500

@@ -312,20 +312,23 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
 
 
 # The small text records of a run that regenerate its rows of the table (no checkpoints, no
-# trajectories, no per-step records; the per-episode outcomes, for paired comparisons): what
-# ``keep_run_records`` copies.
+# trajectories, no per-step records): what ``keep_run_records`` copies.
 RECORD_FILES = ("config.yaml", "run.json", "metrics.jsonl", ".hydra/overrides.yaml")
-RECORD_GLOBS = ("eval/*/metrics_*.json", "eval/*/episodes_*.csv", "eval/*/shifts_*.json", "eval/*/pointer_*.json",
+RECORD_GLOBS = ("eval/*/metrics_*.json", "eval/*/shifts_*.json", "eval/*/pointer_*.json",
                 "eval/*/threshold_sweep.json", "eval/*/checkpoint.json")
+# and the per-episode outcomes (``episodes_<split>.csv``, about 100 KB an evaluation) of the
+# evaluation the table reports, for paired comparisons: not those of every training evaluation
 
 
-def run_records(run: str | Path) -> dict[str, bytes]:
-    """A run's records (``RECORD_FILES``, ``RECORD_GLOBS``) by their path relative to the run, read
-    into memory; refuses what is not an evaluated training run."""
+def run_records(run: str | Path, max_iteration: int | None = None, evaluation: str | None = None) -> dict[str, bytes]:
+    """A run's records (``RECORD_FILES``, ``RECORD_GLOBS``, and the per-episode files of the
+    evaluation that :func:`best_evaluation` reports with ``max_iteration`` and ``evaluation``) by
+    their path relative to the run, read into memory; refuses what is not an evaluated training run."""
     run = Path(run)
-    best_evaluation(run)
+    reported = best_evaluation(run, max_iteration, evaluation)["evaluation"]
     names = [n for n in RECORD_FILES if (run / n).is_file()] + \
-        sorted(str(p.relative_to(run)) for g in RECORD_GLOBS for p in run.glob(g))
+        sorted(str(p.relative_to(run)) for g in RECORD_GLOBS for p in run.glob(g)) + \
+        sorted(str(p.relative_to(run)) for p in (run / "eval" / reported).glob("episodes_*.csv"))
     try:
         return {name: (run / name).read_bytes() for name in names}
     except OSError as exc:
@@ -343,17 +346,20 @@ def write_records(dest: str | Path, records: dict[str, bytes]) -> list[Path]:
     return written
 
 
-def keep_run_records(run: str | Path, dest: str | Path) -> list[Path]:
-    """Copy a run's records (``RECORD_FILES``, ``RECORD_GLOBS``) into ``dest``, keeping their
-    relative paths, so that :func:`results_table` gives the same rows from ``dest``. -> the files
-    written."""
-    return write_records(dest, plan_keeping([run], Path(dest).parent, [Path(dest).name])[0][2])
+def keep_run_records(run: str | Path, dest: str | Path, max_iteration: int | None = None,
+                     evaluation: str | None = None) -> list[Path]:
+    """Copy a run's records (:func:`run_records`) into ``dest``, keeping their relative paths, so
+    that :func:`results_table` gives the same rows from ``dest``. -> the files written."""
+    plan = plan_keeping([run], Path(dest).parent, [Path(dest).name], max_iteration, evaluation)
+    return write_records(dest, plan[0][2])
 
 
-def plan_keeping(runs: Sequence[str | Path], into: str | Path,
-                 names: Sequence[str] | None = None) -> list[tuple[Path, Path, dict[str, bytes]]]:
+def plan_keeping(runs: Sequence[str | Path], into: str | Path, names: Sequence[str] | None = None,
+                 max_iteration: int | None = None,
+                 evaluation: str | None = None) -> list[tuple[Path, Path, dict[str, bytes]]]:
     """What ``--keep-into`` writes, checked and read before anything is: (run, destination
-    ``into/<name>``, its records) per run, ``name`` the run folder's name (or ``names``). Refused
+    ``into/<name>``, its records: :func:`run_records`) per run, ``name`` the run folder's name (or
+    ``names``). Refused
     together, in one :class:`DataError` naming each run: a run that is not an evaluated training
     run; two runs of one name (two experiments' ``seed1``: the second would replace the first); a
     destination that is the run itself, or that holds another run's records (by :func:`run_identity`;
@@ -369,7 +375,7 @@ def plan_keeping(runs: Sequence[str | Path], into: str | Path,
                                 "the run folders (say, after its experiment), or keep them in two places",
                                 file=str(run))
             by_name[name] = run
-            records = run_records(run)
+            records = run_records(run, max_iteration, evaluation)
             if dest.resolve() == run.resolve():
                 raise DataError("the records' destination is the run itself", file=str(dest))
             if (dest / "config.yaml").is_file() and (dest / "metrics.jsonl").is_file() \
