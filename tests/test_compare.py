@@ -224,3 +224,11 @@ def test_the_welch_column_is_the_t_interval_worked_out_by_hand(tmp_path):
          for s, sr in ((1, 0.1), (2, 0.2))]
     half = 100 * 4.302653 * np.sqrt(0.005)
     assert _welch(comparison_table(a, b, resamples=200)) == f"[{20 - half:+.1f}, {20 + half:+.1f}]"
+
+
+def test_episodes_are_paired_by_instr_id_not_by_line(tmp_path):
+    # the same outcomes, B's file in the other order: paired by instr_id, every difference is zero
+    a = _run(tmp_path, "a", 1, {"sr": [1, 0]}, ids=["0_0", "1_0"])
+    b = _run(tmp_path, "b", 1, {"sr": [0, 1]}, subinstr=False, ids=["1_0", "0_0"])
+    (sr, _, _), compared = _cells(comparison_table([a], [b], resamples=500))
+    assert compared == "2 episodes, paired" and _interval(sr) == (0.0, 0.0, 0.0)
