@@ -3,21 +3,28 @@ the with/without table of evaluated runs (mean ± std over seeds) beside the pap
 (Table 1's SR for R2R, its appendix's SR and nDTW for R4R). Runs whose command lines set other
 options (``subinstr_module.span=adjacent``) are rows of their own, named in a settings column.
 
+``--against RUN_DIR ...`` prints instead ΔSR, ΔnDTW and ΔSPL of each row of the runs against
+the one setting of the ``--against`` runs (A − B, points), with 95 % intervals of a hierarchical
+bootstrap over seeds and episodes, paired by instr_id where both sides evaluated the same
+episodes (:mod:`fgr2r.eval.compare`), and the number of comparisons the table holds.
+
 ``--keep-into DIR`` also copies each run's small text records (config, run.json, overrides,
-metrics.jsonl, the evaluations' metrics; no checkpoints or trajectories) into ``DIR/<run name>``,
+metrics.jsonl, the evaluations' metrics, the per-episode outcomes of the evaluation the table
+reports; no checkpoints or trajectories) into ``DIR/<run name>``,
 where the same command regenerates the table without the runs. The table and every run are
-checked first: when the table cannot be made (a run without the named evaluation, say) or a run
-is not an evaluated training run (one still before its first evaluation), nothing is kept and the
-error names each such run."""
+checked first: when the table cannot be made (a run without the named evaluation, say), a run is
+not an evaluated training run (one still before its first evaluation), two runs have one folder
+name (two experiments' ``seed1``) or ``DIR/<run name>`` holds another run's records, nothing is
+kept and the error names each such run."""
 
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 from fgr2r.atomic import write_text
-from fgr2r.errors import ArgumentParser, DataError, count, run_command
-from fgr2r.eval.results import best_evaluation, keep_run_records, results_table
+from fgr2r.errors import ArgumentParser, count, number, run_command
+from fgr2r.eval.compare import comparison_table
+from fgr2r.eval.results import plan_keeping, results_table, write_records
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,29 +36,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--evaluation", default=None, metavar="NAME",
                         help="each run's evaluation folder eval/*_NAME (e.g. min_steps-2, oracle_shift) "
                              "instead of its best training evaluation")
+    parser.add_argument("--against", nargs="+", default=None, metavar="RUN_DIR",
+                        help="compare each row of the runs with these runs (one setting, its seeds): differences "
+                             "with bootstrap intervals")
+    parser.add_argument("--resamples", type=count(100), default=10000, help="bootstrap resamples (default 10000)")
+    parser.add_argument("--bootstrap-seed", type=count(0), default=0, help="the bootstrap's generator seed (default 0)")
+    parser.add_argument("--level", type=number(above=0, maximum=0.9999), default=0.95,
+                        help="the intervals' coverage (default 0.95)")
     parser.add_argument("-o", "--output", default=None)
     parser.add_argument("--keep-into", default=None, metavar="DIR",
                         help="copy each run's records into DIR/<run name> (regenerates the table without the runs)")
     args = parser.parse_args(argv)
 
     def run() -> None:
-        if args.keep_into:
-            refused = []
-            for r in args.runs:  # all or none: a half-kept list would regenerate another table
-                try:
-                    best_evaluation(Path(r))
-                except DataError as exc:
-                    refused.append(str(exc))
-            if refused:
-                raise DataError(f"--keep-into kept nothing: {len(refused)} of {len(args.runs)} runs cannot be kept: "
-                                + "; ".join(refused))
-        # the table before any record is kept: one it refuses (a run without the named evaluation)
-        # keeps nothing, so what is kept always regenerates the table printed beside it
-        table = results_table(args.runs, args.split, args.max_iteration, args.evaluation)
-        if args.keep_into:
-            for r in args.runs:
-                files = keep_run_records(r, Path(args.keep_into) / Path(r).resolve().name)
-                print(f"kept {len(files)} records of {r} in {Path(args.keep_into) / Path(r).resolve().name}")
+        # every run checked and read before anything is kept, and the table made: a refusal
+        # anywhere keeps nothing, so what is kept always regenerates the table printed beside it
+        runs = [*args.runs, *(args.against or [])]
+        plan = plan_keeping(runs, args.keep_into, None, args.max_iteration, args.evaluation) if args.keep_into else []
+        if args.against:
+            table = comparison_table(args.runs, args.against, args.split, args.max_iteration, args.evaluation,
+                                     args.resamples, args.bootstrap_seed, args.level)
+        else:
+            table = results_table(args.runs, args.split, args.max_iteration, args.evaluation)
+        for run_dir, dest, records in plan:
+            files = write_records(dest, records)
+            print(f"kept {len(files)} records of {run_dir} in {dest}")
         print(table)
         if args.output:
             write_text(args.output, table + "\n")
