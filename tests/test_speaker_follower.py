@@ -49,8 +49,11 @@ def _blocks(h, e, repeat=32):
 
 
 @pytest.mark.realdata
-def test_candidate_angles_are_the_exact_neighbour_direction(real_root, tmp_path):
-    exp = _experiment(real_root, False, tmp_path / "run", episodes=8)
+@pytest.mark.parametrize("heading", ["view", "exact"])
+def test_candidate_angles_are_the_exact_neighbour_direction(real_root, tmp_path, heading):
+    """Angles relative to the faced view's heading (official, ``heading=view``) or to the exact
+    heading; candidate features are the current viewpoint's view toward the neighbour."""
+    exp = _experiment(real_root, False, tmp_path / "run", episodes=8, extra=[f"agent.params.heading={heading}"])
     bb, graph, d = exp.agent.backbone, exp.graph, exp.features.dim
     env = exp.make_env()
     batch = collate(exp.train_items)
@@ -58,23 +61,27 @@ def test_candidate_angles_are_the_exact_neighbour_direction(real_root, tmp_path)
     obs = env.step(obs.teacher)  # one move: the agent now faces a non-grid heading
     inp = bb.observe(obs, exp.features)
     u, pano = inp.extra["u"].numpy(), inp.extra["pano"].numpy()
+    facing = (obs.view_index % 12) * math.pi / 6 if heading == "view" else obs.heading
+    assert not np.allclose(facing, obs.heading)
     checked = 0
     for b in range(len(obs.viewpoint)):
         src = graph.positions[obs.viewpoint[b]]
+        here = exp.features.panorama(torch.tensor([obs.viewpoint[b]]))[0].numpy()  # (36, D)
         assert not u[b, 0].any()  # STOP first, all zeros
         for k, n in enumerate(obs.candidate[b]):
             if n < 0:
                 assert not u[b, k + 1].any()
                 continue
             dx, dy, dz = (graph.positions[n] - src).tolist()
-            rel_h = math.atan2(dx, dy) - obs.heading[b]
+            rel_h = math.atan2(dx, dy) - facing[b]
             elev = math.atan2(dz, math.hypot(dx, dy))
             np.testing.assert_allclose(u[b, k + 1, d:], _blocks(rel_h, elev), atol=1e-5)
+            np.testing.assert_array_equal(u[b, k + 1, :d], here[obs.candidate_view[b, k]])
             checked += 1
         for j in range(36):  # the panorama: view centres relative to the agent, elevation absolute
-            rel_h = (j % 12) * math.pi / 6 - obs.heading[b]
+            rel_h = (j % 12) * math.pi / 6 - facing[b]
             np.testing.assert_allclose(pano[b, j, d:], _blocks(rel_h, (j // 12 - 1) * math.pi / 6), atol=1e-5)
-        np.testing.assert_allclose(pano[b, :, :d], exp.features.panorama(torch.tensor([obs.viewpoint[b]]))[0].numpy())
+        np.testing.assert_allclose(pano[b, :, :d], here)
     assert checked > 10
 
 

@@ -6,7 +6,7 @@ Facts from the official code (``shared/docs/agents.md`` §2.1-2.4):
   official runs) -> LSTM 512; context dropout 0.5; the decoder starts from h_0 = tanh(W h_T),
   c_0 = c_T;
 - panoramic candidates with STOP first (a zero feature); a candidate's feature u_k is the feature
-  of the view nearest the neighbour followed by the angles of the neighbour's *exact* direction
+  of the view nearest the neighbour, in the panorama of the agent's own viewpoint, followed by the angles of the neighbour's *exact* direction
   (heading relative to the agent, elevation relative to the horizon), 4 blocks of 32:
   sin h, cos h, sin e, cos e;
 - the panorama: the 36 view features, each followed by the angles of its centre relative to the
@@ -28,14 +28,26 @@ With ``subinstr``: x_hat is the attended instruction vector ctx_t (``text_dim`` 
 v^a_t is the *raw* candidate feature u_a of the chosen action, view feature + angles
 (``visual_dim`` = feature_dim + 4 * angle_repeat; zeros for STOP).
 
-Deviations, stated: the panorama's heading angles are relative to the agent's exact heading
-(after a move it faces the move's exact direction), not to its nearest view's heading; after a
-move the agent is level (elevation 0), not at the view's elevation; candidates are not sorted by
-|heading| (the order does not change the model: scoring is per candidate).
+Headings (``heading``): the official simulator runs with discretised views
+(``setDiscretizedViewingAngles(True)`` in ``tasks/R2R/env.py``), so the agent's heading is always
+that of a view: the start heading is snapped to the nearest 30 degrees, and a move leaves the
+agent facing the view it moved through (the view nearest the neighbour). The panorama's heading
+angles (``build_viewpoint_loc_embedding``) and the candidates' (``_build_action_embedding``) are
+relative to that view heading. ``heading: view`` (the default) does the same: the angles are
+taken relative to the heading of the view the agent faces (``obs.view_index``), which is the
+official heading after a start or a move; ``heading: exact`` takes them relative to the
+environment's exact heading (the move's exact direction), as fgr2r's environment keeps it.
+
+Deviations, stated: after a move the agent is level (elevation 0), not at the view's elevation
+(no model input depends on it: every elevation the model reads is relative to the horizon);
+candidates are not sorted by |heading| (the order does not change the model: scoring is per
+candidate); a neighbour's view is the nearest heading and the nearest elevation level rounded
+separately, which is the official minimum angular distance except on exact ties.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,7 +58,6 @@ from torch import nn
 
 from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
-from fgr2r.agents.inputs import candidate_and_panorama_inputs
 from fgr2r.data.features import FeatureTable
 from fgr2r.errors import DataError
 from fgr2r.models.attention import SoftDotAttention
@@ -58,6 +69,17 @@ from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
 from fgr2r.transfers import to_device
 
 SPECIALS = (PAD, UNK, EOS)
+HEADINGS = ("view", "exact")  # what the angle features' headings are relative to (see the module docstring)
+VIEW_STEP = np.pi / 6  # 30 degrees between the 12 view headings
+
+
+def facing_view_heading(obs):
+    """The observation with the agent's heading replaced by that of the view it faces
+    (``view_index % 12`` x 30 degrees) and the candidates' headings made relative to it (the
+    official discretised simulator's headings). -> a new observation; ``obs`` is unchanged."""
+    snapped = (obs.view_index % 12) * VIEW_STEP  # (B,) radians
+    return dataclasses.replace(obs, heading=snapped,
+                               candidate_heading=obs.candidate_heading + (obs.heading - snapped)[:, None])
 
 
 @dataclass(frozen=True)
@@ -73,6 +95,11 @@ class SpeakerFollowerConfig:
     dropout: float = 0.5  # on the context, the LSTM input and h_t (and learned embeddings)
     angle_repeat: int = 32  # 4 x 32 = 128 angle features
     glove_path: str | None = None  # GloVe text file: load the vocabulary's rows and freeze them
+    heading: str = "view"  # angles relative to the faced view's heading (official) | exact
+
+    def __post_init__(self):
+        if self.heading not in HEADINGS:
+            raise ValueError(f"unknown agent.params.heading '{self.heading}'; known: {', '.join(HEADINGS)}")
 
 
 def load_glove(path: str | Path, words: Sequence[str], dim: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -170,7 +197,15 @@ class SpeakerFollower(Backbone):
 
     # ---------------------------------------------------------------------------------- observing
     def observe(self, obs, features: FeatureTable) -> StepInput:
-        cands, u, pano = candidate_and_panorama_inputs(obs, features, self.layout, "blocks", self.cfg.angle_repeat)
+        if self.cfg.heading == "view":
+            obs = facing_view_heading(obs)
+        r = self.cfg.angle_repeat
+        cands = self.layout.arrange(obs)
+        # u_k: the view toward neighbour k in the panorama of the agent's own viewpoint (official
+        # _build_action_embedding reads the current viewpoint's features); STOP and padding -1
+        here = np.where(cands.viewpoint >= 0, obs.viewpoint[:, None], -1)  # (B, A)
+        u = features.views_with_angles(here, cands.view, cands.heading, cands.elevation, "blocks", r)
+        pano = features.panorama_with_angles(obs.viewpoint, obs.heading, None, "blocks", r)
         device = features.device
         return StepInput(valid=to_device(cands.mask, device),
                          teacher=to_device(cands.teacher, device),

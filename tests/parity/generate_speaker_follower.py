@@ -40,23 +40,29 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from parity_io import FIXTURES, save_fixture, seeded_input, seeded_spec, seeded_state_dict  # noqa: E402
+from parity_io import (
+    FIXTURES,
+    save_fixture,
+    seeded_input,
+    seeded_spec,
+    seeded_state_dict,
+)
 
 SEED = 20180611  # weights
 INPUT_SEED = 7
 VOCAB_SIZE = 991  # the official train vocabulary: <PAD> <UNK> <EOS> + 988 words
 FEATURE_DIM = 2048
-SHIMS = ["sys.modules['MatterSim'] = an empty module (env.py imports the simulator at import; "
-         "the functions used here do not call it)",
-         "the uint8 padding masks that follower.batch_instructions_from_encoded and "
-         "Seq2SeqSpeaker._batch_observations_and_actions return are passed to the models as .bool() "
-         "(PyTorch 0.3's masked_fill_ took uint8 masks as boolean; today it refuses them)"]
+SHIMS = [("sys.modules['MatterSim'] = an empty module (env.py imports the simulator at import; "
+          "the functions used here do not call it)"),
+         ("the uint8 padding masks that follower.batch_instructions_from_encoded and "
+          "Seq2SeqSpeaker._batch_observations_and_actions return are passed to the models as .bool() "
+          "(PyTorch 0.3's masked_fill_ took uint8 masks as boolean; today it refuses them)")]
 
 
 def import_official(root: Path):
     sys.modules.setdefault("MatterSim", types.ModuleType("MatterSim"))
     sys.path.insert(0, str(root / "tasks" / "R2R"))
-    import env  # noqa: F401
+    import env
     import follower
     import model
     import speaker
@@ -203,7 +209,7 @@ def generate_follower(root: Path, out_dir: Path, command: str) -> Path:
         "functions": ["env._build_action_embedding", "env._static_loc_embeddings", "follower.batch_instructions_from_encoded"],
         "loop": "follower.Seq2SeqAgent._rollout_with_loss, feedback='teacher', batch sorted by instruction length",
         "mode": "eval (dropout off)", "weights_seed": SEED, "input_seed": INPUT_SEED,
-        "torch": torch.__version__, "command": command, "shims": SHIMS,
+        "torch": str(torch.__version__), "command": command, "shims": SHIMS,
         "glove": "not used: GloVe only initialises the embedding; the seeded weights replace it",
     }
     return save_fixture("speaker_follower", official, SEED, inputs, outputs, provenance, out_dir)
@@ -254,7 +260,7 @@ def generate_speaker(root: Path, out_dir: Path, command: str) -> Path:
     # a path's observations are one longer than its actions (the state after STOP, not read)
     path_obs = [[ob(v, i) for v in vp_of[i]] + [ob(vp_of[i][-1], i)] for i in range(b)]
     agent = speaker.Seq2SeqSpeaker(None, "", encoder, decoder, 80)
-    start_obs, image_features, action_embeddings, path_mask, path_lengths, encoded, perm = \
+    _, image_features, action_embeddings, path_mask, _, encoded, perm = \
         agent._batch_observations_and_actions(path_obs, actions, [np.array(w) for w in words])
     assert perm == list(range(b))
     instr_seq, _, _ = speaker.batch_instructions_from_encoded(encoded, 80)
@@ -300,7 +306,7 @@ def generate_speaker(root: Path, out_dir: Path, command: str) -> Path:
                       "follower.batch_instructions_from_encoded"],
         "loop": "speaker.Seq2SeqSpeaker._score_obs_actions_and_instructions, feedback='teacher'",
         "mode": "eval (dropout off)", "weights_seed": SEED + 1, "input_seed": INPUT_SEED + 1,
-        "torch": torch.__version__, "command": command, "shims": SHIMS,
+        "torch": str(torch.__version__), "command": command, "shims": SHIMS,
         "glove": "not used: GloVe only initialises the embedding; the seeded weights replace it",
     }
     return save_fixture("speaker_follower_speaker", official, SEED + 1, inputs, outputs, provenance, out_dir)

@@ -10,6 +10,7 @@ params:                   # fgr2r.agents.speaker_follower.SpeakerFollowerConfig
   dropout: 0.5             # on the context, the LSTM input and h_t (and learned word embeddings)
   angle_repeat: 32         # 4 x 32 angle features (sin h, cos h, sin e, cos e blocks)
   glove_path: null         # GloVe text file (word v_1 .. v_300 a line): loads the vocabulary's rows, frozen; null = learned
+  heading: view            # angles relative to the heading of the view the agent faces (official: discretised views) | exact (the environment's exact heading)
 batch_size: 100
 iterations: 20000          # the official schedule without augmentation
 eval_every: 100            # the official evaluation interval (iterations)
