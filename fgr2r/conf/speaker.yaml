@@ -41,6 +41,7 @@ speaker:                   # fgr2r.models.speaker.SpeakerConfig (official EnvDro
   angle_layout: interleaved  # interleaved [sin h, cos h, sin e, cos e] x 32 (EnvDrop) | blocks (Speaker-Follower)
   max_length: 80           # training instruction positions, <BOS> and <EOS> included
   max_decode: 120          # greedy decoding: at most this many tokens, the final <EOS> included
+  arch: envdrop            # the network: envdrop (above) | speaker_follower (Fried et al. 2018: LSTMCell path encoder with visual attention, word size 300, dropout 0.5, no feature dropout, blocks)
 
 optimizer:                 # Adam
   lr: null                 # null: official.lr on real data, synthetic.lr on the synthetic world

@@ -54,6 +54,7 @@ from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, EncodingScheme, Vocab, toke
 
 SPECIALS = (PAD, UNK, EOS, BOS)  # the speaker's vocabulary: EnvDrop's train vocabulary + <BOS>
 ANGLE_LAYOUTS = ("interleaved", "blocks")
+ARCHS = ("envdrop", "speaker_follower")  # speaker.arch: this module's network | fgr2r.models.speaker_follower_speaker
 
 
 @dataclass(frozen=True)
@@ -68,8 +69,11 @@ class SpeakerConfig:
     angle_layout: str = "interleaved"  # interleaved (EnvDrop) | blocks (Speaker-Follower)
     max_length: int = 80  # training instruction positions, <BOS> and <EOS> included
     max_decode: int = 120  # greedy decoding: at most this many tokens, the final <EOS> included
+    arch: str = "envdrop"  # the network: envdrop (this module) | speaker_follower (Fried et al.)
 
     def __post_init__(self):
+        if self.arch not in ARCHS:
+            raise ValueError(f"unknown speaker arch '{self.arch}'; known: {', '.join(ARCHS)}")
         if self.hidden % 2:
             raise ValueError(f"speaker hidden={self.hidden} must be even (two directions of hidden/2)")
         if self.angle_layout not in ANGLE_LAYOUTS:
@@ -333,3 +337,14 @@ class Speaker(nn.Module):
                  min_words: int = 1) -> list[list[str]]:
         """Greedy instructions for B paths: per path its words (no specials, no ``<EOS>``)."""
         return self.words(self.decode(inputs, features, max_decode, min_words))
+
+
+# ---------------------------------------------------------------------------------- speaker.arch
+def build_speaker(cfg: SpeakerConfig, vocab: Vocab, feature_dim: int) -> Speaker:
+    """The speaker network ``cfg.arch`` names: :class:`Speaker` (EnvDrop's) or
+    :class:`~fgr2r.models.speaker_follower_speaker.SpeakerFollowerSpeaker`, the same interface."""
+    if cfg.arch == "speaker_follower":
+        from fgr2r.models.speaker_follower_speaker import SpeakerFollowerSpeaker
+
+        return SpeakerFollowerSpeaker(cfg, vocab, feature_dim)
+    return Speaker(cfg, vocab, feature_dim)

@@ -258,7 +258,7 @@ def _convert_speaker(layout, state, order, output, overrides, provenance) -> Pat
     """A speaker checkpoint (:func:`fgr2r.train.speaker_io.save_speaker`) of the official speaker's
     weights, under ``layout.overrides`` (``speaker.*`` values) and the user's ``overrides``."""
     from fgr2r.data.episodes import load_r2r
-    from fgr2r.models.speaker import Speaker, SpeakerConfig
+    from fgr2r.models.speaker import SpeakerConfig, build_speaker
     from fgr2r.text.tokenizer import Vocab
     from fgr2r.train.config import compose
     from fgr2r.train.speaker import derive_speaker
@@ -267,8 +267,8 @@ def _convert_speaker(layout, state, order, output, overrides, provenance) -> Pat
 
     cfg = derive_speaker(compose([*layout.overrides, *overrides, f"run_dir={output.resolve().parent}"],
                                  config_name="speaker"), log=lambda *a: None)
-    speaker = Speaker(SpeakerConfig(**OmegaConf.to_container(cfg.speaker)), Vocab(list(order.words), layout.specials),
-                      _feature_dim(state, layout))
+    speaker = build_speaker(SpeakerConfig(**OmegaConf.to_container(cfg.speaker)),
+                            Vocab(list(order.words), layout.specials), _feature_dim(state, layout))
     try:
         speaker.load_state_dict(state)
     except RuntimeError as exc:

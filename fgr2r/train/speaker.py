@@ -27,8 +27,8 @@ from fgr2r.data.graph import NavGraph
 from fgr2r.devices import fused_adam
 from fgr2r.models.speaker import (
     SPECIALS,
-    Speaker,
     SpeakerConfig,
+    build_speaker,
     encode_instructions,
 )
 from fgr2r.sim.panoramic import PanoramicEnv
@@ -103,8 +103,8 @@ class SpeakerTrainer:
             episodes = episodes[: int(cfg.data.max_train_episodes)]
         self.features = load_features(cfg, self.graph, self.train_scans, log)
         torch.manual_seed(cfg.seed)  # the initial weights
-        self.speaker = Speaker(SpeakerConfig(**OmegaConf.to_container(cfg.speaker)), self.vocab,
-                               self.features.dim).to(cfg.device)
+        self.speaker = build_speaker(SpeakerConfig(**OmegaConf.to_container(cfg.speaker)), self.vocab,
+                                     self.features.dim).to(cfg.device)
         oc = cfg.optimizer
         self.optimizer = torch.optim.Adam(self.speaker.parameters(), lr=oc.lr, weight_decay=oc.weight_decay,
                                           fused=fused_adam(cfg.device))

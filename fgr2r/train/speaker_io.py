@@ -20,7 +20,7 @@ from fgr2r.data.fgr4r import Connector, ConnectorText, Describer, geometry_descr
 from fgr2r.data.graph import NavGraph
 from fgr2r.devices import resolve_device
 from fgr2r.errors import DataError
-from fgr2r.models.speaker import PathInputs, Speaker, SpeakerConfig, path_inputs
+from fgr2r.models.speaker import PathInputs, Speaker, SpeakerConfig, build_speaker, path_inputs
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab, tokenize
 from fgr2r.train.checkpoint import load_checkpoint, save_checkpoint
@@ -127,7 +127,7 @@ def load_speaker(path: str | Path, device: str | torch.device = "cpu") -> Loaded
         raise DataError(f"expected the speaker's sizes ({', '.join(sorted(known))})", file=file, field="speaker")
     try:
         vocab = Vocab(words, tuple(specials))
-        speaker = Speaker(SpeakerConfig(**sizes), vocab, int(ckpt.get("feature_dim", -1)))
+        speaker = build_speaker(SpeakerConfig(**sizes), vocab, int(ckpt.get("feature_dim", -1)))
     except (KeyError, ValueError, TypeError, RuntimeError) as exc:
         raise DataError(f"cannot build the speaker ({exc})", file=file, field="speaker") from None
     try:
