@@ -10,10 +10,19 @@ from collections import OrderedDict
 import pytest
 import torch
 from parity_io import assert_close, load_fixture, seeded_tensor
+from test_parity_speaker_follower_speaker import (
+    OFFICIAL_WORDS,
+    in_official_order,
+    instruction_ids,
+    path_inputs,
+    table,
+)
 
 from fgr2r.convert import main as convert_main
 from fgr2r.data.episodes import load_r2r
-from fgr2r.text.tokenizer import EOS, PAD, UNK, Vocab
+from fgr2r.official import get_layout, to_fgr2r_state
+from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, Vocab
+from fgr2r.train.speaker_io import load_speaker
 
 pytestmark = pytest.mark.parity
 
@@ -52,17 +61,13 @@ def test_an_official_follower_converts_and_evaluates_on_val_unseen(real_root, tm
     results = evaluate_checkpoint(ckpt, ["val_unseen"], data_root=real_root, max_episodes=8, device="cpu",
                                   progress=False, out_dir=tmp_path / "eval", log=lambda *a: None)
     metrics = results["val_unseen"].metrics
-    assert {"success_rate", "nav_error", "path_length"} <= set(metrics) or len(metrics) >= 3
+    assert {"pl", "ne", "sr", "spl"} <= set(metrics) and all(v == v for v in metrics.values())  # no NaN
+    saved = torch.load(ckpt, map_location="cpu", weights_only=True)["model"]
+    assert torch.equal(saved["backbone.score_u.weight"], state["decoder.decoder2action.linear_in_a.weight"])
     assert len(results["val_unseen"].trajectories) == 8
 
 
 def test_an_official_speaker_converts_into_a_speaker_that_computes_the_official_logits(tmp_path):
-    from test_parity_speaker_follower_speaker import OFFICIAL_WORDS, in_official_order, instruction_ids, path_inputs, table
-
-    from fgr2r.official import get_layout
-    from fgr2r.text.tokenizer import BOS
-    from fgr2r.train.speaker_io import load_speaker
-
     fx = load_fixture("speaker_follower_speaker")
     files = save_official(tmp_path / "speaker_teacher_imagenet_mean_pooled_train_iter_20000", fx["official_state"])
     ckpt = tmp_path / "speaker.pt"
@@ -72,13 +77,10 @@ def test_an_official_speaker_converts_into_a_speaker_that_computes_the_official_
     assert code == 0
     speaker = load_speaker(ckpt).speaker.eval()
     assert speaker.vocab.words[3] == BOS and speaker.vocab.words[4] == OFFICIAL_WORDS[3]
-    order = get_layout("speaker_follower", speaker=True)
-    from fgr2r.official import to_fgr2r_state
-
-    _, vocab_order = to_fgr2r_state(order, fx["official_state"], OFFICIAL_WORDS)
+    _, order = to_fgr2r_state(get_layout("speaker_follower", speaker=True), fx["official_state"], OFFICIAL_WORDS)
     with torch.no_grad():
         logits = speaker.logits(path_inputs(fx), table(fx), instruction_ids(fx, speaker))
-    assert_close("logits after the round trip", in_official_order(logits, vocab_order), fx["outputs"]["logits"])
+    assert_close("logits after the round trip", in_official_order(logits, order), fx["outputs"]["logits"])
 
 
 @pytest.mark.parametrize("wrong", ["swapped", "random", "speaker"])
@@ -91,7 +93,7 @@ def test_files_of_another_layout_are_refused_in_one_line_naming_keys(tmp_path, c
         torch.save({"weight": torch.zeros(3, 3), "lstm.weight_ih": torch.zeros(4, 2)}, files[0])
     else:  # the speaker's files given to the follower's layout
         files = save_official(tmp_path / "speaker", load_fixture("speaker_follower_speaker")["official_state"])
-    vocab = write_vocab(tmp_path / "vocab.txt", ["<PAD>", "<UNK>", "<EOS>"] + [f"w{i}" for i in range(3, 991)])
+    vocab = write_vocab(tmp_path / "vocab.txt", OFFICIAL_WORDS)
     out = tmp_path / "out.pt"
     capsys.readouterr()
     code = convert_main(["--from", "speaker_follower", *files, "--vocab", vocab, "-o", str(out)])

@@ -12,7 +12,12 @@ from omegaconf import OmegaConf
 from parity_io import assert_close, load_fixture
 
 from fgr2r.data.features import FeatureTable, InMemoryFeatureStore
-from fgr2r.models.speaker import PathInputs, SpeakerConfig, build_speaker, encode_instructions
+from fgr2r.models.speaker import (
+    PathInputs,
+    SpeakerConfig,
+    build_speaker,
+    encode_instructions,
+)
 from fgr2r.models.speaker_follower_speaker import SpeakerFollowerSpeaker
 from fgr2r.official import get_layout, to_fgr2r_state
 from fgr2r.text.tokenizer import Vocab
@@ -111,7 +116,7 @@ def test_teacher_forced_logits_attention_and_loss_are_the_official_ones(fx, mode
 
 
 def test_greedy_decoding_reads_the_start_token_and_ends(fx, model):
-    speaker, order = model
+    speaker, _ = model
     with torch.no_grad():
         ids = speaker.decode(path_inputs(fx), table(fx), max_decode=6)
         ctx, mask, state = speaker.encode_state(path_inputs(fx), table(fx))
