@@ -61,8 +61,9 @@ def test_candidate_angles_are_the_exact_neighbour_direction(real_root, tmp_path,
     obs = env.step(obs.teacher)  # one move: the agent now faces a non-grid heading
     inp = bb.observe(obs, exp.features)
     u, pano = inp.extra["u"].numpy(), inp.extra["pano"].numpy()
-    facing = (obs.view_index % 12) * math.pi / 6 if heading == "view" else obs.heading
-    assert not np.allclose(facing, obs.heading)
+    view_heading = (obs.view_index % 12) * math.pi / 6
+    assert not np.allclose(view_heading, obs.heading)  # the two options read different angles here
+    facing = view_heading if heading == "view" else obs.heading
     checked = 0
     for b in range(len(obs.viewpoint)):
         src = graph.positions[obs.viewpoint[b]]

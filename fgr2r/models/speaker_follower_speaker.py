@@ -29,7 +29,10 @@ checkpoint's ``<BOS>`` embedding is the official row 3, so it computes what the 
 computes. Deliberate differences: a speaker trained here learns its ``<BOS>`` row apart from the
 word's; the official GloVe embedding (frozen, no dropout) is not offered (learned embeddings,
 with dropout, as the official decoder without GloVe); instructions longer than ``max_length``
-keep their ``<EOS>`` (the official truncation drops it).
+keep their ``<EOS>`` (the official truncation drops it); greedy decoding (the official argmax,
+``<UNK>`` allowed, at most 80 tokens under the converter's ``speaker.max_decode=80``) never
+emits ``<PAD>`` nor an ``<EOS>`` before ``min_words`` words (an empty instruction is no R2R
+item), and ends a capped instruction with ``<EOS>``.
 """
 
 from __future__ import annotations
@@ -162,7 +165,10 @@ class SpeakerFollowerSpeaker(Speaker):
     @torch.no_grad()
     def decode(self, inputs: PathInputs, features, max_decode: int | None = None,
                min_words: int = 1) -> torch.Tensor:
-        """Greedy decoding, as :meth:`Speaker.decode` (same rules and output)."""
+        """Greedy decoding, as :meth:`Speaker.decode` (same output), with the official choice:
+        the argmax over the official vocabulary, ``<UNK>`` included (``Seq2SeqSpeaker`` with
+        ``feedback='argmax'``); only ``<PAD>`` (fgr2r's padding id) and ``<BOS>`` are never
+        produced, nor ``<EOS>`` before ``min_words`` words."""
         n_max = int(max_decode or self.cfg.max_decode)
         was_training = self.training
         self.eval()
@@ -171,7 +177,7 @@ class SpeakerFollowerSpeaker(Speaker):
             b = ctx.shape[0]
             word = torch.full((b, 1), self.bos, dtype=torch.long, device=ctx.device)
             ended = torch.zeros(b, dtype=torch.bool, device=ctx.device)
-            banned = torch.tensor([self.unk, self.pad, self.bos], device=ctx.device)
+            banned = torch.tensor([self.pad, self.bos], device=ctx.device)
             out = []
             for step in range(n_max):
                 logits, _, state = self.decode_steps(word, ctx, mask, state)

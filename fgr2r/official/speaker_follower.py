@@ -114,5 +114,7 @@ SPEAKER = register_layout(OfficialLayout(
     to_fgr2r=speaker_to_fgr2r, specials=(PAD, UNK, EOS, BOS), official_words=speaker_words,
     # the speaker's config is EnvDrop's by default: these select Speaker-Follower's network and sizes
     overrides=("speaker.arch=speaker_follower", "speaker.word_embedding=300", "speaker.dropout=0.5",
-               "speaker.feature_dropout=0.0", "speaker.angle_layout=blocks"),
+               "speaker.feature_dropout=0.0", "speaker.angle_layout=blocks",
+               # Seq2SeqSpeaker decodes at most MAX_INSTRUCTION_LENGTH = 80 tokens (train_speaker.py)
+               "speaker.max_decode=80"),
     source=SOURCE))

@@ -121,6 +121,8 @@ def test_greedy_decoding_reads_the_start_token_and_ends(fx, model):
         ids = speaker.decode(path_inputs(fx), table(fx), max_decode=6)
         ctx, mask, state = speaker.encode_state(path_inputs(fx), table(fx))
         first, _, _ = speaker.decode_steps(torch.full((4, 1), speaker.bos), ctx, mask, state)
-    banned = first[:, 0].index_fill(1, torch.tensor([speaker.unk, speaker.pad, speaker.eos]), float("-inf"))
+    # the official argmax: <UNK> may be chosen; <EOS> is held back for min_words=1
+    assert speaker.cfg.max_decode == 80
+    banned = first[:, 0].index_fill(1, torch.tensor([speaker.pad, speaker.eos]), float("-inf"))
     assert torch.equal(ids[:, 0], banned.argmax(-1))
     assert (ids == speaker.eos).any(1).all()
