@@ -1,6 +1,8 @@
 """Speaker-Follower (Fried et al., NeurIPS 2018): the follower, a panoramic backbone.
 
-Facts from the official code (``shared/docs/agents.md`` §2.1-2.4):
+Facts from the official code (ronghanghu/speaker_follower ``tasks/R2R``: ``model.py`` ``EncoderLSTM``,
+``AttnDecoderLSTM``; ``env.py``; ``follower.py``; ``train.py``), checked against it by
+``tests/parity/test_parity_speaker_follower.py``:
 
 - instruction: reversed words + ``<EOS>``, 80 positions; Embedding 300 (GloVe, frozen, in the
   official runs) -> LSTM 512; context dropout 0.5; the decoder starts from h_0 = tanh(W h_T),

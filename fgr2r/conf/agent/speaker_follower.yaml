@@ -1,4 +1,4 @@
-# Speaker-Follower follower (Fried et al. 2018), official hyperparameters (shared/docs/agents.md §2.1-2.4).
+# Speaker-Follower follower (Fried et al. 2018), official hyperparameters (ronghanghu/speaker_follower tasks/R2R train.py, model.py).
 name: speaker_follower
 params:                   # fgr2r.agents.speaker_follower.SpeakerFollowerConfig
   word_embedding: 300      # word embedding size (the GloVe size)
