@@ -126,3 +126,22 @@ def test_glove_file_problems_are_data_errors(tmp_path):
     none.write_text("sofa 1 2 3 4 5 6 7 8\n")
     with pytest.raises(DataError, match="none of the vocabulary's words"):
         _glove_backbone(words, none).load_glove(words)
+
+
+def test_speaker_follower_speaker_trains_and_loads_back_as_its_own_network(tmp_path):
+    """``speaker.arch=speaker_follower``: training builds Speaker-Follower's speaker, and its
+    checkpoint loads back as that network with the same weights."""
+    from fgr2r.models.speaker_follower_speaker import SpeakerFollowerSpeaker
+    from fgr2r.train.config import compose
+    from fgr2r.train.speaker import train_speaker
+    from fgr2r.train.speaker_io import load_speaker
+
+    overrides = ["data.source=synthetic", f"run_dir={tmp_path}", "iterations=2", "batch_size=8", "eval_every=2",
+                 "progress=false", "tensorboard=false", "features=random", "features.dim=8", "max_eval_paths=4",
+                 "speaker.arch=speaker_follower", "speaker.hidden=16", "speaker.word_embedding=8",
+                 "speaker.angle_repeat=2", "speaker.max_decode=6", "speaker.feature_dropout=0.0"]
+    summary = train_speaker(compose(overrides, config_name="speaker"), overrides, log=lambda *a: None)
+    assert summary["iterations"] == 2
+    loaded = load_speaker(tmp_path / "checkpoints" / "last.pt")
+    assert type(loaded.speaker) is SpeakerFollowerSpeaker
+    assert loaded.speaker.path_lstm.weight_ih.shape == (4 * 16, 2 * (8 + 8))  # LSTMCell over [a_t; v_t]
