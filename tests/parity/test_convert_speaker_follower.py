@@ -5,6 +5,8 @@ official outputs (the speaker); files of another layout are refused in one line.
 
 from __future__ import annotations
 
+import json
+import os
 from collections import OrderedDict
 
 import pytest
@@ -42,6 +44,23 @@ def write_vocab(path, words):
     return str(path)
 
 
+def small_root(real_root, tmp_path, paths=3):
+    """A data root of the first ``paths`` paths of the real val_unseen and their scans' graphs
+    (linked): random 2048-d features for 3 scans, not for all 90."""
+    items = json.loads((real_root / "R2R" / "R2R_val_unseen.json").read_text())[:paths]
+    scans = sorted({it["scan"] for it in items})
+    root = tmp_path / "data"
+    (root / "connectivity").mkdir(parents=True)
+    (root / "R2R").mkdir()
+    for s in scans:
+        name = f"{s}_connectivity.json"
+        os.symlink(real_root / "connectivity" / name, root / "connectivity" / name)
+    (root / "connectivity" / "scans.txt").write_text("".join(s + "\n" for s in scans))
+    (root / "R2R" / "R2R_val_unseen.json").write_text(json.dumps(items))
+    os.symlink(real_root / "R2R" / "R2R_train.json", root / "R2R" / "R2R_train.json")  # read for its scans
+    return root
+
+
 @pytest.mark.realdata
 def test_an_official_follower_converts_and_evaluates_on_val_unseen(real_root, tmp_path):
     from fgr2r.eval.run import evaluate_checkpoint
@@ -55,10 +74,11 @@ def test_an_official_follower_converts_and_evaluates_on_val_unseen(real_root, tm
                                                       torch.float32)
     files = save_official(tmp_path / "follower_sample_imagenet_mean_pooled_train_iter_20000", state)
     ckpt = tmp_path / "converted.pt"
+    root = small_root(real_root, tmp_path)
     code = convert_main(["--from", "speaker_follower", *files, "--vocab", write_vocab(tmp_path / "train_vocab.txt",
-                         vocab.words), "-o", str(ckpt), "features=random", f"data.root={real_root}"])
+                         vocab.words), "-o", str(ckpt), "features=random", f"data.root={root}"])
     assert code == 0 and ckpt.is_file()
-    results = evaluate_checkpoint(ckpt, ["val_unseen"], data_root=real_root, max_episodes=8, device="cpu",
+    results = evaluate_checkpoint(ckpt, ["val_unseen"], data_root=root, max_episodes=8, device="cpu",
                                   progress=False, out_dir=tmp_path / "eval", log=lambda *a: None)
     metrics = results["val_unseen"].metrics
     assert {"pl", "ne", "sr", "spl"} <= set(metrics) and all(v == v for v in metrics.values())  # no NaN
