@@ -6,6 +6,7 @@ official outputs (the speaker); files of another layout are refused in one line.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections import OrderedDict
 
@@ -81,7 +82,7 @@ def test_an_official_follower_converts_and_evaluates_on_val_unseen(real_root, tm
     results = evaluate_checkpoint(ckpt, ["val_unseen"], data_root=root, max_episodes=8, device="cpu",
                                   progress=False, out_dir=tmp_path / "eval", log=lambda *a: None)
     metrics = results["val_unseen"].metrics
-    assert {"pl", "ne", "sr", "spl"} <= set(metrics) and all(v == v for v in metrics.values())  # no NaN
+    assert {"pl", "ne", "sr", "spl"} <= set(metrics) and not any(math.isnan(v) for v in metrics.values())
     saved = torch.load(ckpt, map_location="cpu", weights_only=True)["model"]
     assert torch.equal(saved["backbone.score_u.weight"], state["decoder.decoder2action.linear_in_a.weight"])
     assert len(results["val_unseen"].trajectories) == 8
