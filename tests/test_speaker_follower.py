@@ -49,8 +49,11 @@ def _blocks(h, e, repeat=32):
 
 
 @pytest.mark.realdata
-def test_candidate_angles_are_the_exact_neighbour_direction(real_root, tmp_path):
-    exp = _experiment(real_root, False, tmp_path / "run", episodes=8)
+@pytest.mark.parametrize("heading", ["view", "exact"])
+def test_candidate_angles_are_the_exact_neighbour_direction(real_root, tmp_path, heading):
+    """Angles relative to the faced view's heading (official, ``heading=view``) or to the exact
+    heading; candidate features are the current viewpoint's view toward the neighbour."""
+    exp = _experiment(real_root, False, tmp_path / "run", episodes=8, extra=[f"agent.params.heading={heading}"])
     bb, graph, d = exp.agent.backbone, exp.graph, exp.features.dim
     env = exp.make_env()
     batch = collate(exp.train_items)
@@ -58,23 +61,28 @@ def test_candidate_angles_are_the_exact_neighbour_direction(real_root, tmp_path)
     obs = env.step(obs.teacher)  # one move: the agent now faces a non-grid heading
     inp = bb.observe(obs, exp.features)
     u, pano = inp.extra["u"].numpy(), inp.extra["pano"].numpy()
+    view_heading = (obs.view_index % 12) * math.pi / 6
+    assert not np.allclose(view_heading, obs.heading)  # the two options read different angles here
+    facing = view_heading if heading == "view" else obs.heading
     checked = 0
     for b in range(len(obs.viewpoint)):
         src = graph.positions[obs.viewpoint[b]]
+        here = exp.features.panorama(torch.tensor([obs.viewpoint[b]]))[0].numpy()  # (36, D)
         assert not u[b, 0].any()  # STOP first, all zeros
         for k, n in enumerate(obs.candidate[b]):
             if n < 0:
                 assert not u[b, k + 1].any()
                 continue
             dx, dy, dz = (graph.positions[n] - src).tolist()
-            rel_h = math.atan2(dx, dy) - obs.heading[b]
+            rel_h = math.atan2(dx, dy) - facing[b]
             elev = math.atan2(dz, math.hypot(dx, dy))
             np.testing.assert_allclose(u[b, k + 1, d:], _blocks(rel_h, elev), atol=1e-5)
+            np.testing.assert_array_equal(u[b, k + 1, :d], here[obs.candidate_view[b, k]])
             checked += 1
         for j in range(36):  # the panorama: view centres relative to the agent, elevation absolute
-            rel_h = (j % 12) * math.pi / 6 - obs.heading[b]
+            rel_h = (j % 12) * math.pi / 6 - facing[b]
             np.testing.assert_allclose(pano[b, j, d:], _blocks(rel_h, (j // 12 - 1) * math.pi / 6), atol=1e-5)
-        np.testing.assert_allclose(pano[b, :, :d], exp.features.panorama(torch.tensor([obs.viewpoint[b]]))[0].numpy())
+        np.testing.assert_allclose(pano[b, :, :d], here)
     assert checked > 10
 
 
@@ -118,3 +126,22 @@ def test_glove_file_problems_are_data_errors(tmp_path):
     none.write_text("sofa 1 2 3 4 5 6 7 8\n")
     with pytest.raises(DataError, match="none of the vocabulary's words"):
         _glove_backbone(words, none).load_glove(words)
+
+
+def test_speaker_follower_speaker_trains_and_loads_back_as_its_own_network(tmp_path):
+    """``speaker.arch=speaker_follower``: training builds Speaker-Follower's speaker, and its
+    checkpoint loads back as that network with the same weights."""
+    from fgr2r.models.speaker_follower_speaker import SpeakerFollowerSpeaker
+    from fgr2r.train.config import compose
+    from fgr2r.train.speaker import train_speaker
+    from fgr2r.train.speaker_io import load_speaker
+
+    overrides = ["data.source=synthetic", f"run_dir={tmp_path}", "iterations=2", "batch_size=8", "eval_every=2",
+                 "progress=false", "tensorboard=false", "features=random", "features.dim=8", "max_eval_paths=4",
+                 "speaker.arch=speaker_follower", "speaker.hidden=16", "speaker.word_embedding=8",
+                 "speaker.angle_repeat=2", "speaker.max_decode=6", "speaker.feature_dropout=0.0"]
+    summary = train_speaker(compose(overrides, config_name="speaker"), overrides, log=lambda *a: None)
+    assert summary["iterations"] == 2
+    loaded = load_speaker(tmp_path / "checkpoints" / "last.pt")
+    assert type(loaded.speaker) is SpeakerFollowerSpeaker
+    assert loaded.speaker.path_lstm.weight_ih.shape == (4 * 16, 2 * (8 + 8))  # LSTMCell over [a_t; v_t]
