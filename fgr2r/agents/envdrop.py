@@ -60,6 +60,7 @@ from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, EncodingScheme
 from fgr2r.transfers import to_device
 
 SPECIALS = (PAD, UNK, EOS, BOS)
+SUBOUT_POOLS = ("padded", "real")
 
 
 @dataclass(frozen=True)
@@ -74,6 +75,8 @@ class EnvDropConfig:
     dropout: float = 0.5  # embeddings, context, a_emb, h_t, h_tilde and the critic
     feature_dropout: float = 0.3  # on the visual channels of the views and candidates
     angle_repeat: int = 32  # 4 x 32 = 128 angle features, interleaved
+    subout_pool: str = "padded"  # h_tilde_0 = tanh(W max ctx): padded (official: over the positions up to the
+    #                              batch's longest instruction, padding as zeros) | real (each one's own positions)
 
 
 class EnvDrop(Backbone):
@@ -83,6 +86,8 @@ class EnvDrop(Backbone):
         super().__init__()
         if cfg.hidden % 2:
             raise ValueError("agent.params.hidden must be even (a bidirectional encoder: hidden / 2 per direction)")
+        if cfg.subout_pool not in SUBOUT_POOLS:
+            raise ValueError(f"unknown agent.params.subout_pool '{cfg.subout_pool}'; known: {', '.join(SUBOUT_POOLS)}")
         self.cfg = cfg
         self.scheme = EncodingScheme(reverse=False, start=BOS, eos=EOS, max_length=cfg.max_length)
         self.specials = SPECIALS
@@ -106,15 +111,23 @@ class EnvDrop(Backbone):
 
     # ---------------------------------------------------------------------------------- encoding
     def encode(self, batch: Batch):
+        """ids (B, L), lengths (B,) -> the context (B, L, H) (dropout applied) and its mask, and
+        the initial state (h_tilde_0, c_0), each (B, H)."""
         ids, lengths = batch.ids, batch.lengths
         emb = self.dropout(self.embedding(ids))  # (B, L, E)
-        context, (_, c) = run_lstm(self.encoder, emb, lengths)  # (B, L, H)
+        context, (_, c) = run_lstm(self.encoder, emb, lengths)  # (B, L, H), zeros past each length
         mask = torch.arange(ids.shape[1], device=ids.device)[None, :] < lengths.to(ids.device)[:, None]
-        context = self.dropout(context)
-        # subout max: the element-wise max over the real positions
-        pooled = context.masked_fill(~mask.unsqueeze(2), float("-inf")).max(1).values  # (B, H)
+        # subout max, on the context before its dropout (EncoderLSTM.forward pools, then drops)
+        if self.cfg.subout_pool == "padded":
+            # the official code pools pad_packed_sequence's output: every position up to the
+            # batch's longest instruction, a shorter one's padding counting as zeros
+            pooled = context[:, : int(lengths.max())].max(1).values  # (B, H)
+        else:
+            pooled = context.masked_fill(~mask.unsqueeze(2), float("-inf")).max(1).values  # (B, H)
         h0 = torch.tanh(self.init_h(pooled))
-        c0 = torch.cat([c[0], c[1]], -1)  # (B, H): both directions' final cells
+        # the final cells, backward direction first: EncoderLSTM concatenates enc_c_t[-1], enc_c_t[-2]
+        c0 = torch.cat([c[1], c[0]], -1)  # (B, H)
+        context = self.dropout(context)
         enc = EncodedInstruction(context, mask, h0, c0)
         return enc, (h0, c0)
 

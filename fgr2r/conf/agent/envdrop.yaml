@@ -10,6 +10,8 @@ params:                   # fgr2r.agents.envdrop.EnvDropConfig
   dropout: 0.5             # embeddings, context, a_emb, h_t, h_tilde, critic
   feature_dropout: 0.3     # on the visual channels of the views and candidates (not the angles)
   angle_repeat: 32         # 4 x 32 angle features, interleaved [sin h, cos h, sin e, cos e]
+  subout_pool: padded      # h~_0 = tanh(W max ctx): padded (official: max over the positions up to the batch's
+                           # longest instruction, a shorter one's padding as zeros) | real (its own positions only)
 batch_size: 64             # per pass: each update draws one batch for imitation and one for A2C
 iterations: 80000          # the official stage-1 schedule
 eval_every: 1000           # the official code evaluates every 100; 1000 keeps CPU runs affordable
