@@ -41,6 +41,8 @@ speaker:                   # fgr2r.models.speaker.SpeakerConfig (official EnvDro
   angle_layout: interleaved  # interleaved [sin h, cos h, sin e, cos e] x 32 (EnvDrop) | blocks (Speaker-Follower)
   max_length: 80           # training instruction positions, <BOS> and <EOS> included
   max_decode: 120          # greedy decoding: at most this many tokens, the final <EOS> included
+  padding: read            # read: the bi-LSTMs run over the whole batch, a shorter path's padding (zero actions, its
+                           # last panorama repeated) included, as officially | packed: each path over its own steps
 
 optimizer:                 # Adam
   lr: null                 # null: official.lr on real data, synthetic.lr on the synthetic world

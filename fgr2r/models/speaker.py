@@ -27,9 +27,14 @@ speaker's own feature dropout is skipped, as the listener's is.
 
 The path inputs come from stepping :class:`~fgr2r.sim.panoramic.PanoramicEnv` along the path
 (:func:`path_inputs`), so the speaker sees exactly the candidates, views and angles the
-panoramic followers see. Deviations, stated: the bi-LSTMs are packed by path length (the
-official ones also read the padding of shorter paths backwards); after a move the agent faces
-the move's exact direction, level (the environment's convention), not a discretised view.
+panoramic followers see. The bi-LSTMs read the padding of shorter paths as the official ones
+do (``padding: read``: the backward direction of a shorter path starts in its padding, zero
+actions and its last viewpoint's panorama repeated, so a path's encoding depends on the longest
+path of its batch); ``padding: packed`` runs each path over its own steps. Deviations, stated:
+after a move the agent faces the move's exact direction, level (the environment's convention),
+not a discretised view, and the panorama's headings are relative to that heading (officially to
+the heading of the view the agent faces); greedy decoding also bans ``<PAD>`` and ``<BOS>``
+(officially only ``<UNK>``).
 """
 
 from __future__ import annotations
@@ -54,6 +59,7 @@ from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, EncodingScheme, Vocab, toke
 
 SPECIALS = (PAD, UNK, EOS, BOS)  # the speaker's vocabulary: EnvDrop's train vocabulary + <BOS>
 ANGLE_LAYOUTS = ("interleaved", "blocks")
+PADDINGS = ("read", "packed")
 
 
 @dataclass(frozen=True)
@@ -68,12 +74,16 @@ class SpeakerConfig:
     angle_layout: str = "interleaved"  # interleaved (EnvDrop) | blocks (Speaker-Follower)
     max_length: int = 80  # training instruction positions, <BOS> and <EOS> included
     max_decode: int = 120  # greedy decoding: at most this many tokens, the final <EOS> included
+    padding: str = "read"  # read: the bi-LSTMs run over every step of the batch, a shorter path's padding (zero
+    #                        actions, its last panorama repeated) included, as officially | packed: each path alone
 
     def __post_init__(self):
         if self.hidden % 2:
             raise ValueError(f"speaker hidden={self.hidden} must be even (two directions of hidden/2)")
         if self.angle_layout not in ANGLE_LAYOUTS:
             raise ValueError(f"unknown angle layout '{self.angle_layout}'; known: {', '.join(ANGLE_LAYOUTS)}")
+        if self.padding not in PADDINGS:
+            raise ValueError(f"unknown speaker padding '{self.padding}'; known: {', '.join(PADDINGS)}")
         if self.max_decode < 1 or self.max_length < 2:
             raise ValueError("speaker max_decode must be >= 1 and max_length >= 2")
 
@@ -237,15 +247,30 @@ class Speaker(nn.Module):
         return actions, pano
 
     def _bilstm(self, lstm: nn.LSTM, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
-        return run_lstm(lstm, x, lengths)[0]  # (B, T, H)
+        if self.cfg.padding == "read":
+            return lstm(x)[0]  # (B, T, H): every step, a shorter path's padding included
+        return run_lstm(lstm, x, lengths)[0]  # (B, T, H), each path over its own steps
 
     def encode(self, inputs: PathInputs, features) -> tuple[torch.Tensor, torch.Tensor]:
         """-> the path context (B, T, H) and its mask (B, T) bool."""
         actions, pano = self.path_features(inputs, features)
+        return self.encode_features(actions, pano, inputs.lengths, features)
+
+    def encode_features(self, actions: torch.Tensor, pano: torch.Tensor, lengths: torch.Tensor,
+                        features=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The encoder on model inputs: actions (B, T, D + 4r), panorama (B, T, 36, D + 4r) (as
+        :meth:`path_features` gives them: zeros past each path's ``lengths`` (B,)) -> the path
+        context (B, T, H) and its mask (B, T) bool. Feature dropout is in place, skipped on
+        ``features`` that replace it (environmental dropout)."""
+        lengths = lengths.to(actions.device)
+        b, t = actions.shape[:2]
+        if self.cfg.padding == "read" and t > 1:
+            # the official agent stays at its goal after STOP, so a padded step reads the panorama
+            # of the path's last viewpoint again (Speaker.from_shortest_path); actions stay zeros
+            last = torch.minimum(torch.arange(t, device=pano.device)[None, :], (lengths - 1)[:, None])  # (B, T)
+            pano = pano[torch.arange(b, device=pano.device)[:, None], last]
         for x in (actions, pano):  # the visual channels; not under an environmental-dropout mask
             drop_visual_channels(x, self.feature_dim, self.cfg.feature_dropout, self.training, features)
-        lengths = inputs.lengths.to(actions.device)
-        b, t = actions.shape[:2]
         x = self.drop(self._bilstm(self.action_lstm, actions, lengths))  # (B, T, H)
         x, _ = self.view_attention(x.reshape(b * t, 1, -1), pano.reshape(b * t, NUM_VIEWS, -1))  # (B*T, 1, H)
         x = self.drop(x.view(b, t, -1))

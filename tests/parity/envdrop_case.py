@@ -123,3 +123,52 @@ def write_tsv(path: Path, keys: list[tuple[str, str]], features: np.ndarray) -> 
             blob = base64.b64encode(np.ascontiguousarray(feat, dtype=np.float32).tobytes()).decode("ascii")
             f.write(f"{scan}\t{vp}\t640\t480\t60\t{blob}\n")
     return path
+
+
+# ---------------------------------------------------------------------------------- speaker
+@dataclass
+class SpeakerCase:
+    fixture: dict
+    speaker: object  # fgr2r Speaker, eval mode, converted official weights, the speaker.yaml config
+    order: object  # VocabOrder
+    ids: torch.Tensor  # (B, L) fgr2r ids <BOS> words <EOS> <PAD>.., L the longest
+    lengths: torch.Tensor  # (B,) steps per path (STOP included)
+    actions: torch.Tensor  # (B, T, 2176): official can_feats; zeros on STOP and padding
+    pano: torch.Tensor  # (B, T, 36, 2176): official img_feats on the paths' steps, zeros on padding (fgr2r's)
+    visual: torch.Tensor  # (B, T, 36, 2048) the seeded views
+
+
+def speaker(**overrides) -> SpeakerCase:
+    """The converted official speaker, configured by ``speaker.yaml`` (and ``overrides``)."""
+    from omegaconf import OmegaConf
+
+    from fgr2r.models.speaker import Speaker, SpeakerConfig
+    from fgr2r.text.tokenizer import Vocab
+    from fgr2r.train.config import compose
+
+    fx = load_fixture("envdrop_speaker")
+    inp = fx["inputs"]
+    layout = get_layout("envdrop", speaker=True)
+    state, order = to_fgr2r_state(layout, official_state(fx, "speaker"), inp["words"])
+    cfg = OmegaConf.to_container(compose([], config_name="speaker").speaker)
+    cfg.update(overrides)
+    spk = Speaker(SpeakerConfig(**cfg), Vocab(list(order.words), layout.specials), feature_dim(state, True))
+    spk.load_state_dict(state)
+    spk.eval()
+    visual, lengths = inp["pano"], inp["lengths"]
+    b, t = visual.shape[:2]
+    actions = torch.zeros(b, t, FEATURE + ANGLES)
+    pano = torch.zeros(b, t, 36, FEATURE + ANGLES)
+    for i in range(b):
+        n = int(lengths[i])
+        pano[i, :n] = torch.cat([visual[i, :n], point_angles(inp, inp["view_index"][i, :n])], -1)
+        for s in range(n - 1):
+            actions[i, s, :FEATURE] = visual[i, s, inp["action_view"][i, s]]
+            actions[i, s, FEATURE:] = inp["action_angles"][i, s]
+    return SpeakerCase(fx, spk, order, fgr2r_ids(order, inp["ids"]), lengths, actions, pano, visual)
+
+
+def official_vocab_columns(order) -> torch.Tensor:
+    """(V,) long: for each official word index, fgr2r's index (to read fgr2r logits officially)."""
+    index = {w: i for i, w in enumerate(order.words)}
+    return torch.tensor([index[w] for w in order.official])
