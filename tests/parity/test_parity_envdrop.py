@@ -142,52 +142,42 @@ def table(case, tmp_path_factory):
     return FeatureTable(load_tsv(path), [viewpoint_key(*k) for k in keys])
 
 
-def test_the_feature_table_gives_the_official_panorama_views_and_angles(case, table):
-    """The official ``ob['feature']``: the 36 views in MatterSim's order followed by
-    ``utils.get_point_angle_feature(viewIndex)`` (heading relative to the agent's view, elevation
-    absolute, [sin h, cos h, sin e, cos e] x 32)."""
+def observation(case, t: int):
+    """Step ``t`` of the fixture as fgr2r's environment reports it: agent i at table viewpoint
+    t * B + i, facing its view's centre (MatterSim's discretised heading), its neighbours seen
+    in the official candidates' views and directions (heading relative to the agent)."""
+    from fgr2r.sim.panoramic import STOP, PanoramicObservation
+
     inputs = case.fixture["inputs"]
-    t, b = case.pano_visual.shape[:2]
-    vp = torch.arange(t * b).view(t, b)
-    heading = (inputs["view_index"] % 12).float() * (np.pi / 6)  # the agent faces its view's centre
-    ours = table.panorama_with_angles(vp, heading, None, "interleaved", 32)  # (T, B, 36, 2176)
-    assert_close("panorama views", ours[..., :2048], case.pano_visual, atol=0.0)
-    assert_close("panorama angles", ours[..., 2048:], point_angles(inputs, inputs["view_index"]))
+    n = inputs["num_candidates"][t].numpy()
+    b, k = len(n), int(n.max())  # padded to the step's most neighbours, as the official batch is
+    real = np.arange(k)[None, :] < n[:, None]
+    teacher = inputs["teacher"][t].numpy()
+    view = inputs["view_index"][t].numpy()
+    return PanoramicObservation(
+        viewpoint=t * b + np.arange(b), heading=(view % 12) * (np.pi / 6), elevation=(view // 12 - 1) * (np.pi / 6),
+        view_index=view, candidate=np.where(real, 0, -1), candidate_view=np.where(real, inputs["candidate_view"][t, :, :k], -1),
+        candidate_heading=np.where(real, inputs["candidate_heading"][t, :, :k], 0.0),
+        candidate_elevation=np.where(real, inputs["candidate_elevation"][t, :, :k], 0.0),
+        candidate_distance=np.where(real, 2.0, 0.0), candidate_mask=real, teacher=np.where(teacher < n, teacher, STOP),
+        distance_to_goal=np.full(b, np.nan), ended=np.zeros(b, bool), step=t)
 
 
-def test_the_feature_table_gives_the_official_candidates_and_a_zero_stop(case, table):
-    """The official candidate: the feature of the view nearest the neighbour followed by
-    ``utils.angle_feature`` of its direction; STOP (and padding): zeros."""
-    inputs, outputs = case.fixture["inputs"], case.fixture["outputs"]
-    inverse = torch.argsort(case.perm)
-    b = case.pano_visual.shape[1]
-    for t in range(inputs["num_steps"]):
-        n = inputs["num_candidates"][t]
-        width = int(n.max()) + 1
-        view = torch.full((b, width), -1, dtype=torch.long)
-        heading = torch.zeros(b, width)
-        elevation = torch.zeros(b, width)
-        for i in range(b):
-            k = int(n[i])
-            view[i, :k] = inputs["candidate_view"][t, i, :k]
-            heading[i, :k] = inputs["candidate_heading"][t, i, :k]
-            elevation[i, :k] = inputs["candidate_elevation"][t, i, :k]
-        vp = torch.where(view >= 0, t * b + torch.arange(b)[:, None], -1)
-        ours = table.views_with_angles(vp, view, heading, elevation, "interleaved", 32)  # (B, width, 2176)
-        official_angles = outputs["candidate_angles"][t][inverse]
-        assert_close(f"step {t} candidate angles (STOP and padding zero)", ours[..., 2048:], official_angles)
-        for i in range(b):
-            k = int(n[i])
-            assert_close(f"step {t} candidate views", ours[i, :k, :2048], case.pano_visual[t, i, view[i, :k]],
-                         atol=0.0)
-            assert float(ours[i, k:].abs().max()) == 0.0
-
-
-def test_the_heading_input_is_the_official_angle_feature_of_the_agents_heading_and_elevation(case):
-    from fgr2r.sim.actions import angle_features
-
-    inputs, outputs = case.fixture["inputs"], case.fixture["outputs"]
-    inverse = torch.argsort(case.perm)
-    for t in range(inputs["num_steps"]):
-        ours = angle_features(inputs["heading"][t], inputs["elevation"][t], "interleaved", 32)
-        assert_close(f"step {t} input_a_t", ours, outputs["input_a_t"][t][inverse])
+@pytest.mark.parametrize("t", range(4))
+def test_observe_on_the_feature_table_gives_the_official_model_inputs(case, table, t):
+    """``EnvDrop.observe`` over an official-format TSV -> the tensors the official agent feeds its
+    decoder (``Seq2SeqAgent.get_input_feat``): ``f_t``, the 36 views in MatterSim's order followed
+    by ``utils.get_point_angle_feature(viewIndex)``; ``candidate_feat``, the feature of the view
+    nearest each neighbour followed by ``utils.angle_feature`` of its direction ([sin h, cos h,
+    sin e, cos e] x 32), STOP a zero vector (here in the last column); ``input_a_t``,
+    ``utils.angle_feature`` of the agent's heading and elevation."""
+    official, _, _ = case.steps[t]  # the official tensors, in fgr2r's candidate layout
+    inputs = case.fixture["inputs"]
+    with torch.no_grad():
+        ours = case.backbone.observe(observation(case, t), table)
+    assert torch.equal(ours.valid, official.valid) and torch.equal(ours.teacher, official.teacher)
+    assert_close(f"step {t} panorama views", ours.extra["pano"][..., :2048], case.pano_visual[t], atol=0.0)
+    assert_close(f"step {t} panorama angles", ours.extra["pano"][..., 2048:],
+                 point_angles(inputs, inputs["view_index"][t]))
+    assert_close(f"step {t} candidates (STOP last, zero)", ours.extra["u"], official.extra["u"])
+    assert_close(f"step {t} heading angles", ours.extra["heading_angles"], official.extra["heading_angles"])
