@@ -1,13 +1,18 @@
 """Back-Translation / EnvDrop listener (Tan et al., NAACL 2019): a panoramic backbone with a critic.
 
-Facts from the official code (``shared/docs/agents.md`` §4.1-4.5):
+Facts from the official code (airsplay/R2R-EnvDrop ``r2r_src``: ``model.py``, ``agent.py``,
+``env.py``, ``utils.py``; ``run/agent.bash``'s flags), checked numerically against it by
+``tests/parity/test_parity_envdrop.py``:
 
 - instruction: ``<BOS>`` + words (not reversed) + ``<EOS>``, 80 positions; Embedding 256 ->
   dropout -> bidirectional LSTM (256 per direction) -> dropout on the context (B, L, 512);
-  ``subout max``: h_tilde_0 = tanh(W max_l ctx_l), c_0 = the final cells of both directions;
+  ``subout max``: h_tilde_0 = tanh(W max_l ctx_l) on the context before its dropout, the max
+  over the positions up to the batch's longest instruction with a shorter one's padding as zeros
+  (``EncoderLSTM`` pools ``pad_packed_sequence``'s output; ``subout_pool: real`` pools each
+  instruction's own positions); c_0 = the final cells, backward direction then forward;
 - panoramic candidates with STOP **last** (a zero feature, so its logit is exactly 0); a
-  candidate's feature is the feature of the view nearest the neighbour followed by the angles of
-  the neighbour's exact direction (heading relative to the agent, elevation absolute),
+  candidate's feature is the feature of the agent's view nearest the neighbour followed by the
+  angles of the neighbour's exact direction (heading relative to the agent, elevation absolute),
   **interleaved** [sin h, cos h, sin e, cos e] x 32; the panorama: the 36 views followed by the
   angles of their centres (heading relative to the agent, elevation absolute), same layout;
 - feature dropout (0.3) on the visual channels (not the angles) of the panorama and the
@@ -25,17 +30,20 @@ Facts from the official code (``shared/docs/agents.md`` §4.1-4.5):
 With ``subinstr``: x_hat is the attended instruction vector ctx_t (``text_dim`` = 512) and v^a_t
 the raw candidate feature u_a of the chosen action (view feature + angles; zeros for STOP).
 
-Deviations, stated: after a move the agent faces the move's exact direction and is level
-(elevation 0), so the action angle is that direction, not MatterSim's discretised view; the
-official code feeds the low-level turns to the simulator one by one (no effect on the graph
-path or the metrics); candidates keep the graph's order, not the sweep's first-seen order (the
-scoring is per candidate, so the order does not change the model). The imitation loss is the
-skeleton's (per step, the mean over the agents still going; the official divides each step's sum
-by the batch size), and one RMSprop covers listener and critic with the norm clip over both (the
-official keeps three optimisers and clips encoder and decoder only). With the module the encoder
-stays bidirectional, though the paper describes the instruction passing a unidirectional LSTM:
-with and without the module the listener is then the same network but for the module, so the
-comparison measures the module alone.
+Deviations, stated: the official agent's heading is MatterSim's discretised one (snapped to the
+nearest 30 degrees at the start, the centre of the view it turned to after a move, elevation
+that view's level), so its heading input and its panorama's headings are relative to a view
+centre; here the agent faces the episode's exact heading at the start and, after a move, the
+move's exact direction, level (elevation 0); the official code feeds the low-level turns to the
+simulator one by one (no effect on the graph path or the metrics); candidates keep the graph's
+order, not the sweep's first-seen order, and STOP is the last column of the padded candidates
+rather than the column after each agent's own (the scoring is per candidate, so neither order
+changes the model). The imitation loss is the skeleton's (per step, the mean over the agents
+still going; the official divides each step's sum by the batch size), and one RMSprop covers
+listener and critic with the norm clip over both (the official keeps three optimisers and clips
+encoder and decoder only). With the module the encoder stays bidirectional, though the paper
+describes the instruction passing a unidirectional LSTM: with and without the module the
+listener is then the same network but for the module, so the comparison measures the module alone.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 # python -m fgr2r.speak train [features=objects|resnet152|random] [seed=N] [key=value ...]
-# The speaker (instruction generator, EnvDrop's: shared/docs/agents.md §4.6), trained with teacher
+# The speaker (instruction generator, EnvDrop's: airsplay/R2R-EnvDrop speaker.py), trained with teacher
 # forcing on R2R train and selected on BLEU-4. Every key is documented; units in brackets. The
 # config is derived once (fgr2r.train.speaker.derive_speaker) and then frozen.
 defaults:

@@ -1,6 +1,8 @@
 """The speaker: an instruction generator from a path (EnvDrop's, Tan et al. NAACL 2019).
 
-Facts from the official code (``shared/docs/agents.md`` §4.6, §4.7):
+Facts from the official code (airsplay/R2R-EnvDrop ``r2r_src/model.py``: ``SpeakerEncoder``,
+``SpeakerDecoder``; ``speaker.py``), checked numerically against it by
+``tests/parity/test_parity_envdrop_speaker.py``:
 
 - the path is the teacher's rollout: per viewpoint t of the path, the action feature a_t of the
   move taken there (the feature of the view nearest the next viewpoint, followed by the angles
@@ -19,7 +21,7 @@ Facts from the official code (``shared/docs/agents.md`` §4.6, §4.7):
   end of an unterminated instruction.
 
 Features are read only through the ``features`` argument's ``views_with_angles`` and
-``panorama_with_angles`` (and its ``dim`` and ``device``), so a wrapper that masks channels (environmental dropout, §4.7: one channel mask
+``panorama_with_angles`` (and its ``dim`` and ``device``), so a wrapper that masks channels (environmental dropout: one channel mask
 per batch, shared by every view and step;
 :class:`~fgr2r.data.feature_dropout.ChannelMaskedFeatures`) can stand in for a
 :class:`~fgr2r.data.features.FeatureTable`; on a wrapper with ``replaces_feature_dropout`` the

@@ -1,5 +1,5 @@
 # Back-Translation / EnvDrop listener (Tan et al. 2019), official stage-1 hyperparameters
-# (shared/docs/agents.md §4.1-4.5): imitation + A2C on two batches per update.
+# (airsplay/R2R-EnvDrop run/agent.bash): imitation + A2C on two batches per update.
 name: envdrop
 params:                   # fgr2r.agents.envdrop.EnvDropConfig
   word_embedding: 256      # word embedding size
