@@ -63,7 +63,10 @@ SHIMS = [
     "so the mask is converted with .bool() before it reaches the decoder (same positions)",
     "nn.CrossEntropyLoss(size_average=False) and (size_average=False, reduce=False) are the deprecated "
     "spellings of reduction='sum' and reduction='none'; torch 2 still accepts them (with a warning), unchanged",
-    "the fake environment objects carry only what the constructors read (feature_size = 2048)",
+    "agent.py imports env.R2RBatch, unused here: a stub module named env stands in (env.py itself loads "
+    "features and graphs and builds simulators at construction)",
+    "the fake environment objects carry only what the constructors read (feature_size = 2048); the "
+    "observations are dicts of the format env.py::R2RBatch._get_obs returns, built from the fixture's inputs",
 ]
 
 
@@ -260,8 +263,11 @@ def run_listener(off, seed: int):
             out["text_attention"].append(seen["text"].clone())
             out["visual_attention"].append(seen["visual"].clone())
             out["value"].append(agent.critic(h_t).clone())
-            a_t = target.cpu().numpy()
-            ended[:] = np.logical_or(ended, (a_t == candidate_leng_array(candidate_leng) - 1) | (a_t == args.ignoreid))
+            cpu_a_t = target.cpu().numpy()  # feedback='teacher': a_t = target
+            for i, next_id in enumerate(cpu_a_t):
+                if next_id == (candidate_leng[i] - 1) or next_id == args.ignoreid or ended[i]:  # <end>
+                    cpu_a_t[i] = -1
+            ended[:] = np.logical_or(ended, (cpu_a_t == -1))
         teacher_loss = ml_loss * args.teacher_weight / batch_size  # rollout(train_ml=teacherWeight)
         imitation_loss = ml_loss * args.ml_weight / batch_size  # the il pass of feedback=sample (mlWeight)
     outputs = {"perm": torch.tensor([int(p) for p in perm_idx]), "ctx": out["ctx"], "h0": out["h0"], "c0": out["c0"],
@@ -273,10 +279,6 @@ def run_listener(off, seed: int):
     outputs["candidate_angles"] = out["candidate_feat_angles"]  # for the feature-store test
     inputs["num_steps"] = STEPS
     return state, inputs, outputs
-
-
-def candidate_leng_array(candidate_leng):
-    return np.array(candidate_leng)
 
 
 # ---------------------------------------------------------------------------------- speaker
