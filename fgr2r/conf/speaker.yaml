@@ -1,5 +1,5 @@
 # python -m fgr2r.speak train [features=objects|resnet152|random] [seed=N] [key=value ...]
-# The speaker (instruction generator, EnvDrop's: shared/docs/agents.md §4.6), trained with teacher
+# The speaker (instruction generator, EnvDrop's: airsplay/R2R-EnvDrop speaker.py), trained with teacher
 # forcing on R2R train and selected on BLEU-4. Every key is documented; units in brackets. The
 # config is derived once (fgr2r.train.speaker.derive_speaker) and then frozen.
 defaults:
@@ -42,6 +42,8 @@ speaker:                   # fgr2r.models.speaker.SpeakerConfig (official EnvDro
   max_length: 80           # training instruction positions, <BOS> and <EOS> included
   max_decode: 120          # greedy decoding: at most this many tokens, the final <EOS> included
   arch: envdrop            # the network: envdrop (above) | speaker_follower (Fried et al. 2018: LSTMCell path encoder with visual attention, word size 300, dropout 0.5, no feature dropout, blocks)
+  padding: read            # read: the bi-LSTMs run over the whole batch, a shorter path's padding (zero actions, its
+                           # last panorama repeated) included, as officially | packed: each path over its own steps
 
 optimizer:                 # Adam
   lr: null                 # null: official.lr on real data, synthetic.lr on the synthetic world
