@@ -54,7 +54,7 @@ def align_file(in_path: str | os.PathLike, out_path: str | os.PathLike, root: st
     graph = NavGraph.load(root, scans)
     aligner = SubPathAligner.from_data_root(root, graph, decode=decode)
     out = aligner.align_items(items, str(in_path))
-    write_json(out_path, out)
+    write_json(out_path, out, inputs=[in_path])
     return sum(len(item["chunk_view"]) for item in out)
 
 
@@ -84,7 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                         log=lambda m: print(m, file=sys.stderr), progress=True)
             print(f"generated train file: {path} ({time.perf_counter() - t0:.1f}s)")
             return
-        checked_target(args.output)  # a bad -o fails now, not after the alignment
+        checked_target(args.output, [args.input])  # a bad -o (or the input itself) fails now, not after the alignment
         n = align_file(args.input, args.output, args.data_dir, args.decode)
         print(f"aligned {n} instructions -> {args.output} ({time.perf_counter() - t0:.1f}s)")
 

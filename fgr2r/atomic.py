@@ -13,10 +13,15 @@ shared filesystem another machine's process ids mean nothing here).
 A target that exists and is not a regular file (a directory, a device such as ``/dev/null``, a
 FIFO, a symlink to one of those) is refused: a rename would replace it. A symlink to a regular
 file is written through (the file it names is replaced, the link stays).
+
+A command never writes over what it read: its writes name their ``inputs``, and a target that is
+one of them (the same resolved path, or the same file by device and inode: a symlink, a hard
+link, a bind mount) is refused before any work (:func:`check_not_input`).
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import re
@@ -45,11 +50,39 @@ def temp_path(target: Path) -> Path:
     return target.parent / f".{target.name}.{HOST}.{os.getpid()}-{secrets.token_hex(3)}.partial{target.suffix}"
 
 
-def checked_target(path: str | os.PathLike) -> Path:
+def _same(a: Path, b: Path) -> bool:
+    """``a`` and ``b`` are one file or folder: the same resolved path, or the same inode."""
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist (yet)
+        return False
+
+
+def check_not_input(target: str | os.PathLike, inputs=(), folder: bool = False) -> None:
+    """Refuse (one :class:`DataError` naming ``target``) to write ``target`` when it is one of
+    ``inputs`` (paths; None entries are skipped) by resolved path or by inode, so that no command
+    replaces a file it read, through a symlink or a hard link included. With ``folder`` the
+    target is a folder that is replaced as a whole: an input inside it is refused too."""
+    target = Path(target)
+    for src in inputs:
+        if src is None:
+            continue
+        src = Path(src)
+        inside = folder and any(_same(target, p) for p in Path(src).resolve().parents)
+        if _same(target, src) or inside:
+            what = "holds" if inside and not _same(target, src) else "is"
+            raise DataError(f"{what} an input of this command ({src}): writing it would replace what was read; "
+                            "give another output", file=str(target))
+
+
+def checked_target(path: str | os.PathLike, inputs=()) -> Path:
     """``path`` as a write target, its parent folders created. Refused (one :class:`DataError`):
-    an existing non-regular file, a symlink to one or to nothing, a parent that is a file. A
-    symlink to a regular file resolves to that file."""
+    one of ``inputs`` (:func:`check_not_input`), an existing non-regular file, a symlink to one
+    or to nothing, a parent that is a file. A symlink to a regular file resolves to that file."""
     path = Path(path)
+    check_not_input(path, inputs)
     if path.is_symlink() or path.exists():
         try:
             mode = os.stat(path).st_mode  # follows symlinks
@@ -83,12 +116,14 @@ def _remove(path: Path) -> None:
 
 
 @contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike, inputs=()) -> Iterator[Path]:
     """``with atomic_path(out) as tmp: write(tmp)``: the writer writes ``tmp`` (a file or a
     folder); on a normal exit it replaces ``out``, on any exception (KeyboardInterrupt
     included) it is removed and ``out`` is untouched. An OSError of the writer (a full disk, a
-    read-only folder) becomes one :class:`DataError` naming ``out``."""
-    target = checked_target(path)
+    read-only folder), or torch's RuntimeError around one (``torch.save`` reports a failed
+    write as ``RuntimeError: ... file write failed``), becomes one :class:`DataError` naming
+    ``out``. ``inputs``: see :func:`check_not_input`."""
+    target = checked_target(path, inputs)
     remove_stale_temps(target.parent, name=target.name)
     tmp = temp_path(target)
     try:
@@ -99,22 +134,46 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     except OSError as exc:
         _remove(tmp)
         raise os_error(exc, target) from None
+    except RuntimeError as exc:
+        _remove(tmp)
+        cause = _os_cause(exc)
+        if cause is None:
+            raise
+        raise os_error(cause, target) from None
     except BaseException:
         _remove(tmp)
         raise
 
 
-def write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8") -> Path:
-    """Write ``text`` to ``path`` atomically; returns the path written (a symlink's file)."""
-    with atomic_path(path) as tmp:
+def _os_cause(exc: BaseException) -> OSError | None:
+    """The OSError behind a writer's RuntimeError: one in its chain, or torch's own report of a
+    failed write (its C++ writer keeps no errno: ``PytorchStreamWriter failed writing file ...:
+    file write failed``), read as a full disk when the folder has no space left."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, OSError):
+            return seen
+        seen = seen.__cause__ or seen.__context__
+    text = str(exc)
+    if "No space left" in text:
+        return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    if "write failed" in text or "failed writing" in text or "unexpected pos" in text:
+        return OSError(errno.EIO, "the write failed (torch: file write failed; is the disk full?)")
+    return None
+
+
+def write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8", *, inputs=()) -> Path:
+    """Write ``text`` to ``path`` atomically; returns the path written (a symlink's file).
+    ``inputs``: see :func:`check_not_input`."""
+    with atomic_path(path, inputs) as tmp:
         tmp.write_text(text, encoding=encoding)
     return checked_target(path)
 
 
-def write_json(path: str | os.PathLike, obj, **dumps) -> Path:
+def write_json(path: str | os.PathLike, obj, *, inputs=(), **dumps) -> Path:
     """``json.dumps(obj, **dumps)`` to ``path`` atomically (serialised first: an object JSON
-    cannot hold fails before anything is written)."""
-    return write_text(path, json.dumps(obj, **dumps))
+    cannot hold fails before anything is written). ``inputs``: see :func:`check_not_input`."""
+    return write_text(path, json.dumps(obj, **dumps), inputs=inputs)
 
 
 def _pid_alive(pid: int) -> bool:

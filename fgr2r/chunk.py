@@ -80,14 +80,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     from fgr2r.text.parsers import ParserUnavailableError
 
     def run() -> None:
-        checked_target(args.output)  # a bad -o fails now, not after the chunking
+        inputs = [args.input, args.conllu]
+        checked_target(args.output, inputs)  # a bad -o (or one of the inputs) fails now, not after the chunking
         items = read_items(args.input)
         instruction_texts(items, args.input)  # fail on bad input before loading a parser
         parser = _parser(args)
         t0 = time.perf_counter()
         out = chunk_items(items, parser, args.input, progress=not args.quiet)
         seconds = time.perf_counter() - t0
-        write_json(args.output, out, ensure_ascii=False, indent=4)
+        write_json(args.output, out, inputs=inputs, ensure_ascii=False, indent=4)
         n = sum(len(item["instructions"]) for item in out)
         print(f"wrote {len(out)} items ({n} instructions) to {args.output}: "
               f"{n / max(seconds, 1e-9):.0f} instructions/s with the {parser.name} parser")

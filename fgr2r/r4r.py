@@ -13,12 +13,20 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 from fgr2r.atomic import checked_target
 from fgr2r.data.episodes import parse_items, read_items, split_file
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.r4r import R4R_DISTANCE_THRESHOLD, generate_r4r, write_r4r
 from fgr2r.errors import ArgumentParser, DataError, number, run_command
+from fgr2r.paths import data_root
+
+
+def release_splits(data_dir: str | None) -> list[Path]:
+    """The R2R and FGR2R split files of the data root (``R2R/*.json``, ``FGR2R/*.json``)."""
+    root = data_root(data_dir)
+    return sorted(p for folder in ("R2R", "FGR2R") for p in (root / folder).glob("*.json"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -44,12 +52,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.speaker and not (args.fine_grained and args.rule == "proposed"):
             raise ValueError("--speaker writes connector sub-instructions: it needs --fine-grained --rule proposed")
         src = args.fgr2r_file or split_file("fgr2r" if args.fine_grained else "r2r", args.split, args.data_dir)
+        # never over what it reads, nor over a released split that loaders would read as R2R/FGR2R
+        inputs = [src, args.speaker, *release_splits(args.data_dir)]
         if args.fine_grained:
             from fgr2r.data.fgr4r import fgr4r_file
 
-            out = checked_target(args.output or fgr4r_file(args.split, args.rule, args.data_dir))  # fail before the work
+            out = checked_target(args.output or fgr4r_file(args.split, args.rule, args.data_dir), inputs)
         else:
-            out = checked_target(args.output or split_file("r4r", args.split, args.data_dir))
+            out = checked_target(args.output or split_file("r4r", args.split, args.data_dir), inputs)
         items = read_items(src)
         scans = sorted({item["scan"] for item in items if isinstance(item, dict) and "scan" in item})
         graph = NavGraph.load(args.data_dir, scans)

@@ -93,7 +93,7 @@ def _run_generate(args: argparse.Namespace) -> int:
     from fgr2r.data.sample_paths import read_paths, write_paths
     from fgr2r.train.speaker_io import SpeakerPath, generate_for
 
-    checked_target(args.out)  # a bad -o fails now, not after the decoding
+    checked_target(args.out, [args.paths, args.speaker])  # a bad -o (or an input) fails now, not after the decoding
 
     loaded, _, graph, env, features = _load(args)
     items = read_paths(args.paths, graph)
@@ -103,7 +103,7 @@ def _run_generate(args: argparse.Namespace) -> int:
     for p, w in zip(items, words):
         item = {k: v for k, v in p.item.items() if k not in ("instructions", "new_instructions", "chunk_view")}
         out.append({**item, "instructions": [" ".join(w)]})
-    write_paths(out, args.out)
+    write_paths(out, args.out, inputs=[args.paths, args.speaker])
     side = write_provenance(args.out, {
         "command": "python -m fgr2r.speak generate",
         "speaker": {"checkpoint": str(Path(args.speaker).resolve()), "sha256": file_sha256(args.speaker),

@@ -70,7 +70,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from fgr2r.atomic import write_json
+from fgr2r.atomic import check_not_input, write_json
 from fgr2r.data.features import allocate_features
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import ArgumentParser, DataError, count, read_json, run_command
@@ -447,6 +447,7 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Run ``build-objects`` from parsed :func:`add_arguments` options."""
     root = data_root(args.data_dir)
+    check_not_input(args.out, [root, root / "objects", root / "connectivity"], folder=True)
     t0 = time.perf_counter()
     graph = NavGraph.load(root, args.scans)
     vocab_scans = read_split_scans(split_file(root, args.vocab_scans_from))

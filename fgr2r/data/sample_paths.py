@@ -141,9 +141,9 @@ def sample_paths(root: str | os.PathLike, num_paths: int | None = None, seed: in
     return items
 
 
-def write_paths(items: Sequence[dict], out: str | os.PathLike) -> Path:
-    """Write items as an R2R-format JSON list (atomically)."""
-    write_json(out, list(items), indent=1)
+def write_paths(items: Sequence[dict], out: str | os.PathLike, inputs=()) -> Path:
+    """Write items as an R2R-format JSON list (atomically); never over one of ``inputs``."""
+    write_json(out, list(items), inputs=inputs, indent=1)
     return Path(out)
 
 

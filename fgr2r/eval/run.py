@@ -67,13 +67,20 @@ def evaluation_dir(ckpt_path: str | Path, out_dir: str | Path | None = None, ora
                    threshold_sweep: ThresholdSweepOptions | None = None, *, feedback: str = "argmax",
                    max_episodes: int | None = None) -> Path:
     """Where :func:`evaluate_checkpoint` writes: ``out_dir``, else ``<run>/eval/<checkpoint name>``
-    with the settings that change the rollout in the name, and ``_first<N>`` for an evaluation of
-    the first ``max_episodes`` only (so that a quick look never replaces the whole split's files)."""
+    for a run's checkpoint (``<run>/checkpoints/<name>.pt``) and ``<folder>/eval/<file name>``
+    for a file anywhere else (an exported model), so that two models of one file name in two
+    folders never share an evaluation folder; with the settings that change the rollout in the
+    name, and ``_first<N>`` for an evaluation of the first ``max_episodes`` only (so that a quick
+    look never replaces the whole split's files)."""
     ckpt_path = Path(ckpt_path)
     if out_dir is not None:
         return Path(out_dir)
     options = {k: v for k, v in (module_options or {}).items() if v is not None and k != "threshold"}
-    name = ckpt_path.stem + ("_oracle_shift" if oracle_shift else "") + \
+    in_run = ckpt_path.parent.name == "checkpoints"
+    base = ckpt_path.parent.parent if in_run else ckpt_path.parent
+    # model.pt and model.pth of one folder are two files: only the usual suffix is left out
+    stem = ckpt_path.stem if ckpt_path.suffix == ".pt" else ckpt_path.name.replace(".", "_")
+    name = stem + ("_oracle_shift" if oracle_shift else "") + \
         (f"_threshold{shift_threshold:g}" if shift_threshold is not None else "") + \
         "".join(f"_{k}-{v}" for k, v in sorted(options.items())) + \
         (f"_subinstr-{Path(eval_subinstr_dir).name}" if eval_subinstr_dir else "") + \
@@ -82,7 +89,7 @@ def evaluation_dir(ckpt_path: str | Path, out_dir: str | Path | None = None, ora
         (pragmatic.folder_suffix() if pragmatic is not None else "") + \
         (f"_feedback-{feedback}" if feedback != "argmax" else "") + \
         (f"_first{max_episodes}" if max_episodes is not None else "")
-    return ckpt_path.parent.parent / "eval" / name
+    return base / "eval" / name
 
 
 def evaluate_checkpoint(ckpt_path: str | Path, splits: Sequence[str], data_root: str | None = None,

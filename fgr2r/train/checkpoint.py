@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from fgr2r.atomic import atomic_path
+from fgr2r.atomic import atomic_path, check_not_input
 from fgr2r.errors import DataError
 from fgr2r.train.logger import read_metrics
 
@@ -156,9 +156,8 @@ def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     import json
 
     src, dst = Path(src), Path(dst)
+    check_not_input(dst, [src])  # the source itself, through a symlink or a hard link included
     ckpt = load_checkpoint(src)
-    if src.resolve() == dst.resolve():
-        raise DataError("the export would overwrite its source", file=str(dst))
     run_dir = src.resolve().parent.parent  # <run>/checkpoints/<name>.pt
     iteration = ckpt.get("iteration")
     evaluation: dict[str, Any] = {}

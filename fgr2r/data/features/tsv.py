@@ -25,6 +25,7 @@ from fgr2r.data.features.store import (
     allocate_features,
     viewpoint_key,
 )
+from fgr2r.atomic import check_not_input
 from fgr2r.errors import DataError
 
 TSV_COLUMNS = ("scanId", "viewpointId", "image_w", "image_h", "vfov", "features")
@@ -196,6 +197,7 @@ def convert_tsv(tsv_path: str | os.PathLike, out_dir: str | os.PathLike, *,
     tsv_path, out_dir = Path(tsv_path), Path(out_dir)
     if not tsv_path.is_file():
         raise DataError("no such file", file=str(tsv_path))
+    check_not_input(out_dir, [tsv_path], folder=True)  # --force would delete the TSV it reads
     _check_out_dir(out_dir, overwrite)  # fail before minutes of work
     capacity = count_lines(tsv_path)
     rows = _unique_keys(tsv_path, _read_tsv_rows(tsv_path))
