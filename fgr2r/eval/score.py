@@ -11,6 +11,7 @@ ignored, as officially, and counted in the result.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,11 +56,16 @@ def parse_trajectories(entries, file: str = "<trajectories>") -> dict[str, list[
             raise DataError("expected a non-empty list of [viewpoint, heading, elevation]", file=file,
                             item=iid, field="trajectory")
         vps = []
-        for step in traj:
+        for k_step, step in enumerate(traj):
             vp = step[0] if isinstance(step, (list, tuple)) and step else step
             if not isinstance(vp, str):
                 raise DataError(f"bad step {step!r}: expected [viewpoint, heading, elevation]", file=file,
                                 item=iid, field="trajectory")
+            if isinstance(step, (list, tuple)):  # the angles are not scored, but a NaN one is a writer's bug
+                for name, angle in zip(("heading", "elevation"), step[1:3]):
+                    if isinstance(angle, bool) or not isinstance(angle, (int, float)) or not math.isfinite(angle):
+                        raise DataError(f"step {k_step} has a {name} that is not a finite number ({angle!r}); expected radians",
+                                        file=file, item=iid, field="trajectory")
             vps.append(vp)
         out[iid] = vps
     return out

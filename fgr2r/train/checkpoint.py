@@ -80,12 +80,28 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     for key in ("format", "model", "config"):
         if not isinstance(ckpt, dict) or key not in ckpt:
             raise DataError("not an fgr2r checkpoint", file=str(path), field=key)
+    if isinstance(ckpt["model"], dict):
+        check_finite_weights(ckpt["model"], path)
     return ckpt
+
+
+def check_finite_weights(state: dict, path: str | os.PathLike) -> None:
+    """Refuse weights with a NaN or infinite value (a diverged run's): one :class:`DataError`
+    naming the file, the key and the first bad index, so that no evaluation of them is written."""
+    for key, value in state.items():
+        if not isinstance(value, torch.Tensor) or not value.is_floating_point():
+            continue
+        bad = ~torch.isfinite(value)
+        if bool(bad.any()):
+            at = tuple(int(i) for i in torch.nonzero(bad)[0].tolist())
+            raise DataError(f"holds {value[at].item()} at {at} (weights must be finite; the run diverged?)",
+                            file=str(path), field=f"model.{key}")
 
 
 def load_weights(module: torch.nn.Module, state: Any, path: str | os.PathLike) -> None:
     """``module.load_state_dict(state)``; weights that do not fit (another agent, a run with or
-    without the sub-instruction module, other sizes) are one :class:`DataError` saying which."""
+    without the sub-instruction module, other sizes) or that are not finite are one
+    :class:`DataError` saying which (nothing is loaded then)."""
     if not isinstance(state, dict):
         raise DataError("expected the model's weights as a mapping", file=str(path), field="model")
     own = module.state_dict()
@@ -111,6 +127,7 @@ def load_weights(module: torch.nn.Module, state: Any, path: str | os.PathLike) -
             shape = tuple(theirs.shape) if isinstance(theirs, torch.Tensor) else type(theirs).__name__
             raise DataError(f"the weights have other sizes than this model ({key}: {shape} in the checkpoint, "
                             f"{tuple(value.shape)} here)", file=str(path), field="model")
+    check_finite_weights(state, path)
     module.load_state_dict(state)
 
 

@@ -4,6 +4,7 @@ callbacks; the entry point (``python -m fgr2r.train``) only parses and calls thi
 from __future__ import annotations
 
 import dataclasses
+import math
 import random
 import time
 from dataclasses import dataclass, field
@@ -199,6 +200,7 @@ class Trainer:
         self.exp.agent.train()
         self.optimizer.zero_grad(set_to_none=True)
         losses = self.recipe(self)
+        check_losses(losses, self.state.iteration + 1)  # before the step: the weights stay finite
         if cfg.agent.optimizer.grad_clip:
             torch.nn.utils.clip_grad_norm_(self.exp.agent.parameters(), cfg.agent.optimizer.grad_clip)
         self.optimizer.step()
@@ -213,15 +215,20 @@ class Trainer:
 
             bar = tqdm(total=cfg.iterations, initial=self.state.iteration, desc="train", dynamic_ncols=True)
         self._t0, self._it0 = time.perf_counter(), self.state.iteration
-        while self.state.iteration < cfg.iterations:
-            losses = self.train_step()
-            for cb in self.callbacks:
-                cb(self, losses)
+        try:
+            while self.state.iteration < cfg.iterations:
+                losses = self.train_step()
+                for cb in self.callbacks:
+                    cb(self, losses)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix({k: f"{v:.3f}" for k, v in losses.items()})
+        except BaseException:  # a refused loss, Ctrl-C: the folder is released, its files as last written
+            self.close()
+            raise
+        finally:
             if bar is not None:
-                bar.update(1)
-                bar.set_postfix({k: f"{v:.3f}" for k, v in losses.items()})
-        if bar is not None:
-            bar.close()
+                bar.close()
         last = self.checkpoint("last")
         self.close()
         distributed.teardown()
@@ -237,6 +244,17 @@ class Trainer:
         return evaluate(self.exp.agent, self.env, self.exp.eval_items[split], self.exp.features, split,
                         batch_size=max(self.cfg.batch_size, 64), feedback=self.cfg.agent.eval_feedback,
                         progress=self.cfg.progress)
+
+
+def check_losses(losses: dict[str, float], iteration: int) -> None:
+    """Refuse a NaN or infinite loss (NaN features, a diverged run): one :class:`DataError`
+    naming the iteration and the loss, raised before the optimiser steps, so that the last
+    checkpoint and the weights stay finite. The losses are host floats already: no sync."""
+    for name, value in losses.items():
+        if not math.isfinite(value):
+            raise DataError(f"the loss is {value}; training stops before this update (NaN features or "
+                            "weights, or a learning rate that diverges?)", item=f"iteration {iteration}",
+                            field=f"train/loss/{name}")
 
 
 # ---------------------------------------------------------------------------------- callbacks

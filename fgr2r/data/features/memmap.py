@@ -19,7 +19,7 @@ from typing import Iterable, Iterator, Sequence
 import numpy as np
 
 from fgr2r.atomic import remove_stale_temps, temp_path
-from fgr2r.data.features.store import NUM_VIEWS, FeatureStore
+from fgr2r.data.features.store import NUM_VIEWS, FeatureStore, check_finite_row, first_non_finite
 from fgr2r.errors import DataError, read_json
 
 FEATURES_FILE = "features.npy"
@@ -30,7 +30,10 @@ class MemmapFeatureStore(FeatureStore):
     """A converted store directory (``features.npy`` + ``keys.json``), memory-mapped read-only.
 
     Opening parses only ``keys.json`` and the .npy header; ``array`` is an ``np.memmap``
-    (N, 36, D) float32 whose pages are read when indexed. Stores written by this version carry
+    (N, 36, D) float32 whose pages are read when indexed. A store whose ``keys.json`` does not
+    say that the writer checked every value finite (``"finite": true``; stores of earlier
+    versions, or written by other tools), or whose ``features.npy`` changed after it, is read
+    once at opening and refused when a value is NaN or infinite, naming the viewpoint and view. Stores written by this version carry
     one zero view row (D float32) after the array in ``features.npy``, which numpy ignores and
     :meth:`flat_with_padding_row` maps; stores without it work the same, a little slower.
     """
@@ -51,6 +54,8 @@ class MemmapFeatureStore(FeatureStore):
                             file=str(self.path / FEATURES_FILE))
         super().__init__(meta["keys"], array, name=name)
         self.source: str = meta.get("source", "")
+        if not _checked_by_writer(meta, self.path):
+            _check_finite(array, meta["keys"], str(self.path / FEATURES_FILE))
 
     def _open(self, mode: str) -> np.memmap:
         file = self.path / FEATURES_FILE
@@ -79,6 +84,28 @@ class MemmapFeatureStore(FeatureStore):
         """The same (N, 36, D) data mapped copy-on-write (``mmap_mode='c'``): writable for
         ``torch.from_numpy`` without copying; writes stay private and never reach the file."""
         return self._open("c")
+
+
+def _checked_by_writer(meta: dict, path: Path) -> bool:
+    """The writer checked every row (``"finite": true`` in ``keys.json``, written after
+    ``features.npy``) and ``features.npy`` has not changed since (not newer than ``keys.json``)."""
+    if meta.get("finite") is not True:
+        return False
+    try:
+        return (path / FEATURES_FILE).stat().st_mtime_ns <= (path / KEYS_FILE).stat().st_mtime_ns
+    except OSError:
+        return False
+
+
+def _check_finite(array: np.ndarray, keys: Sequence[str], file: str, window: int = 256) -> None:
+    """Refuse a store with a NaN or infinite value, naming the first bad viewpoint and view; read
+    in windows of ``window`` viewpoints, so memory stays small (the pages stay in the page cache)."""
+    for start in range(0, len(array), window):
+        at = first_non_finite(np.asarray(array[start:start + window]))
+        if at is not None:
+            row, view, pos = start + at[0], at[1], at[2]
+            raise DataError(f"view {view} holds {array[row, view, pos]} at position {pos} (features must be "
+                            "finite); rebuild the store", file=file, item=keys[row], field="features")
 
 
 def _read_keys_json(file: Path) -> dict:
@@ -150,13 +177,16 @@ class _StoreWriter:
         return np.memmap(self.file, dtype=np.float32, mode="r+", shape=(count, NUM_VIEWS, self.dim),
                          offset=self._data_offset + start * NUM_VIEWS * self.dim * 4)
 
-    def fill(self, rows: Iterable[np.ndarray]) -> int:
-        """Write (36, dim) rows in order from row 0; returns how many were written."""
+    def fill(self, rows: Iterable[np.ndarray], keys: Sequence[str] = ()) -> int:
+        """Write (36, dim) rows in order from row 0; returns how many were written. A row with a
+        NaN or infinite value is refused, naming ``keys[i]`` (when known) and the view."""
         count, window = 0, None
         for row in rows:
             if count == self.capacity:
                 raise DataError(f"more feature rows than the {self.capacity} expected",
                                 file=str(self.out_dir))
+            check_finite_row(np.asarray(row), str(self.out_dir),
+                             keys[count] if count < len(keys) else f"row {count}")
             if count % self.WINDOW_ROWS == 0:
                 # Dropping the last reference unmaps the previous window (no msync needed: the
                 # pages stay in the page cache and finish() fsyncs the file).
@@ -184,7 +214,8 @@ class _StoreWriter:
             _append_padding_row(exact_file, self.dim)
             os.replace(exact_file, self.file)
         _fsync(self.file)
-        meta = {"keys": list(keys), "dim": self.dim, "source": self.source}
+        # every row went through fill's finite check: opening need not read the array again
+        meta = {"keys": list(keys), "dim": self.dim, "source": self.source, "finite": True}
         (self.tmp / KEYS_FILE).write_text(json.dumps(meta), encoding="utf-8")
         _fsync(self.tmp / KEYS_FILE)
         if self.overwrite and self.out_dir.exists():
@@ -258,7 +289,7 @@ def write_memmap_store(out_dir: str | os.PathLike, keys: Sequence[str],
             yield row
 
     with _StoreWriter(out_dir, len(keys), dim, source=source, overwrite=overwrite) as writer:
-        count = writer.fill(checked(arrays))  # an array iterates over its rows (36, dim)
+        count = writer.fill(checked(arrays), keys)  # an array iterates over its rows (36, dim)
         if count != len(keys):
             raise DataError(f"{count} feature rows for {len(keys)} keys", file=str(out_dir))
         writer.finish(keys)

@@ -21,6 +21,24 @@ VIEW_HEADINGS = (np.arange(NUM_VIEWS) % 12) * (np.pi / 6)  # (36,) absolute, clo
 VIEW_ELEVATIONS = (np.arange(NUM_VIEWS) // 12 - 1) * (np.pi / 6)  # (36,) from the horizon
 
 
+def first_non_finite(array: np.ndarray) -> tuple[int, ...] | None:
+    """The index of the first NaN or infinite value of ``array`` (C order), or None when all are
+    finite. Features must be finite: one NaN view reaches every attention score of its batch."""
+    bad = ~np.isfinite(array)
+    if not bad.any():
+        return None
+    return tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), array.shape))
+
+
+def check_finite_row(row: np.ndarray, file: str, item: str, field: str = "features") -> None:
+    """Refuse a (36, D) viewpoint row with a NaN or infinite value: one :class:`DataError`
+    naming the file, the viewpoint, the first bad view and its value."""
+    at = first_non_finite(row)
+    if at is not None:
+        raise DataError(f"view {at[0]} holds {row[at]} at position {at[1]} (features must be finite)",
+                        file=file, item=item, field=field)
+
+
 def viewpoint_key(scan: str, viewpoint: str) -> str:
     """The key of a viewpoint in every store: ``"<scan>_<viewpoint>"`` (as in the official env)."""
     return f"{scan}_{viewpoint}"

@@ -23,6 +23,7 @@ from fgr2r.data.features.store import (
     NUM_VIEWS,
     InMemoryFeatureStore,
     allocate_features,
+    check_finite_row,
     viewpoint_key,
 )
 from fgr2r.atomic import check_not_input
@@ -106,6 +107,7 @@ def _read_tsv_rows(path: str | os.PathLike) -> Iterator[tuple[int, str, str, np.
                 raise DataError(f"feature size {row_dim} differs from {dim} on earlier rows",
                                 file=name, item=item, field="features")
             features = np.frombuffer(buf, dtype=np.float32).reshape(NUM_VIEWS, dim)
+            check_finite_row(features, name, item)
             yield line_no, scan, viewpoint, features
 
 
@@ -113,8 +115,8 @@ def read_tsv(path: str | os.PathLike) -> Iterator[tuple[str, str, np.ndarray]]:
     """Stream the official feature TSV: ``(scan, viewpoint, features (36, D) float32)`` per row.
 
     Every row is validated (6 columns, numeric image_w/image_h/vfov, base64 that decodes to a
-    multiple of 36*4 bytes, the same D on every row); a :class:`DataError` names the file, the
-    line and the field. The arrays are read-only views of their decoded bytes.
+    multiple of 36*4 bytes, the same D on every row, finite features); a :class:`DataError` names
+    the file, the line (and viewpoint), the field and for a NaN the view. The arrays are read-only views of their decoded bytes.
     """
     for _, scan, viewpoint, features in _read_tsv_rows(path):
         yield scan, viewpoint, features
@@ -217,7 +219,7 @@ def convert_tsv(tsv_path: str | os.PathLike, out_dir: str | os.PathLike, *,
     try:
         with _StoreWriter(out_dir, capacity, dim, source=str(tsv_path.resolve()),
                           overwrite=overwrite) as writer:
-            writer.fill(features_of_rows())
+            writer.fill(features_of_rows(), keys)
             writer.finish(keys)
     finally:
         bar.close()
