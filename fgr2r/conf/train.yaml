@@ -31,6 +31,8 @@ log_every: 50              # iterations between loss logs
 resume: false              # true: continue run_dir's run, or the latest run of this agent, module, seed,
                            # features and data root, from its last checkpoint (an error when there is none);
                            # auto: the same when there is one, else a new run; false: a new run
+init_from: null            # a checkpoint whose weights a new run starts from (fine-tuning; its optimiser,
+                           # sampler and RNG states are not taken); recorded in config.yaml, kept on resume
 run_dir: null              # null: a new folder runs/<world>/<agent>-subinstr_<bool>-seed<N>-<time stamp>
                            # (fgr2r.train.runs); a named folder must not hold another run's records
 tensorboard: true

@@ -146,6 +146,51 @@ def check_same_run(ckpt: dict[str, Any], cfg, path: str | os.PathLike) -> None:
                         "own dataset or start in another run_dir", file=str(path), field="config.dataset")
 
 
+# What only places or shows a run, never what it computes: these may differ on resume. iterations
+# may too (a run is continued for longer); data.train_subinstr is pinned by run.json's own file
+# and sha256 (fgr2r.train.config.pinned_train_subinstr), so "auto" and the pinned path are one.
+RESUME_FREE = ("run_dir", "resume", "device", "threads", "data.root", "progress", "tensorboard", "tb_pictures",
+               "log_every", "keep_freed_memory", "deterministic", "iterations", "data.train_subinstr", "_derived",
+               "hydra")
+
+
+def _settings(tree, key: str = "") -> dict[str, Any]:
+    """Dotted key -> value of a plain config tree (a list is one value)."""
+    if not isinstance(tree, dict):
+        return {key: tree}
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        out.update(_settings(v, f"{key}.{k}" if key else str(k)))
+    return out
+
+
+def config_differences(saved: dict, cfg) -> list[tuple[str, Any, Any]]:
+    """(key, the run's value, this run's value) of every setting that differs between the run's
+    saved config and ``cfg``, less :data:`RESUME_FREE`. A key one side lacks (a setting added or
+    removed by another version of the library) is not a difference."""
+    ours = _settings(cfg if isinstance(cfg, dict) else OmegaConf.to_container(cfg, resolve=False))
+    theirs = _settings(saved)
+
+    def free(key: str) -> bool:
+        return any(key == k or key.startswith(k + ".") for k in RESUME_FREE)
+
+    return [(k, theirs[k], ours[k]) for k in sorted(set(ours) & set(theirs)) if not free(k) and theirs[k] != ours[k]]
+
+
+def check_same_config(saved: dict, cfg, path: str | os.PathLike) -> None:
+    """``resume=true`` continues a run as it was configured: any setting that differs from the
+    run's own config (``path``, its ``config.yaml``), less what only places a run
+    (:data:`RESUME_FREE`), is one :class:`DataError` naming each key with both values."""
+    diff = config_differences(saved, cfg)
+    if diff:
+        def show(v):
+            return "null" if v is None else str(v).lower() if isinstance(v, bool) else str(v)
+        listed = ", ".join(f"{k}={show(a)} (the run) vs {show(b)} (now)" for k, a, b in diff)
+        raise DataError(f"resume continues the run as it was configured, and {len(diff)} setting(s) differ: {listed}; "
+                        "resume without them, or start a new run (another run_dir; init_from=CHECKPOINT starts "
+                        "from its weights)", file=str(path), field=diff[0][0])
+
+
 def _dataset_of(config: dict) -> dict[str, str]:
     """The dataset a run trains on: its name (r2r for checkpoints from before the dataset group)
     and, for FGR4R, the connector rule."""

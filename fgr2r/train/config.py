@@ -118,7 +118,7 @@ TRAIN_RULES: dict[str, Rule] = {
     "subinstr_module.shift_sampling": FRACTION, "subinstr_module.calibration": one_of("none", "prior"),
     "subinstr_module.min_steps": COUNT, "agent.shift_weight": one_of("separate", "imitation"),
     "agent.a2c_pointer": one_of("predicted", "teacher"), "data.eval_subinstr_dir": nullable(TEXT),
-    "data.merge_eval_single_viewpoint": BOOL}
+    "data.merge_eval_single_viewpoint": BOOL, "init_from": nullable(TEXT)}
 SPEAKER_RULES: dict[str, Rule] = {
     **_RUN, **{f"{s}.{k}": COUNT for s in ("official", "synthetic") for k in ("iterations", "batch_size")},
     "official.eval_every": COUNT, "synthetic.eval_every": nullable(COUNT), "official.lr": POSITIVE,
@@ -265,6 +265,8 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
     source = cfg.data.source
     with open_dict(cfg):
         derive_dataset(cfg, log)
+        if OmegaConf.select(cfg, "init_from", default=None) is not None:
+            cfg.init_from = str(Path(cfg.init_from).resolve())
         augment = OmegaConf.select(cfg, "augment.file", default=None)
         if augment is not None:
             cfg.augment.file = str(Path(augment).resolve())

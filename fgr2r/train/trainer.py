@@ -109,6 +109,13 @@ class Trainer:
         self.logger = NullLogger()  # the main rank's RunLogger opens with the run folder
         # pictures read the evaluation files evaluate_and_select has just written
         self.callbacks: list[Callable] = [log_losses, evaluate_and_select, tensorboard_pictures]
+        if OmegaConf.select(cfg, "init_from", default=None) is not None and not cfg.resume:
+            try:  # every rank reads the same file: the replicas stay equal
+                self.init_weights(Path(cfg.init_from))
+            except BaseException:
+                if self._lock is not None:
+                    self._lock.release()
+                raise
         if self.is_main:
             self._open_run_dir(overrides or [])
         elif cfg.resume:
@@ -121,6 +128,7 @@ class Trainer:
         and the logger. The lock is held until :meth:`run` ends."""
         try:
             if self.cfg.resume:
+                self._check_run_config()
                 self.restore(self.run_dir / LAST)
                 truncate_history(self.run_dir / "metrics.jsonl", self.state.iteration)
             self._write_run_files(overrides)
@@ -129,6 +137,23 @@ class Trainer:
         except BaseException:
             self._lock.release()
             raise
+
+    def _check_run_config(self) -> None:
+        """A resumed run's settings are the run's own (its ``config.yaml``, else its last
+        checkpoint's): a changed seed or module option would continue the run under a record
+        that misstates it."""
+        from fgr2r.train.checkpoint import check_same_config
+        from fgr2r.train.config import read_run_config
+
+        saved_file = self.run_dir / "config.yaml"
+        if saved_file.is_file():
+            saved = OmegaConf.to_container(read_run_config(saved_file), resolve=False)
+        else:
+            saved_file = self.run_dir / LAST
+            saved = load_checkpoint(saved_file, "cpu")["config"]
+        if not isinstance(saved, dict):
+            raise DataError("expected the run's config as a mapping", file=str(saved_file))
+        check_same_config(saved, self.cfg, saved_file)
 
     def close(self) -> None:
         """Close the run's logs and release its run directory, so another trainer (a resume in
@@ -159,6 +184,18 @@ class Trainer:
             **({"pretrain_sampler": self.pretrain_sampler.state_dict()} if self.pretrain_sampler else {}),
             rng=rng_state(self.np_rng, self.sample_gen, self.host_gen),
             config=OmegaConf.to_container(self.cfg), vocab=self.exp.vocab.words)
+
+    def init_weights(self, path: Path) -> None:
+        """A new run from another run's weights (``init_from``, fine-tuning): the weights only;
+        the optimiser, the samplers and the generators start fresh from this run's seed."""
+        ckpt = load_checkpoint(path, self.cfg.device)
+        saved = ckpt.get("config") if isinstance(ckpt.get("config"), dict) else {}
+        agent = (saved.get("agent") or {}).get("name") if isinstance(saved.get("agent"), dict) else None
+        if agent != self.cfg.agent.name:
+            raise DataError(f"is a checkpoint of agent={agent}, this run is agent={self.cfg.agent.name}",
+                            file=str(path), field="init_from")
+        load_weights(self.exp.agent, ckpt["model"], path)
+        self.log(f"init_from: the weights of {path} (iteration {ckpt.get('iteration')}); a new run from iteration 0")
 
     def restore(self, path: Path) -> None:
         ckpt = load_checkpoint(path, self.cfg.device)

@@ -1,0 +1,93 @@
+"""``resume=true`` continues a run as it was configured: a changed setting (less what only places
+a run) is refused in one line naming each key, and the run's records stay as they were;
+``init_from=CKPT`` is the new run that starts from a checkpoint's weights."""
+
+import pytest
+import torch
+from agent_fixtures import tiny_overrides
+from omegaconf import OmegaConf
+
+from fgr2r.errors import DataError
+from fgr2r.train.checkpoint import load_checkpoint
+from fgr2r.train.config import compose
+from fgr2r.train.trainer import train
+
+QUIET = lambda *a, **k: None  # noqa: E731
+
+
+def test_the_differences_are_every_changed_setting_less_what_places_a_run():
+    from fgr2r.train.checkpoint import check_same_config, config_differences
+
+    saved = {"seed": 1, "device": "cuda", "threads": 8, "run_dir": "a", "data": {"root": "/x", "source": "real"},
+             "subinstr_module": {"span": "current", "dropout": 0.5}, "eval_splits": ["val_seen"], "old_key": 3}
+    now = {"seed": 7, "device": "cpu", "threads": 2, "run_dir": "b", "data": {"root": "/y", "source": "real"},
+           "subinstr_module": {"span": "adjacent", "dropout": 0.5}, "eval_splits": ["val_seen", "val_unseen"],
+           "new_key": 4}
+    assert config_differences(saved, now) == [("eval_splits", ["val_seen"], ["val_seen", "val_unseen"]),
+                                              ("seed", 1, 7), ("subinstr_module.span", "current", "adjacent")]
+    with pytest.raises(DataError) as err:
+        check_same_config(saved, now, "run/config.yaml")
+    message = str(err.value)
+    assert message.startswith("run/config.yaml: field 'eval_splits'") and "3 setting(s) differ" in message
+    assert "seed=1 (the run) vs 7 (now)" in message and "subinstr_module.span=current (the run) vs adjacent (now)" in message
+    check_same_config(saved, {**saved, "device": "cpu", "iterations": 99}, "run/config.yaml")  # placement only
+
+
+def test_envdrop_s_a2c_pointer_is_part_of_the_run(tmp_path):
+    from fgr2r.train.checkpoint import config_differences
+
+    base = ["agent=envdrop", "subinstr=true", f"run_dir={tmp_path}"]
+    saved = OmegaConf.to_container(compose(base))
+    assert config_differences(saved, compose([*base, "agent.a2c_pointer=teacher"])) == \
+        [("agent.a2c_pointer", "predicted", "teacher")]
+    assert config_differences(saved, compose([*base, "agent.shift_weight=imitation"])) == \
+        [("agent.shift_weight", "separate", "imitation")]
+
+
+def _cfg(root, run_dir, iterations, extra=()):
+    return compose(tiny_overrides(root, "selfmonitor", True, run_dir, episodes=6,
+                                  extra=[f"iterations={iterations}", "batch_size=3", "eval_every=2", "log_every=1",
+                                         "data.max_eval_episodes=3", *extra]))
+
+
+@pytest.fixture(scope="module")
+def run(real_root, tmp_path_factory):
+    """A two-update Self-Monitoring run with the paper's module."""
+    folder = tmp_path_factory.mktemp("resume") / "run"
+    train(_cfg(real_root, folder, 2), log=QUIET)
+    return folder
+
+
+def _records(folder):
+    return {name: (folder / name).read_bytes() for name in ("config.yaml", "run.json", "metrics.jsonl")} | \
+        {"last.pt": (folder / "checkpoints" / "last.pt").read_bytes()}
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("change, key", [("seed=7", "seed"), ("subinstr_module.span=adjacent", "subinstr_module.span"),
+                                         ("subinstr_module.shift_sampling=0.5", "subinstr_module.shift_sampling")])
+def test_resume_with_a_changed_setting_is_refused_and_the_records_stay(real_root, run, change, key):
+    before = _records(run)
+    with pytest.raises(DataError, match=f"config.yaml: field '{key}': resume continues the run as it was configured"):
+        train(_cfg(real_root, run, 4, ["resume=true", change]), log=QUIET)
+    assert _records(run) == before
+
+
+@pytest.mark.realdata
+def test_resume_with_other_placement_continues_and_init_from_starts_a_new_run_from_the_weights(real_root, run, tmp_path):
+    summary = train(_cfg(real_root, tmp_path / "copy", 2), log=QUIET)  # a run of its own to continue
+    copy = tmp_path / "copy"
+    summary = train(_cfg(real_root, copy, 3, ["resume=true", "threads=1", "device=cpu", "progress=false"]), log=QUIET)
+    assert summary["iterations"] == 3
+    source = run / "checkpoints" / "last.pt"
+    lines = []
+    fine = tmp_path / "fine"
+    train(_cfg(real_root, fine, 1, [f"init_from={source}", "agent.optimizer.lr=1e-12"]), log=lines.append)
+    assert any(line.startswith(f"init_from: the weights of {source}") for line in lines)
+    start, tuned = load_checkpoint(source)["model"], load_checkpoint(fine / "checkpoints" / "last.pt")
+    assert tuned["iteration"] == 1 and OmegaConf.load(fine / "config.yaml").init_from == str(source)
+    # one update at lr 1e-12 from the source's weights: the weights are the source's to float precision
+    # (buffers such as batch-norm statistics and label counts move whatever the learning rate)
+    for k, v in start.items():
+        if k.endswith((".weight", ".bias")) and "running_" not in k:
+            assert torch.allclose(tuned["model"][k], v, atol=1e-6), k
