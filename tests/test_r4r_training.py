@@ -52,7 +52,7 @@ def test_r4r_bounds_self_monitoring_s_progress_target_and_r2r_leaves_it_unbounde
     assert r4r.agent.params.progress_floor == -1.0 and r2r.agent.params.progress_floor is None
 
 
-@pytest.mark.parametrize("bad,message", [("dataset.rule=papr", "dataset.rule=papr; known: paper, proposed"),
+@pytest.mark.parametrize("bad,message", [("dataset.rule=papr", "field .dataset.rule.: got papr; expected one of paper, proposed"),
                                          ("dataset.speaker=s.pt", "set dataset.rule=proposed")])
 def test_an_invalid_r4r_option_is_a_clear_error(tmp_path, bad, message):
     with pytest.raises(ValueError, match=message):

@@ -84,6 +84,7 @@ FRACTIONS: Rule = (lambda v: isinstance(v, (list, tuple, ListConfig)) and len(v)
                    and all(_is_real(x) and 0 <= x <= 1 for x in v), "a non-empty list of numbers in [0, 1]")
 
 
+BELOW_ONE: Rule = (lambda v: _is_real(v) and v < 1, "a finite number below 1 (the progress target's top)")
 RESUME: Rule = (lambda v: isinstance(v, bool) or (isinstance(v, str) and v.lower() == "auto"), "true, false or auto")
 
 
@@ -118,7 +119,20 @@ TRAIN_RULES: dict[str, Rule] = {
     "subinstr_module.shift_sampling": FRACTION, "subinstr_module.calibration": one_of("none", "prior"),
     "subinstr_module.min_steps": COUNT, "agent.shift_weight": one_of("separate", "imitation"),
     "agent.a2c_pointer": one_of("predicted", "teacher"), "data.eval_subinstr_dir": nullable(TEXT),
-    "data.merge_eval_single_viewpoint": BOOL, "init_from": nullable(TEXT)}
+    "data.merge_eval_single_viewpoint": BOOL, "init_from": nullable(TEXT),
+    # the backbone's sizes and rates (every agent's params that the four share)
+    **{f"agent.params.{k}": COUNT for k in ("word_embedding", "hidden", "projection", "max_length", "max_steps",
+                                             "angle_repeat", "action_embedding")},
+    **{f"agent.params.{k}": DROPOUT for k in ("dropout", "positional_dropout", "feature_dropout")},
+    "agent.params.success_distance": NONNEG, "agent.params.progress_weight": NONNEG,
+    "agent.params.progress_floor": nullable(BELOW_ONE), "agent.params.progress_monitor": BOOL,
+    "agent.imitation_weight": NONNEG, "agent.feedback": one_of("teacher", "sample", "argmax"),
+    "agent.eval_feedback": one_of("argmax", "sample"),
+    # the dataset group (conf/dataset/r4r.yaml)
+    "dataset.name": one_of("r2r", "r4r"), "dataset.rule": one_of("paper", "proposed"),
+    "dataset.speaker": nullable(TEXT), "dataset.distance_threshold": NONNEG, "dataset.max_length": COUNT,
+    "dataset.max_steps": nullable(COUNT), "dataset.progress_floor": nullable(BELOW_ONE),
+    "dataset.eval_subset": nullable(COUNT), "dataset.eval_subset_seed": COUNT0, "dataset.final_full_eval": BOOL}
 SPEAKER_RULES: dict[str, Rule] = {
     **_RUN, **{f"{s}.{k}": COUNT for s in ("official", "synthetic") for k in ("iterations", "batch_size")},
     "official.eval_every": COUNT, "synthetic.eval_every": nullable(COUNT), "official.lr": POSITIVE,

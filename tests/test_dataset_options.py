@@ -1,0 +1,36 @@
+"""Every ``dataset.*`` option (and the backbone's sizes) is checked for type and range before a
+run starts: a bad value is one line naming the key, never a traceback or a run that trains."""
+
+import pytest
+
+from fgr2r.errors import DataError
+from fgr2r.train.config import TRAIN_RULES, check_config, check_overrides, compose
+
+BAD = [("dataset.eval_subset=-5", "dataset.eval_subset"), ("dataset.eval_subset=abc", "dataset.eval_subset"),
+       ("dataset.eval_subset=0", "dataset.eval_subset"), ("dataset.max_steps=0", "dataset.max_steps"),
+       ("dataset.max_steps=2.5", "dataset.max_steps"), ("dataset.distance_threshold=-1", "dataset.distance_threshold"),
+       ("dataset.distance_threshold=far", "dataset.distance_threshold"), ("dataset.max_length=0", "dataset.max_length"),
+       ("dataset.progress_floor=2", "dataset.progress_floor"), ("dataset.rule=mine", "dataset.rule"),
+       ("dataset.final_full_eval=maybe", "dataset.final_full_eval"), ("dataset.eval_subset_seed=-1", "dataset.eval_subset_seed"),
+       ("agent.params.max_steps=0", "agent.params.max_steps"), ("agent.params.dropout=1.5", "agent.params.dropout"),
+       ("agent.feedback=guess", "agent.feedback")]
+
+
+@pytest.mark.parametrize("override, key", BAD)
+def test_a_bad_dataset_or_agent_option_is_refused_naming_the_key(override, key):
+    with pytest.raises(DataError, match=f"^field '{key.replace('.', '[.]')}': got "):
+        check_config(compose(["dataset=r4r", override]), TRAIN_RULES)
+
+
+def test_the_command_line_refuses_it_in_one_line(capsys):
+    assert check_overrides(["dataset=r4r", "dataset.eval_subset=-5"], "train", TRAIN_RULES) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "error: field 'dataset.eval_subset': got -5; expected an integer >= 1, or null"
+
+
+@pytest.mark.parametrize("override", ["dataset.eval_subset=null", "dataset.eval_subset=10", "dataset.max_steps=null",
+                                      "dataset.max_steps=20", "dataset.distance_threshold=0", "dataset.progress_floor=null",
+                                      "dataset.progress_floor=-1.0", "dataset.rule=proposed"])
+def test_the_documented_values_pass(override):
+    check_config(compose(["dataset=r4r", override]), TRAIN_RULES)
+    check_config(compose([]), TRAIN_RULES)  # R2R's group has only its name
