@@ -18,9 +18,9 @@ from pathlib import Path
 from fgr2r.atomic import checked_target
 from fgr2r.data.episodes import parse_items, read_items, split_file
 from fgr2r.data.graph import NavGraph
-from fgr2r.data.r4r import R4R_DISTANCE_THRESHOLD, generate_r4r, write_r4r
+from fgr2r.data.r4r import R4R_DISTANCE_THRESHOLD, generate_r4r, r4r_settings, write_r4r
 from fgr2r.errors import ArgumentParser, DataError, number, run_command
-from fgr2r.paths import data_root
+from fgr2r.paths import data_root, file_sha256
 
 
 def release_splits(data_dir: str | None) -> list[Path]:
@@ -73,7 +73,8 @@ def main(argv: list[str] | None = None) -> int:
 
                 describe = speaker_describer(args.speaker, args.data_dir, resolve_device(args.device))
             joined, stats = generate_fgr4r(items, graph, args.rule, describe, args.distance_threshold, str(src))
-            out = write_r4r(joined, out)
+            out = write_r4r(joined, out, r4r_settings(args.distance_threshold, True, args.rule,
+                                                      file_sha256(args.speaker) if args.speaker else None))
             print(f"wrote {out}")
             print(stats.summary())
             if args.stats_json:
@@ -86,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
                             "built from train, val_seen or val_unseen", file=str(src),
                             item=str(partial.get("path_id")), field="path")
         joined = generate_r4r(items, graph, args.distance_threshold)
-        write_r4r(joined, out)
+        write_r4r(joined, out, r4r_settings(args.distance_threshold))
         print(f"wrote {len(joined)} R4R paths ({9 * len(joined)} instructions) from {len(items)} R2R paths to {out}")
 
     return run_command(run, ValueError)

@@ -353,7 +353,7 @@ def cached_r4r_file(source: str | Path, split: str, *, fine_grained: bool, rule:
     not load models), only when the file is generated."""
     if fine_grained and speaker and speaker_describer is None:
         raise ValueError("cached_r4r_file: a speaker checkpoint needs speaker_describer to write its descriptions")
-    from fgr2r.data.r4r import write_r4r
+    from fgr2r.data.r4r import r4r_settings, write_r4r
     from fgr2r.paths import cache_dir, file_sha256
 
     parts = [file_sha256(source), str(distance_threshold), str(FGR4R_VERSION)]
@@ -379,4 +379,5 @@ def cached_r4r_file(source: str | Path, split: str, *, fine_grained: bool, rule:
     else:
         parse_items(items, str(source), graph)
         joined = generate_r4r(items, graph, distance_threshold)
-    return write_r4r(joined, out)
+    settings = r4r_settings(distance_threshold, fine_grained, rule, file_sha256(speaker) if speaker else None)
+    return write_r4r(joined, out, settings)

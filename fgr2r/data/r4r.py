@@ -13,6 +13,10 @@ when the shortest-path distance from first's goal to second's start is at most 3
   ``shortest_path`` (first.start -> second.goal), ``first_path_id``, ``second_path_id``.
 
 The reference's optional heading filter is off by default there and not offered here.
+
+Files written here carry their settings in every item (``r4r_settings``: the distance threshold,
+the generator's version and, for FGR4R, the rule and the speaker), so that a loader can tell a
+file of other settings from the one a run asks for (:func:`settings_of`).
 """
 
 from __future__ import annotations
@@ -26,6 +30,29 @@ from fgr2r.atomic import write_json
 from fgr2r.data.graph import NavGraph
 
 R4R_DISTANCE_THRESHOLD = 3.0  # metres, inclusive
+R4R_VERSION = 1  # bump when the joining rule changes
+
+
+def r4r_settings(distance_threshold: float, fine_grained: bool = False, rule: str | None = None,
+                 speaker_sha256: str | None = None) -> dict:
+    """What a generated R4R (FGR4R) file depends on besides its source: the threshold (metres),
+    the version of the rule and, for FGR4R, the connector rule and the speaker's sha256 (None:
+    the geometric description)."""
+    if not fine_grained:
+        return {"kind": "r4r", "distance_threshold": float(distance_threshold), "version": R4R_VERSION}
+    from fgr2r.data.fgr4r import FGR4R_VERSION
+
+    return {"kind": "fgr4r", "distance_threshold": float(distance_threshold), "version": FGR4R_VERSION,
+            "rule": rule, "speaker_sha256": speaker_sha256}
+
+
+def settings_of(items: Sequence) -> dict | None:
+    """The ``r4r_settings`` of a file's items (None for a file without them: the released R4R, or
+    one written before they were recorded; "mixed" when its items disagree)."""
+    found = [it.get("r4r_settings") if isinstance(it, dict) else None for it in items]
+    if not found or all(f is None for f in found):
+        return None
+    return found[0] if all(f == found[0] for f in found) else {"kind": "mixed"}
 
 
 def generate_r4r(items: Sequence[dict], graph: NavGraph,
@@ -62,7 +89,10 @@ def generate_r4r(items: Sequence[dict], graph: NavGraph,
     return out
 
 
-def write_r4r(items: Sequence[dict], path: str | os.PathLike) -> Path:
-    """Write R4R JSON the way the reference does (indent 2, sorted keys)."""
+def write_r4r(items: Sequence[dict], path: str | os.PathLike, settings: dict | None = None) -> Path:
+    """Write R4R JSON the way the reference does (indent 2, sorted keys), each item with
+    ``settings`` (:func:`r4r_settings`) when given."""
+    if settings is not None:
+        items = [{**item, "r4r_settings": settings} for item in items]
     write_json(path, list(items), indent=2, sort_keys=True, separators=(",", ": "))
     return Path(path)

@@ -71,7 +71,7 @@ def r4r_split(cfg: DictConfig, split: str, graph: NavGraph, fgr2r_source: str | 
         present, source = fgr4r_file(split, ds.rule, root), split_file("fgr2r", split, root)
     else:  # training: always joined from the training sub-instruction file
         present, source = None, Path(fgr2r_source)
-    if present is not None and present.exists():
+    if present is not None and present.exists() and _present_fits(present, cfg, log):
         return present
 
     def describer_from_speaker(checkpoint: str):  # loads the speaker only when the file is generated
@@ -82,6 +82,28 @@ def r4r_split(cfg: DictConfig, split: str, graph: NavGraph, fgr2r_source: str | 
     return cached_r4r_file(source, split, fine_grained=bool(cfg.subinstr), rule=str(ds.rule), speaker=ds.speaker,
                            speaker_describer=describer_from_speaker, distance_threshold=float(ds.distance_threshold),
                            graph=graph, root=root, log=log)
+
+
+def _present_fits(file: Path, cfg: DictConfig, log: Callable) -> bool:
+    """A split file under the data root is the run's when its recorded settings
+    (:func:`fgr2r.data.r4r.settings_of`) are the run's; a file without them is taken only for
+    R4R at the published 3.0 m (the released R4R files have none). Otherwise the split is
+    generated into the cache with the run's settings, and the log says why."""
+    from fgr2r.data.episodes import read_items
+    from fgr2r.data.r4r import R4R_DISTANCE_THRESHOLD, r4r_settings, settings_of
+    from fgr2r.paths import file_sha256
+
+    ds = cfg.dataset
+    wanted = r4r_settings(float(ds.distance_threshold), bool(cfg.subinstr), str(ds.rule),
+                          file_sha256(ds.speaker) if cfg.subinstr and ds.speaker else None)
+    found = settings_of(read_items(file))
+    if found == wanted or (found is None and not cfg.subinstr and wanted["distance_threshold"] == R4R_DISTANCE_THRESHOLD):
+        return True
+    shown = "no recorded settings" if found is None else \
+        ", ".join(f"{k}={found.get(k)}" for k in wanted if found.get(k) != wanted[k]) or str(found)
+    log(f"{file}: {shown}, not this run's ({', '.join(f'{k}={v}' for k, v in wanted.items())}); "
+        "generating the split with the run's settings into the cache instead")
+    return False
 
 
 def load_r4r_episodes(cfg: DictConfig, split: str, graph: NavGraph, fgr2r_source: str | Path | None = None,
