@@ -46,6 +46,8 @@ def align_file(in_path: str | os.PathLike, out_path: str | os.PathLike, root: st
 
     root = data_root(root)
     items = read_items(in_path)
+    if not items:
+        raise DataError("holds no items (an empty list): there is nothing to align", file=str(in_path))
     scans = _scans_of(items, str(in_path))
     for k, item in enumerate(items):  # an unknown scan is the item's fault, not a missing download
         if not connectivity_file(root, item["scan"]).exists():

@@ -1,8 +1,9 @@
 """``python -m fgr2r.doctor [--data-dir DIR]``: what this machine has for fgr2r, and how to get
 what is missing.
 
-Checks, each a line ``ok`` / ``missing`` / ``note`` with what was found and, when missing, the
-command that gets it: torch and the device, the data root (graphs, R2R, FGR2R, objects,
+Checks, each a line ``ok`` / ``missing`` / ``bad`` / ``note`` with what was found and, when
+missing or bad, the command that gets it (``bad``: a file that is there but empty or not what
+its name says, e.g. a truncated download; a cache that cannot be written): torch and the device, the data root (graphs, R2R, FGR2R, objects,
 features; the synthetic world is used when the real data is absent), the cache, and the two
 parser backends of the chunker (spaCy with its model, Stanza with local English models). It
 never downloads or changes anything. Exit code 0 (the report is information; training runs on
@@ -26,7 +27,7 @@ NUM_SCANS = 90  # Matterport3D scans with navigation graphs
 @dataclass(frozen=True)
 class Check:
     name: str
-    status: str  # ok | missing | note
+    status: str  # ok | missing | bad | note
     detail: str
     hint: str = ""
 
@@ -35,29 +36,76 @@ def _count(directory: Path, pattern: str) -> int:
     return len(list(directory.glob(pattern))) if directory.is_dir() else 0
 
 
+def _fault(path: Path, item_key: str | None = None) -> str | None:
+    """Why the JSON data file ``path`` is unusable (empty, not JSON, not a list; with
+    ``item_key``, an item without that key), or None when it reads."""
+    from fgr2r.errors import DataError, read_json
+
+    try:
+        if path.stat().st_size == 0:
+            return "empty (0 bytes)"
+        data = read_json(path)
+    except (DataError, OSError) as exc:
+        return str(exc).removeprefix(f"{path}: ")
+    if not isinstance(data, (list, dict)) or not data:
+        return "not a non-empty JSON list or object"
+    if item_key is not None and not (isinstance(data, list) and all(isinstance(i, dict) and item_key in i for i in data)):
+        return f"expected a list of objects with '{item_key}'"
+    return None
+
+
+def _group(name: str, files: list[Path], expected: int, detail: str, hint: str, item_key: str | None = None) -> Check:
+    """One data group: ``ok`` when all ``expected`` files are there and read, ``bad`` when one of
+    them does not read (the first is named), else ``missing``."""
+    faults = [(f, why) for f in files if (why := _fault(f, item_key)) is not None]
+    if faults:
+        first, why = faults[0]
+        return Check(name, "bad", f"{len(faults)} of {len(files)} files unusable, e.g. {first}: {why}", hint)
+    return Check(name, "ok" if len(files) == expected else "missing", detail, "" if len(files) == expected else hint)
+
+
+def cache_check() -> Check:
+    """The cache folder can be created and written (generated files go there)."""
+    import os
+
+    from fgr2r.paths import CACHE_ENV
+
+    try:
+        folder = cache_dir()
+        probe = folder / f".doctor-probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        where = exc.filename or os.environ.get(CACHE_ENV) or "~/.cache/fgr2r"
+        return Check("cache", "bad", f"{where}: {exc.strerror or exc}; shortest paths, generated sub-instructions "
+                     "and R4R splits cannot be written", f"set ${CACHE_ENV} to a writable folder")
+    return Check("cache", "ok", f"{folder} (writable)")
+
+
 def data_checks(root: Path) -> list[Check]:
     """The data root's groups, as ``python -m fgr2r.download`` lays them out."""
     get = f"python -m fgr2r.download --data-dir {root}"
     checks = []
-    graphs = _count(root / "connectivity", "*_connectivity.json")
-    checks.append(Check("navigation graphs", "ok" if graphs == NUM_SCANS else "missing",
-                        f"{graphs}/{NUM_SCANS} scans in {root / 'connectivity'}", "" if graphs == NUM_SCANS else get))
+    graphs = sorted((root / "connectivity").glob("*_connectivity.json")) if (root / "connectivity").is_dir() else []
+    checks.append(_group("navigation graphs", graphs, NUM_SCANS,
+                         f"{len(graphs)}/{NUM_SCANS} scans in {root / 'connectivity'}", get, item_key="image_id"))
     r2r = [s for s in R2R_SPLITS if (root / "R2R" / f"R2R_{s}.json").is_file()]
-    checks.append(Check("R2R", "ok" if len(r2r) == len(R2R_SPLITS) else "missing",
-                        f"splits: {', '.join(r2r) or 'none'}", "" if len(r2r) == len(R2R_SPLITS) else get))
+    checks.append(_group("R2R", [root / "R2R" / f"R2R_{s}.json" for s in r2r], len(R2R_SPLITS),
+                         f"splits: {', '.join(r2r) or 'none'}", get, item_key="path_id"))
     fine = [s for s in ("val_seen", "val_unseen") if (root / "FGR2R" / f"FGR2R_{s}.json").is_file()]
-    checks.append(Check("FGR2R validation", "ok" if len(fine) == 2 else "missing",
-                        f"splits: {', '.join(fine) or 'none'}", "" if len(fine) == 2 else get))
-    if (root / "FGR2R" / "FGR2R_train.json").is_file():
+    checks.append(_group("FGR2R validation", [root / "FGR2R" / f"FGR2R_{s}.json" for s in fine], 2,
+                         f"splits: {', '.join(fine) or 'none'}", get, item_key="path_id"))
+    if (root / "FGR2R" / "FGR2R_train.json").is_file() and (why := _fault(root / "FGR2R" / "FGR2R_train.json")):
+        checks.append(Check("FGR2R train", "bad", f"{root / 'FGR2R' / 'FGR2R_train.json'}: {why}", f"{get} --only FGR2R"))
+    elif (root / "FGR2R" / "FGR2R_train.json").is_file():
         checks.append(Check("FGR2R train", "ok", "released sub-instructions and sub-paths"))
     else:
         checks.append(Check("FGR2R train", "note", "absent: subinstr=true trains on sub-instructions from the "
                             "chunker and sub-paths from the aligner (generated once, cached)",
                             f"{get} --only FGR2R  (or python -m fgr2r.align --make-train)"))
-    objects = _count(root / "objects", "*_objects.json")
-    checks.append(Check("object annotations", "ok" if objects == NUM_SCANS else "missing",
-                        f"{objects}/{NUM_SCANS} scans in {root / 'objects'} (the object features are built from them)",
-                        "" if objects == NUM_SCANS else get))
+    objects = sorted((root / "objects").glob("*_objects.json")) if (root / "objects").is_dir() else []
+    checks.append(_group("object annotations", objects, NUM_SCANS, f"{len(objects)}/{NUM_SCANS} scans in "
+                         f"{root / 'objects'} (the object features are built from them)", get))
     store = root / "features" / "ResNet-152-imagenet"
     tsv = root / "features" / "ResNet-152-imagenet.tsv"
     if (store / "features.npy").is_file():
@@ -116,10 +164,10 @@ def _stanza_check() -> Check:
 
 
 def report(root: Path) -> str:
-    checks = software_checks() + data_checks(root)
+    checks = software_checks() + data_checks(root) + [cache_check()]
     real = all(c.status == "ok" for c in checks if c.name in ("navigation graphs", "R2R"))
     lines = [f"data root: {root.resolve()} ({'real data' if real else 'no real data: training uses the synthetic world'})",
-             f"cache: {cache_dir()}", ""]
+             ""]
     width = max(len(c.name) for c in checks)
     for c in checks:
         lines.append(f"{c.status:7s} {c.name:{width}s}  {c.detail}")

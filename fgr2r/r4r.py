@@ -61,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             out = checked_target(args.output or split_file("r4r", args.split, args.data_dir), inputs)
         items = read_items(src)
+        if not items:
+            raise DataError("holds no items (an empty list): there are no paths to join", file=str(src))
         scans = sorted({item["scan"] for item in items if isinstance(item, dict) and "scan" in item})
         graph = NavGraph.load(args.data_dir, scans)
         if args.fine_grained:

@@ -79,7 +79,10 @@ def main(argv: list[str] | None = None) -> int:
             source = args.r4r_file or split_file("r4r", args.split, data_dir)
         else:
             source = split_file("r2r", args.split, data_dir)
-        scans = sorted({i["scan"] for i in read_items(source) if isinstance(i, dict) and "scan" in i})
+        items = read_items(source)
+        if not items:
+            raise DataError("holds no items (an empty list): there is nothing to score against", file=str(source))
+        scans = sorted({i["scan"] for i in items if isinstance(i, dict) and "scan" in i})
         graph = NavGraph.load(data_dir, scans)
         episodes = load_r2r(args.split, data_dir, graph, file=source)
         result = score_file(graph, episodes, trajectories)

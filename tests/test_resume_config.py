@@ -91,3 +91,19 @@ def test_resume_with_other_placement_continues_and_init_from_starts_a_new_run_fr
     for k, v in start.items():
         if k.endswith((".weight", ".bias")) and "running_" not in k:
             assert torch.allclose(tuned["model"][k], v, atol=1e-6), k
+
+
+@pytest.mark.realdata
+def test_resuming_a_checkpoint_without_its_sampler_state_names_the_file_and_field(real_root, run, tmp_path):
+    import shutil
+
+    from fgr2r.train.checkpoint import save_checkpoint
+
+    copy = tmp_path / "copy"
+    shutil.copytree(run, copy, ignore=shutil.ignore_patterns(".lock"))
+    last = copy / "checkpoints" / "last.pt"
+    ckpt = load_checkpoint(last)
+    del ckpt["sampler"], ckpt["format"]
+    save_checkpoint(last, **ckpt)
+    with pytest.raises(DataError, match=f"^{last}: field 'sampler': lacks the training state resume needs"):
+        train(_cfg(real_root, copy, 4, ["resume=true"]), log=QUIET)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 from collections.abc import Callable
 from typing import Any
 
@@ -37,7 +39,16 @@ def build_backbone(name: str, params: dict[str, Any], vocab_size: int, feature_d
     _load_builtin()
     if name not in _BUILDERS:
         raise ValueError(f"unknown agent '{name}'; known: {', '.join(sorted(_BUILDERS))}")
-    return _BUILDERS[name](params, vocab_size, feature_dim, subinstr)
+    try:
+        return _BUILDERS[name](params, vocab_size, feature_dim, subinstr)
+    except TypeError as exc:  # the backbone's config dataclass refused a key: another backbone's option
+        unknown = re.search(r"__init__\(\) got an unexpected keyword argument '([^']+)'", str(exc))
+        if unknown is None:
+            raise
+        from fgr2r.errors import DataError
+
+        raise DataError(f"agent {name} has no option '{unknown[1]}' (another backbone's?)",
+                        field=f"agent.params.{unknown[1]}") from None
 
 
 def _load_builtin() -> None:

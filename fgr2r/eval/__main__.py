@@ -13,7 +13,7 @@ import hydra
 from omegaconf import DictConfig
 
 from fgr2r.conf.help import wants_help
-from fgr2r.errors import run_command
+from fgr2r.errors import DataError, run_command
 from fgr2r.train.config import EVAL_RULES, check_config, hydra_entry
 
 
@@ -29,6 +29,9 @@ def main(cfg: DictConfig) -> None:
         check_config(cfg, EVAL_RULES)
         pragmatic = PragmaticOptions.from_group(cfg.pragmatic)
         splits = [cfg.split] if cfg.split else list(cfg.splits)
+        if not splits:
+            raise DataError("names no split to evaluate; give split=val_unseen or splits=[val_seen,val_unseen]",
+                            field="splits")
         sweep = None if cfg.threshold_sweep is None else ThresholdSweepOptions(
             tuple(float(t) for t in cfg.threshold_sweep), str(cfg.sweep_split), str(cfg.sweep_metric))
         module_options = {"calibration": cfg.calibration, "min_steps": cfg.min_steps}

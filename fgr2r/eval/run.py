@@ -54,6 +54,10 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
         key = getattr(exc, "full_key", None) or "?"
         raise DataError(f"the run's config lacks or mistypes {key} ({type(exc).__name__})", file=str(ckpt_path),
                         field=f"config.{key}") from None
+    except DataError as exc:  # a setting of the saved config refused (e.g. another backbone's option): the file's fault
+        if exc.file is not None or exc.field is None:
+            raise
+        raise DataError(str(exc).split(": ", 1)[1], file=str(ckpt_path), field=f"config.{exc.field}") from None
     load_weights(exp.agent, ckpt["model"], ckpt_path)
     iteration = ckpt.get("iteration")
     exp.checkpoint_iteration = iteration if isinstance(iteration, int) else None

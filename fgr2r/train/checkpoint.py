@@ -15,7 +15,7 @@ import torch
 from omegaconf import OmegaConf
 
 from fgr2r.atomic import atomic_path, check_not_input
-from fgr2r.errors import DataError
+from fgr2r.errors import DataError, read_json
 from fgr2r.train.logger import read_metrics
 
 FORMAT = 1
@@ -215,8 +215,6 @@ def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     ``metrics.jsonl`` beside the checkpoints, when there) and the run's git SHA (``run.json``).
     An exported model evaluates as its source does; it cannot resume training.
     """
-    import json
-
     src, dst = Path(src), Path(dst)
     check_not_input(dst, [src])  # the source itself, through a symlink or a hard link included
     ckpt = load_checkpoint(src)
@@ -229,7 +227,12 @@ def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
             if row.get("iteration") == iteration and any("/" in k and not k.startswith(("train/", "perf/")) for k in row):
                 evaluation = {k: v for k, v in row.items() if k != "iteration"}
     run_info = run_dir / "run.json"
-    git_sha = json.loads(run_info.read_text()).get("git_sha") if run_info.is_file() else None
+    git_sha = None
+    if run_info.is_file():
+        meta = read_json(run_info)
+        if not isinstance(meta, dict):
+            raise DataError("expected a JSON object (the run's record)", file=str(run_info))
+        git_sha = meta.get("git_sha")
     payload = {k: v for k, v in ckpt.items() if k not in TRAINING_STATE and k != "format"}
     payload["exported"] = {"source": str(src), "iteration": iteration, "selection": ckpt.get("best"),
                            "evaluation": evaluation, "git_sha": git_sha}

@@ -203,6 +203,11 @@ class Trainer:
             raise DataError("an exported model (weights only) cannot resume training; resume from the run's "
                             "own checkpoints/last.pt", file=str(path), field="optimizer")
         check_same_run(ckpt, self.cfg, path)
+        for key in ("optimizer", "sampler", "rng", "iteration", "best"):
+            if key not in ckpt:
+                raise DataError("lacks the training state resume needs (written by another tool, or damaged); "
+                                "resume from a checkpoint the run wrote, or init_from=CKPT for a new run from its weights",
+                                file=str(path), field=key)
         load_weights(self.exp.agent, ckpt["model"], path)
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.sampler.load_state_dict(ckpt["sampler"])
