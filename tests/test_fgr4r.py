@@ -186,3 +186,38 @@ def test_with_a_speaker_the_connector_sub_instruction_is_its_greedy_description(
             assert subs[views.index([g, s])] == expected
         checked += 1
     assert checked > 0
+
+
+@pytest.fixture()
+def corner(tmp_path):
+    """a -> b runs along +x (arrival heading pi/2) from a start facing +y (heading 0); the
+    connector b -> c goes straight on along +x; the second path c -> d too."""
+    a, b, c, d = write_connectivity(tmp_path, "k", [(0, 0, 0), (1, 0, 0), (2, 0, 0), (3, 0, 0)], [(0, 1), (1, 2), (2, 3)])
+    items = [
+        {"scan": "k", "path_id": 1, "path": [a, b], "heading": 0.0, "distance": 1.0,
+         "instructions": ["Go to the lamp."], "new_instructions": str([[["go", "to", "the", "lamp"]]]),
+         "chunk_view": [[[1, 2]]]},
+        {"scan": "k", "path_id": 2, "path": [a, b], "heading": 0.0, "distance": 1.0,
+         "instructions": ["Stop."], "new_instructions": str([[["stop"]]]), "chunk_view": [[[1, 2]]]},
+        {"scan": "k", "path_id": 3, "path": [c, d], "heading": 1.57, "distance": 1.0,
+         "instructions": ["Enter the hall."], "new_instructions": str([[["enter", "the", "hall"]]]),
+         "chunk_view": [[[1, 2]]]},
+    ]
+    return NavGraph.load(tmp_path, ["k"]), items
+
+
+def test_the_connector_is_described_from_the_heading_on_arrival_not_the_start_heading(corner):
+    g, items = corner
+    item, _ = _join(items, g, "proposed", 1, 3)
+    # on arrival at b the agent faces +x, and the connector goes on along +x: straight ahead
+    # (from the start heading, +y, it would be a right turn)
+    assert _subs(item)[0] == ["go to the lamp", "walk forward 1 meter", "enter the hall"]
+    assert item["instructions"][0] == "Go to the lamp. walk forward 1 meter. Enter the hall."
+
+
+def test_the_proposed_rule_keeps_a_stop_that_is_the_instruction_s_only_sub_instruction(corner):
+    g, items = corner
+    item, stats = _join(items, g, "proposed", 2, 3)
+    assert _subs(item)[0] == ["stop", "walk forward 1 meter", "enter the hall"]
+    assert item["chunk_view"][0] == [[1, 2], [2, 3], [3, 4]]
+    assert stats.stops_dropped == 0  # a lone stop is never dropped (nor is "go to the lamp": no stop)
