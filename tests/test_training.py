@@ -106,7 +106,7 @@ def test_an_exported_model_evaluates_as_its_checkpoint_and_cannot_resume(real_ro
 def test_an_export_never_overwrites_its_source(tmp_path):
     ckpt = tmp_path / "checkpoints" / "last.pt"
     save_checkpoint(ckpt, model={}, config={}, vocab=[])
-    with pytest.raises(DataError, match="overwrite its source"):
+    with pytest.raises(DataError, match="is an input of this command"):
         export_checkpoint(ckpt, ckpt)
 
 

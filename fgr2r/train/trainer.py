@@ -128,7 +128,6 @@ class Trainer:
         and the logger. The lock is held until :meth:`run` ends."""
         try:
             if self.cfg.resume:
-                self._check_run_config()
                 self.restore(self.run_dir / LAST)
                 truncate_history(self.run_dir / "metrics.jsonl", self.state.iteration)
             self._write_run_files(overrides)
@@ -138,10 +137,10 @@ class Trainer:
             self._lock.release()
             raise
 
-    def _check_run_config(self) -> None:
-        """A resumed run's settings are the run's own (its ``config.yaml``, else its last
-        checkpoint's): a changed seed or module option would continue the run under a record
-        that misstates it."""
+    def _check_run_config(self, ckpt: dict, path: Path) -> None:
+        """A resumed run's settings are the run's own (its ``config.yaml``, else those of its
+        checkpoint ``ckpt`` read from ``path``): a changed seed or module option would continue
+        the run under a record that misstates it."""
         from fgr2r.train.checkpoint import check_same_config
         from fgr2r.train.config import read_run_config
 
@@ -149,8 +148,7 @@ class Trainer:
         if saved_file.is_file():
             saved = OmegaConf.to_container(read_run_config(saved_file), resolve=False)
         else:
-            saved_file = self.run_dir / LAST
-            saved = load_checkpoint(saved_file, "cpu")["config"]
+            saved_file, saved = path, ckpt["config"]
         if not isinstance(saved, dict):
             raise DataError("expected the run's config as a mapping", file=str(saved_file))
         check_same_config(saved, self.cfg, saved_file)
@@ -202,7 +200,8 @@ class Trainer:
         if "exported" in ckpt or "optimizer" not in ckpt:
             raise DataError("an exported model (weights only) cannot resume training; resume from the run's "
                             "own checkpoints/last.pt", file=str(path), field="optimizer")
-        check_same_run(ckpt, self.cfg, path)
+        check_same_run(ckpt, self.cfg, path)  # another agent, module or dataset: said as such first
+        self._check_run_config(ckpt, path)
         for key in ("optimizer", "sampler", "rng", "iteration", "best"):
             if key not in ckpt:
                 raise DataError("lacks the training state resume needs (written by another tool, or damaged); "
