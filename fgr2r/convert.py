@@ -15,6 +15,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
+from fgr2r.atomic import check_not_input
 from fgr2r.errors import ArgumentParser, run_command
 from fgr2r.official import convert, get_layout, known_layouts
 
@@ -34,6 +35,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(bad)} (config values are key=value)")
 
     def run() -> None:
+        check_not_input(args.output, [*args.files, args.vocab])  # never over an official file it reads
         convert(get_layout(args.layout, args.speaker), args.files, args.vocab, args.output, overrides)
 
     return run_command(run)

@@ -135,3 +135,20 @@ def test_two_exported_models_of_one_name_in_two_folders_evaluate_into_two_folder
     assert evaluation_dir(tmp_path / "run" / "checkpoints" / "last.pt") == tmp_path / "run" / "eval" / "last"
     # two files of one stem in one folder: two folders
     assert evaluation_dir(tmp_path / "m" / "model.pt") != evaluation_dir(tmp_path / "m" / "model.pth")
+
+
+def test_convert_refuses_an_official_file_it_reads_as_its_output(tmp_path, capsys, monkeypatch):
+    from fgr2r import convert as convert_cli
+
+    # the check comes before any layout is read: a stand-in layout registry is enough
+    monkeypatch.setattr(convert_cli, "known_layouts", lambda: ["selfmonitor"])
+    monkeypatch.setattr(convert_cli, "get_layout", lambda *a: None)
+    monkeypatch.setattr(convert_cli, "convert", lambda *a: (tmp_path / "selfmonitor_best.pth").write_bytes(b"replaced"))
+
+    official = tmp_path / "selfmonitor_best.pth"
+    official.write_bytes(b"official weights")
+    vocab = tmp_path / "vocab.txt"
+    vocab.write_text("go\n")
+    code = convert_cli.main(["--from", "selfmonitor", str(official), "--vocab", str(vocab), "-o", str(official)])
+    _refused(capsys, code, official)
+    assert official.read_bytes() == b"official weights"
