@@ -24,9 +24,9 @@ from fgr2r.paths import data_root, file_sha256
 
 
 def release_splits(data_dir: str | None) -> list[Path]:
-    """The R2R and FGR2R split files of the data root (``R2R/*.json``, ``FGR2R/*.json``)."""
+    """The R2R and FGR2R split files of the data root (``R2R/R2R_*.json``, ``FGR2R/FGR2R_*.json``)."""
     root = data_root(data_dir)
-    return sorted(p for folder in ("R2R", "FGR2R") for p in (root / folder).glob("*.json"))
+    return sorted(p for folder in ("R2R", "FGR2R") for p in (root / folder).glob(f"{folder}_*.json"))
 
 
 def main(argv: list[str] | None = None) -> int:
