@@ -71,3 +71,22 @@ def test_envdrop_s_shift_weight_scales_the_shift_loss_by_the_imitation_weight(re
 def test_envdrop_s_a2c_pointer_reaches_the_a2c_pass(real_root, tmp_path, pointer, teacher):
     _, calls = _first_update(real_root, tmp_path / "run", [f"agent.a2c_pointer={pointer}"])
     assert calls == [None, teacher]  # the teacher-forced imitation pass, then the sampled A2C pass
+
+
+@pytest.mark.realdata
+def test_a_nan_loss_stops_the_run_before_the_update_and_releases_the_folder(real_root, tmp_path):
+    import torch
+
+    trainer = _trainer(real_root, tmp_path / "run", "selfmonitor")
+    before = {k: v.detach().clone() for k, v in trainer.exp.agent.named_parameters()}
+    recipe = trainer.recipe
+
+    def poisoned(trainer):  # NaN features or weights would give this
+        return {**recipe(trainer), "action": float("nan")}
+
+    trainer.recipe = poisoned
+    with pytest.raises(DataError, match="^item iteration 1: field 'train/loss/action': the loss is nan"):
+        trainer.run()
+    assert all(torch.equal(before[k], v) for k, v in trainer.exp.agent.named_parameters())  # no step taken
+    assert not (tmp_path / "run" / "checkpoints").exists()
+    claim_run_dir(tmp_path / "run", resume=True).release()  # the folder is free again
