@@ -10,7 +10,13 @@ import pytest
 import torch
 from test_features import keys_of, make_rows, write_tsv
 
-from fgr2r.data.features import FEATURES_FILE, KEYS_FILE, MemmapFeatureStore, load_tsv, write_memmap_store
+from fgr2r.data.features import (
+    FEATURES_FILE,
+    KEYS_FILE,
+    MemmapFeatureStore,
+    load_tsv,
+    write_memmap_store,
+)
 from fgr2r.errors import DataError
 from fgr2r.features import main as features_main
 

@@ -2,7 +2,6 @@
 ``error: <file>: ... field '<key>': ...`` with exit code 2, and nothing a user had is lost."""
 
 import errno
-import json
 import os
 import shutil
 import subprocess
