@@ -19,7 +19,12 @@ from typing import Iterable, Iterator, Sequence
 import numpy as np
 
 from fgr2r.atomic import remove_stale_temps, temp_path
-from fgr2r.data.features.store import NUM_VIEWS, FeatureStore, check_finite_row, first_non_finite
+from fgr2r.data.features.store import (
+    NUM_VIEWS,
+    FeatureStore,
+    check_finite_row,
+    first_non_finite,
+)
 from fgr2r.errors import DataError, read_json
 
 FEATURES_FILE = "features.npy"

@@ -18,6 +18,7 @@ from typing import Iterator
 
 import numpy as np
 
+from fgr2r.atomic import check_not_input
 from fgr2r.data.features.memmap import MemmapFeatureStore, _check_out_dir, _StoreWriter
 from fgr2r.data.features.store import (
     NUM_VIEWS,
@@ -26,7 +27,6 @@ from fgr2r.data.features.store import (
     check_finite_row,
     viewpoint_key,
 )
-from fgr2r.atomic import check_not_input
 from fgr2r.errors import DataError
 
 TSV_COLUMNS = ("scanId", "viewpointId", "image_w", "image_h", "vfov", "features")
