@@ -46,6 +46,8 @@ def align_file(in_path: str | os.PathLike, out_path: str | os.PathLike, root: st
 
     root = data_root(root)
     items = read_items(in_path)
+    if not items:
+        raise DataError("holds no items (an empty list): there is nothing to align", file=str(in_path))
     scans = _scans_of(items, str(in_path))
     for k, item in enumerate(items):  # an unknown scan is the item's fault, not a missing download
         if not connectivity_file(root, item["scan"]).exists():
@@ -54,7 +56,7 @@ def align_file(in_path: str | os.PathLike, out_path: str | os.PathLike, root: st
     graph = NavGraph.load(root, scans)
     aligner = SubPathAligner.from_data_root(root, graph, decode=decode)
     out = aligner.align_items(items, str(in_path))
-    write_json(out_path, out)
+    write_json(out_path, out, inputs=[in_path])
     return sum(len(item["chunk_view"]) for item in out)
 
 
@@ -84,7 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                         log=lambda m: print(m, file=sys.stderr), progress=True)
             print(f"generated train file: {path} ({time.perf_counter() - t0:.1f}s)")
             return
-        checked_target(args.output)  # a bad -o fails now, not after the alignment
+        checked_target(args.output, [args.input])  # a bad -o (or the input itself) fails now, not after the alignment
         n = align_file(args.input, args.output, args.data_dir, args.decode)
         print(f"aligned {n} instructions -> {args.output} ({time.perf_counter() - t0:.1f}s)")
 

@@ -14,8 +14,8 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from fgr2r.atomic import atomic_path
-from fgr2r.errors import DataError
+from fgr2r.atomic import atomic_path, check_not_input
+from fgr2r.errors import DataError, read_json
 from fgr2r.train.logger import read_metrics
 
 FORMAT = 1
@@ -80,12 +80,28 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     for key in ("format", "model", "config"):
         if not isinstance(ckpt, dict) or key not in ckpt:
             raise DataError("not an fgr2r checkpoint", file=str(path), field=key)
+    if isinstance(ckpt["model"], dict):
+        check_finite_weights(ckpt["model"], path)
     return ckpt
+
+
+def check_finite_weights(state: dict, path: str | os.PathLike) -> None:
+    """Refuse weights with a NaN or infinite value (a diverged run's): one :class:`DataError`
+    naming the file, the key and the first bad index, so that no evaluation of them is written."""
+    for key, value in state.items():
+        if not isinstance(value, torch.Tensor) or not value.is_floating_point():
+            continue
+        bad = ~torch.isfinite(value)
+        if bool(bad.any()):
+            at = tuple(int(i) for i in torch.nonzero(bad)[0].tolist())
+            raise DataError(f"holds {value[at].item()} at {at} (weights must be finite; the run diverged?)",
+                            file=str(path), field=f"model.{key}")
 
 
 def load_weights(module: torch.nn.Module, state: Any, path: str | os.PathLike) -> None:
     """``module.load_state_dict(state)``; weights that do not fit (another agent, a run with or
-    without the sub-instruction module, other sizes) are one :class:`DataError` saying which."""
+    without the sub-instruction module, other sizes) or that are not finite are one
+    :class:`DataError` saying which (nothing is loaded then)."""
     if not isinstance(state, dict):
         raise DataError("expected the model's weights as a mapping", file=str(path), field="model")
     own = module.state_dict()
@@ -111,6 +127,7 @@ def load_weights(module: torch.nn.Module, state: Any, path: str | os.PathLike) -
             shape = tuple(theirs.shape) if isinstance(theirs, torch.Tensor) else type(theirs).__name__
             raise DataError(f"the weights have other sizes than this model ({key}: {shape} in the checkpoint, "
                             f"{tuple(value.shape)} here)", file=str(path), field="model")
+    check_finite_weights(state, path)
     module.load_state_dict(state)
 
 
@@ -127,6 +144,51 @@ def check_same_run(ckpt: dict[str, Any], cfg, path: str | os.PathLike) -> None:
         show = lambda d: " ".join(f"dataset.{k}={v}" for k, v in d.items())  # noqa: E731
         raise DataError(f"is a checkpoint of {show(theirs)}, this run is {show(ours)}; resume with the run's "
                         "own dataset or start in another run_dir", file=str(path), field="config.dataset")
+
+
+# What only places or shows a run, never what it computes: these may differ on resume. iterations
+# may too (a run is continued for longer); data.train_subinstr is pinned by run.json's own file
+# and sha256 (fgr2r.train.config.pinned_train_subinstr), so "auto" and the pinned path are one.
+RESUME_FREE = ("run_dir", "resume", "device", "threads", "data.root", "progress", "tensorboard", "tb_pictures",
+               "log_every", "keep_freed_memory", "deterministic", "iterations", "data.train_subinstr", "_derived",
+               "hydra")
+
+
+def _settings(tree, key: str = "") -> dict[str, Any]:
+    """Dotted key -> value of a plain config tree (a list is one value)."""
+    if not isinstance(tree, dict):
+        return {key: tree}
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        out.update(_settings(v, f"{key}.{k}" if key else str(k)))
+    return out
+
+
+def config_differences(saved: dict, cfg) -> list[tuple[str, Any, Any]]:
+    """(key, the run's value, this run's value) of every setting that differs between the run's
+    saved config and ``cfg``, less :data:`RESUME_FREE`. A key one side lacks (a setting added or
+    removed by another version of the library) is not a difference."""
+    ours = _settings(cfg if isinstance(cfg, dict) else OmegaConf.to_container(cfg, resolve=False))
+    theirs = _settings(saved)
+
+    def free(key: str) -> bool:
+        return any(key == k or key.startswith(k + ".") for k in RESUME_FREE)
+
+    return [(k, theirs[k], ours[k]) for k in sorted(set(ours) & set(theirs)) if not free(k) and theirs[k] != ours[k]]
+
+
+def check_same_config(saved: dict, cfg, path: str | os.PathLike) -> None:
+    """``resume=true`` continues a run as it was configured: any setting that differs from the
+    run's own config (``path``, its ``config.yaml``), less what only places a run
+    (:data:`RESUME_FREE`), is one :class:`DataError` naming each key with both values."""
+    diff = config_differences(saved, cfg)
+    if diff:
+        def show(v):
+            return "null" if v is None else str(v).lower() if isinstance(v, bool) else str(v)
+        listed = ", ".join(f"{k}={show(a)} (the run) vs {show(b)} (now)" for k, a, b in diff)
+        raise DataError(f"resume continues the run as it was configured, and {len(diff)} setting(s) differ: {listed}; "
+                        "resume without them, or start a new run (another run_dir; init_from=CHECKPOINT starts "
+                        "from its weights)", file=str(path), field=diff[0][0])
 
 
 def _dataset_of(config: dict) -> dict[str, str]:
@@ -153,12 +215,9 @@ def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     ``metrics.jsonl`` beside the checkpoints, when there) and the run's git SHA (``run.json``).
     An exported model evaluates as its source does; it cannot resume training.
     """
-    import json
-
     src, dst = Path(src), Path(dst)
+    check_not_input(dst, [src])  # the source itself, through a symlink or a hard link included
     ckpt = load_checkpoint(src)
-    if src.resolve() == dst.resolve():
-        raise DataError("the export would overwrite its source", file=str(dst))
     run_dir = src.resolve().parent.parent  # <run>/checkpoints/<name>.pt
     iteration = ckpt.get("iteration")
     evaluation: dict[str, Any] = {}
@@ -168,7 +227,12 @@ def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
             if row.get("iteration") == iteration and any("/" in k and not k.startswith(("train/", "perf/")) for k in row):
                 evaluation = {k: v for k, v in row.items() if k != "iteration"}
     run_info = run_dir / "run.json"
-    git_sha = json.loads(run_info.read_text()).get("git_sha") if run_info.is_file() else None
+    git_sha = None
+    if run_info.is_file():
+        meta = read_json(run_info)
+        if not isinstance(meta, dict):
+            raise DataError("expected a JSON object (the run's record)", file=str(run_info))
+        git_sha = meta.get("git_sha")
     payload = {k: v for k, v in ckpt.items() if k not in TRAINING_STATE and k != "format"}
     payload["exported"] = {"source": str(src), "iteration": iteration, "selection": ckpt.get("best"),
                            "evaluation": evaluation, "git_sha": git_sha}

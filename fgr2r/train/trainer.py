@@ -4,6 +4,7 @@ callbacks; the entry point (``python -m fgr2r.train``) only parses and calls thi
 from __future__ import annotations
 
 import dataclasses
+import math
 import random
 import time
 from dataclasses import dataclass, field
@@ -108,6 +109,13 @@ class Trainer:
         self.logger = NullLogger()  # the main rank's RunLogger opens with the run folder
         # pictures read the evaluation files evaluate_and_select has just written
         self.callbacks: list[Callable] = [log_losses, evaluate_and_select, tensorboard_pictures]
+        if OmegaConf.select(cfg, "init_from", default=None) is not None and not cfg.resume:
+            try:  # every rank reads the same file: the replicas stay equal
+                self.init_weights(Path(cfg.init_from))
+            except BaseException:
+                if self._lock is not None:
+                    self._lock.release()
+                raise
         if self.is_main:
             self._open_run_dir(overrides or [])
         elif cfg.resume:
@@ -128,6 +136,22 @@ class Trainer:
         except BaseException:
             self._lock.release()
             raise
+
+    def _check_run_config(self, ckpt: dict, path: Path) -> None:
+        """A resumed run's settings are the run's own (its ``config.yaml``, else those of its
+        checkpoint ``ckpt`` read from ``path``): a changed seed or module option would continue
+        the run under a record that misstates it."""
+        from fgr2r.train.checkpoint import check_same_config
+        from fgr2r.train.config import read_run_config
+
+        saved_file = self.run_dir / "config.yaml"
+        if saved_file.is_file():
+            saved = OmegaConf.to_container(read_run_config(saved_file), resolve=False)
+        else:
+            saved_file, saved = path, ckpt["config"]
+        if not isinstance(saved, dict):
+            raise DataError("expected the run's config as a mapping", file=str(saved_file))
+        check_same_config(saved, self.cfg, saved_file)
 
     def close(self) -> None:
         """Close the run's logs and release its run directory, so another trainer (a resume in
@@ -159,12 +183,30 @@ class Trainer:
             rng=rng_state(self.np_rng, self.sample_gen, self.host_gen),
             config=OmegaConf.to_container(self.cfg), vocab=self.exp.vocab.words)
 
+    def init_weights(self, path: Path) -> None:
+        """A new run from another run's weights (``init_from``, fine-tuning): the weights only;
+        the optimiser, the samplers and the generators start fresh from this run's seed."""
+        ckpt = load_checkpoint(path, self.cfg.device)
+        saved = ckpt.get("config") if isinstance(ckpt.get("config"), dict) else {}
+        agent = (saved.get("agent") or {}).get("name") if isinstance(saved.get("agent"), dict) else None
+        if agent != self.cfg.agent.name:
+            raise DataError(f"is a checkpoint of agent={agent}, this run is agent={self.cfg.agent.name}",
+                            file=str(path), field="init_from")
+        load_weights(self.exp.agent, ckpt["model"], path)
+        self.log(f"init_from: the weights of {path} (iteration {ckpt.get('iteration')}); a new run from iteration 0")
+
     def restore(self, path: Path) -> None:
         ckpt = load_checkpoint(path, self.cfg.device)
         if "exported" in ckpt or "optimizer" not in ckpt:
             raise DataError("an exported model (weights only) cannot resume training; resume from the run's "
                             "own checkpoints/last.pt", file=str(path), field="optimizer")
-        check_same_run(ckpt, self.cfg, path)
+        check_same_run(ckpt, self.cfg, path)  # another agent, module or dataset: said as such first
+        self._check_run_config(ckpt, path)
+        for key in ("optimizer", "sampler", "rng", "iteration", "best"):
+            if key not in ckpt:
+                raise DataError("lacks the training state resume needs (written by another tool, or damaged); "
+                                "resume from a checkpoint the run wrote, or init_from=CKPT for a new run from its weights",
+                                file=str(path), field=key)
         load_weights(self.exp.agent, ckpt["model"], path)
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.sampler.load_state_dict(ckpt["sampler"])
@@ -199,6 +241,7 @@ class Trainer:
         self.exp.agent.train()
         self.optimizer.zero_grad(set_to_none=True)
         losses = self.recipe(self)
+        check_losses(losses, self.state.iteration + 1)  # before the step: the weights stay finite
         if cfg.agent.optimizer.grad_clip:
             torch.nn.utils.clip_grad_norm_(self.exp.agent.parameters(), cfg.agent.optimizer.grad_clip)
         self.optimizer.step()
@@ -213,15 +256,20 @@ class Trainer:
 
             bar = tqdm(total=cfg.iterations, initial=self.state.iteration, desc="train", dynamic_ncols=True)
         self._t0, self._it0 = time.perf_counter(), self.state.iteration
-        while self.state.iteration < cfg.iterations:
-            losses = self.train_step()
-            for cb in self.callbacks:
-                cb(self, losses)
+        try:
+            while self.state.iteration < cfg.iterations:
+                losses = self.train_step()
+                for cb in self.callbacks:
+                    cb(self, losses)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix({k: f"{v:.3f}" for k, v in losses.items()})
+        except BaseException:  # a refused loss, Ctrl-C: the folder is released, its files as last written
+            self.close()
+            raise
+        finally:
             if bar is not None:
-                bar.update(1)
-                bar.set_postfix({k: f"{v:.3f}" for k, v in losses.items()})
-        if bar is not None:
-            bar.close()
+                bar.close()
         last = self.checkpoint("last")
         self.close()
         distributed.teardown()
@@ -237,6 +285,17 @@ class Trainer:
         return evaluate(self.exp.agent, self.env, self.exp.eval_items[split], self.exp.features, split,
                         batch_size=max(self.cfg.batch_size, 64), feedback=self.cfg.agent.eval_feedback,
                         progress=self.cfg.progress)
+
+
+def check_losses(losses: dict[str, float], iteration: int) -> None:
+    """Refuse a NaN or infinite loss (NaN features, a diverged run): one :class:`DataError`
+    naming the iteration and the loss, raised before the optimiser steps, so that the last
+    checkpoint and the weights stay finite. The losses are host floats already: no sync."""
+    for name, value in losses.items():
+        if not math.isfinite(value):
+            raise DataError(f"the loss is {value}; training stops before this update (NaN features or "
+                            "weights, or a learning rate that diverges?)", item=f"iteration {iteration}",
+                            field=f"train/loss/{name}")
 
 
 # ---------------------------------------------------------------------------------- callbacks
