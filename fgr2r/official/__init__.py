@@ -77,7 +77,9 @@ class OfficialLayout:
     index, from the lines of its vocabulary file (e.g. EnvDrop appends ``<BOS>``);
     ``specials`` fgr2r's special tokens for the model; ``overrides`` the config values under
     which fgr2r computes what the official model computes (``key=value``, as on the command
-    line); ``source`` the official repository, commit and files, for the record."""
+    line); ``source`` the official repository, commit and files, for the record;
+    ``safe_globals`` the classes besides tensors and plain types that an official file pickles
+    and a safe load may rebuild (Self-Monitoring saves its ``argparse.Namespace`` of options)."""
 
     name: str
     speaker: bool
@@ -90,6 +92,7 @@ class OfficialLayout:
     overrides: tuple[str, ...] = ()
     source: str = ""
     unwrap: Callable[[Any, str], Any] = field(default=lambda obj, part: obj)
+    safe_globals: tuple[type, ...] = ()
 
     @property
     def label(self) -> str:
@@ -132,7 +135,8 @@ def read_part(path: str | os.PathLike, layout: OfficialLayout, part: str) -> dic
     if not path.is_file():
         raise DataError("no such file" if not path.exists() else "is not a file", file=str(path))
     try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
+        with torch.serialization.safe_globals(list(layout.safe_globals)):
+            obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a damaged or foreign file
         if isinstance(exc, pickle.UnpicklingError) and "global" in str(exc).lower():
             raise DataError("holds Python objects beyond tensors and plain types (a pickled model, not a "
