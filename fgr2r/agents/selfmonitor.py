@@ -1,27 +1,42 @@
 """Self-Monitoring agent (Ma et al., ICLR 2019): co-grounding and the progress monitor.
 
-Facts from the official code (``shared/docs/agents.md`` §3):
+Facts from the official code (chihyaoma/selfmonitoring-agent, tasks/R2R-pano; ``tests/parity``
+checks this module against it step by step):
 
 - instruction: ``<START>`` + reversed words + ``<EOS>``, 80 positions; Embedding 256, LSTM 512;
-  the decoder starts from the encoder's raw final (h, c);
-- panoramic candidates with STOP first (a zero feature); a candidate's feature is the feature of
-  the view nearest its direction followed by the angles of that view's centre relative to the
-  agent (4 blocks of 32: sin h, cos h, sin e, cos e);
-- g(u) = ReLU(Dropout(BN(Linear(BN(u))))) over candidate features (1024 wide);
+  the decoder starts from the encoder's raw final (h, c) (models/encoder.py);
+- panoramic candidates with STOP first (a zero feature, angles included); a candidate's feature
+  is the feature of the view, *at the agent's viewpoint*, nearest its direction, followed by the
+  angles of that view's centre relative to the agent (4 blocks of 32: sin h, cos h, sin e, cos e)
+  (agents/pano_agent.py ``pano_navigable_feat``). The angles are whole degrees, truncated toward
+  zero, of the view centre minus the agent's heading, which the simulator (discretised views)
+  keeps at a multiple of 30 degrees: so the view straight ahead reads 0, and a view 30 degrees
+  left of a 30-degree heading reads -29 degrees where float rounding puts 29.999...
+  (env.py ``heading_elevation_feat``; ``angle_degrees``, ``snap_heading``);
+- g(u) = ReLU(Dropout(BN(Linear(BN(u))))) over candidate features (1024 wide); in training its
+  BatchNorms see the official grid of 16 candidate slots per agent, padding zero, and the
+  previous action's features in a pass of their own (``bn_statistics``);
 - textual attention with h_{t-1} over ctx + positional encoding; visual attention with
   h_{t-1} over g(candidates); LSTMCell([g(u_{t-1}); v_hat; c_hat]); action logits
-  g(u_k) . W_a [c_hat; dropout(h_t)];
+  g(u_k) . W_a [c_hat; dropout(h_t)] (models/policy_model.py ``SelfMonitoring``);
 - progress monitor: p_t = tanh(w [alpha_t; dropout(sigmoid(W [h_{t-1}; v_hat]) * tanh(c_t))]),
-  target (d_0 - d_t) / d_0 (1 within 3 m), MSE, from the second step on (none at t = 0); on R4R,
-  whose goal can be beside its start (d_0 < 1 m for 6 % of R4R train paths, 0 for 1,155), the
-  target is bounded below by ``progress_floor`` = -1 (``dataset.progress_floor``), the tanh's
-  own bound, where it would otherwise reach -1e7. The official loss is (1 - l) CE + l MSE with
-  l = 0.5; here CE + ``progress_weight`` MSE with ``progress_weight = l / (1 - l) = 1``, the
-  same up to a factor that Adam does not see.
+  target (d_0 - d_t) / d_0 (1 within 3 m), MSE averaged over the whole batch (an ended agent
+  adds 0: ``progress_mean``), from the second step on (none at t = 0); on R4R, whose goal can be
+  beside its start (d_0 < 1 m for 6 % of R4R train paths, 0 for 1,155), the target is bounded
+  below by ``progress_floor`` = -1 (``dataset.progress_floor``), the tanh's own bound, where it
+  would otherwise reach -1e7.
+- the loss (pano_agent.py ``rollout_monitor``): CE_0 + sum_{t>=1} (1 - l) CE_t + l MSE_t with
+  l = 0.5. Here CE_t + ``progress_weight`` MSE_t from t = 1 on with ``progress_weight = l / (1 - l)
+  = 1``, and the first step's CE weighted ``first_step_action_weight = 1 / (1 - l) = 2``: the
+  official loss times 1 / (1 - l) = 2, a factor that Adam does not see.
 
-Deviations, stated: candidates are not padded to 16 (the graph's largest degree is 13); the
-official angle features are truncated to whole degrees, these are not. With ``subinstr`` the
-progress monitor is removed, as in the paper (it attends over the whole instruction).
+Deviations, stated: candidates are not padded to 16 columns (the graph's largest degree is 13;
+padding changes nothing in eval mode, and in training the BatchNorms still see a 16-slot grid
+under the default ``bn_statistics``). With ``subinstr`` the progress monitor is removed, as in the
+paper (it attends over the whole instruction), and with it the first step's extra weight.
+The non-default values of ``candidate_views``, ``angle_degrees``, ``snap_heading``,
+``bn_statistics``, ``first_step_action_weight = 1`` and ``progress_mean`` give what this module
+computed before it was checked against the official code (the records made then).
 """
 
 from __future__ import annotations
@@ -39,7 +54,7 @@ from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import PositionalEncoding, SoftDotAttention, masked_softmax
 from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import InstructionEncoder
-from fgr2r.sim.actions import VIEW_ELEVATIONS, VIEW_HEADINGS, StopLayout
+from fgr2r.sim.actions import StopLayout
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
 from fgr2r.transfers import to_device
 
@@ -62,6 +77,15 @@ class SelfMonitorConfig:
     progress_weight: float = 1.0
     success_distance: float = 3.0  # metres: progress target is 1 within it
     progress_floor: float | None = None  # lowest target; None: unbounded, as the official code
+    progress_mean: str = "batch"  # the MSE's divisor: "batch" (official: every agent, ended ones add 0) | "active"
+    first_step_action_weight: float = 2.0  # the CE of step 0 against later steps': 1 / (1 - l), l = 0.5
+    candidate_views: str = "here"  # a candidate's feature: the view at the agent's viewpoint ("here",
+    # official) or the same view index at the neighbour's viewpoint ("neighbour")
+    angle_degrees: str = "truncated"  # angles in whole degrees toward zero ("truncated", official) | "exact"
+    snap_heading: bool = True  # angles from the heading snapped to 30 degrees, as MatterSim keeps it
+    bn_statistics: str = "padded"  # training BatchNorm batches: "padded" (official: the 16-slot grid, then
+    # the previous action alone) | "real" (the real candidates and the previous action in one batch)
+    max_navigable: int = 16  # candidate slots of the official grid (STOP + 15 neighbours)
 
 
 class SelfMonitor(Backbone):
@@ -87,6 +111,12 @@ class SelfMonitor(Backbone):
         self.action_query = nn.Linear(h + h, p)
         self.dropout = Dropout(cfg.dropout)
         self.use_progress = use_progress and cfg.progress_monitor
+        for name, value, known in (("progress_mean", cfg.progress_mean, ("batch", "active")),
+                                   ("candidate_views", cfg.candidate_views, ("here", "neighbour")),
+                                   ("angle_degrees", cfg.angle_degrees, ("truncated", "exact")),
+                                   ("bn_statistics", cfg.bn_statistics, ("padded", "real"))):
+            if value not in known:
+                raise ValueError(f"agent.params.{name}: unknown value '{value}'; known: {', '.join(known)}")
         if self.use_progress:
             self.progress_gate = nn.Linear(h + p, h)
             self.progress_out = nn.Linear(cfg.max_length + h, 1)
@@ -104,10 +134,12 @@ class SelfMonitor(Backbone):
         device = features.device
         # the angles of the view centre, relative to the agent (STOP: zeros, as its feature)
         view = np.maximum(cands.view, 0)
-        rel_h = VIEW_HEADINGS[view] - obs.heading[:, None]  # no wrap needed: only sin, cos are used
-        rel_e = VIEW_ELEVATIONS[view] - obs.elevation[:, None]
-        u = features.views_with_angles(cands.viewpoint, cands.view, rel_h, rel_e, "blocks",
-                                       self.cfg.angle_repeat)  # (B, A, D+128)
+        heading = snap_heading(obs.heading) if self.cfg.snap_heading else obs.heading
+        rel_h, rel_e = view_angles(view, heading, obs.elevation, self.cfg.angle_degrees == "truncated")
+        # officially the agent's own panorama, looked at towards the neighbour
+        vp = cands.viewpoint if self.cfg.candidate_views == "neighbour" else \
+            np.where(cands.viewpoint >= 0, obs.viewpoint[:, None], -1)
+        u = features.views_with_angles(vp, cands.view, rel_h, rel_e, "blocks", self.cfg.angle_repeat)  # (B, A, D+128)
         return StepInput(valid=to_device(cands.mask, device),
                          teacher=to_device(cands.teacher, device),
                          # the real candidates' rows of the (B*A) grid, found on the host: no read-back
@@ -117,22 +149,25 @@ class SelfMonitor(Backbone):
     def step(self, text, word_mask, inp: StepInput, state) -> StepOutput:
         h0, c0, prev = state
         u = inp.extra["u"]
-        b, a, d = u.shape
-        # g over the real candidates only (a third of the padded grid), and the previous action in
-        # the same pass; padding stays zero, and BatchNorm's statistics are not diluted by it
-        flat = inp.extra["flat"]  # (n real candidates,) long rows of the B*A grid, in grid order
-        g_all = self.g(torch.cat([u.reshape(b * a, d)[flat], prev], 0))
-        g_u = g_all.new_zeros(b * a, g_all.shape[1])
-        g_u[flat] = g_all[: len(g_all) - b]
-        g_u = g_u.view(b, a, -1)  # (B, A, P)
-        g_prev = g_all[len(g_all) - b:]  # (B, P)
+        if self.training and self.cfg.bn_statistics == "padded":
+            g_u, g_prev = self._g_on_official_grid(u, inp.valid, prev)
+        else:
+            # g over the real candidates only (a third of the padded grid), and the previous action
+            # in the same pass: per element the same as the official grid in eval mode
+            b, a, d = u.shape
+            flat = inp.extra["flat"]  # (n real candidates,) long rows of the B*A grid, in grid order
+            g_all = self.g(torch.cat([u.reshape(b * a, d)[flat], prev], 0))
+            g_u = g_all.new_zeros(b * a, g_all.shape[1])
+            g_u[flat] = g_all[: len(g_all) - b]
+            g_u = g_u.view(b, a, -1)  # (B, A, P)
+            g_prev = g_all[len(g_all) - b:]  # (B, P)
         c_hat, alpha = self.text_attention(h0, text.context, word_mask)  # (B, H), (B, L)
         beta = masked_softmax(torch.bmm(g_u, self.visual_query(h0).unsqueeze(2)).squeeze(2), inp.valid)
         v_hat = torch.bmm(beta.unsqueeze(1), g_u).squeeze(1)  # (B, P)
         h1, c1 = self.lstm(torch.cat([g_prev, v_hat, c_hat], -1), (h0, c0))
         query = self.action_query(torch.cat([c_hat, self.dropout(h1)], -1))  # (B, P)
         logits = torch.bmm(g_u, query.unsqueeze(2)).squeeze(2).masked_fill(~inp.valid, float("-inf"))
-        extra = {"g_u": g_u}
+        extra = {"g_u": g_u, "teacher": inp.teacher, "visual_attention": beta}
         if self.use_progress:
             gate = torch.sigmoid(self.progress_gate(torch.cat([h0, v_hat], -1))) * torch.tanh(c1)
             alpha_full = F.pad(alpha, (0, self.cfg.max_length - alpha.shape[1]))
@@ -153,15 +188,68 @@ class SelfMonitor(Backbone):
     def env_actions(self, action: torch.Tensor, inp: StepInput, obs) -> np.ndarray:
         return self.layout.to_env(action.cpu().numpy(), obs.candidate.shape[1])
 
+    def _g_on_official_grid(self, u: torch.Tensor, valid: torch.Tensor, prev: torch.Tensor):
+        """g as the official model runs it in training: over the (B * 16, D) grid of candidate
+        slots, padding zero (so BatchNorm's batch statistics and running averages include the
+        zero rows), masked afterwards; then over the previous action's features (B, D) alone.
+        -> g(u) (B, A, P) zero on invalid columns, g(u_{t-1}) (B, P)."""
+        b, a, d = u.shape
+        slots = self.cfg.max_navigable
+        if a > slots:
+            raise ValueError(f"{a} candidate columns, more than max_navigable = {slots} slots")
+        grid = u.new_zeros(b, slots, d)
+        grid[:, :a] = u
+        g_grid = self.g(grid.view(b * slots, d)).view(b, slots, -1)
+        return g_grid[:, :a] * valid.unsqueeze(2).to(g_grid.dtype), self.g(prev)
+
     def auxiliary_losses(self, out: StepOutput, obs, first_obs, active: torch.Tensor,
                          denom: torch.Tensor, t: int) -> dict[str, torch.Tensor]:
-        # the official loss has no progress term at t = 0 (its target there is 0 or, within 3 m, 1)
-        if not self.use_progress or not self.training or t == 0:
+        if not self.use_progress or not self.training:
             return {}
+        if t == 0:
+            # the official loss takes the first step's CE unweighted, the later ones times (1 - l)
+            w = self.cfg.first_step_action_weight - 1.0
+            if w == 0 or "teacher" not in out.extra:
+                return {}
+            ce = F.cross_entropy(out.logits[active], out.extra["teacher"][active], reduction="sum") / denom
+            return {"action_first": w * ce}
         d0 = to_device(first_obs.distance_to_goal.astype(np.float32), active.device)
         dt = to_device(obs.distance_to_goal.astype(np.float32), active.device)
         target = torch.where(dt <= self.cfg.success_distance, torch.ones_like(dt), (d0 - dt) / d0.clamp_min(1e-6))
         if self.cfg.progress_floor is not None:  # R4R: a goal beside the start (d0 ~ 0) has no bound below
             target = target.clamp_min(self.cfg.progress_floor)
-        mse = F.mse_loss(out.extra["progress"][active], target[active], reduction="sum") / denom
+        squared = F.mse_loss(out.extra["progress"][active], target[active], reduction="sum")
+        # officially nn.MSELoss's mean over the whole batch, an ended agent's target its own estimate
+        mse = squared / (len(dt) if self.cfg.progress_mean == "batch" else denom)
         return {"progress": self.cfg.progress_weight * mse}
+
+
+def snap_heading(heading: np.ndarray) -> np.ndarray:
+    """Headings (radians) as MatterSim keeps them with discretised views (MatterSim.cpp
+    ``setHeadingElevation``): in [0, 2pi), rounded (half up) to a multiple of 30 degrees, in the
+    same float arithmetic (step * (2pi / 12))."""
+    two_pi = np.pi * 2.0
+    h = np.fmod(np.asarray(heading, dtype=np.float64), two_pi)
+    h = np.where(h < 0.0, h + two_pi, h)
+    inc = two_pi / 12
+    step = np.floor(h / inc + 0.5)
+    return np.where(step == 12, 0.0, step) * inc
+
+
+def view_angles(view: np.ndarray, heading: np.ndarray, elevation: np.ndarray, truncate: bool):
+    """The angles (radians) of view centres ``view`` (B, A) relative to an agent at ``heading``,
+    ``elevation`` (B,) radians -> (rel heading, rel elevation) (B, A).
+
+    ``truncate``: as the official env.py ``heading_elevation_feat``, each difference taken in
+    degrees (view centre 30 k minus the agent's angle * 180 / pi) and stored in an integer array,
+    i.e. truncated toward zero; a negative heading difference gets + 360 (no effect on sin, cos)."""
+    view = np.asarray(view)
+    view_h = (view % 12) * 30.0
+    view_e = (view // 12 - 1) * 30.0
+    deg_h = view_h - np.asarray(heading, dtype=np.float64)[:, None] * 180 / np.pi
+    deg_e = view_e - np.asarray(elevation, dtype=np.float64)[:, None] * 180 / np.pi
+    if not truncate:
+        return deg_h / 180 * np.pi, deg_e / 180 * np.pi
+    deg_h, deg_e = np.trunc(deg_h), np.trunc(deg_e)
+    deg_h = np.where(deg_h < 0, deg_h + 360, deg_h)
+    return deg_h / 180 * np.pi, deg_e / 180 * np.pi
