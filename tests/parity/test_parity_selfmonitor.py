@@ -10,6 +10,8 @@ compares one kind of output with the official one to 1e-5.
 
 from __future__ import annotations
 
+import base64
+import math
 import sys
 from pathlib import Path
 from types import SimpleNamespace
@@ -228,3 +230,52 @@ def test_exact_angles_are_not_the_official_features(fixture):
     rel_h, rel_e = view_angles(np.arange(36)[None], np.array([np.pi / 6]), np.zeros(1), truncate=False)
     exact = torch.as_tensor(angle_features(rel_h, rel_e, "blocks", 32)[0], dtype=torch.float32)
     assert (exact - fixture["outputs"]["angle_table"][1]).abs().max() > 1e-3
+
+
+def write_official_tsv(path: Path, rows) -> Path:
+    """The official ResNet-152 feature file: per row scanId, viewpointId, image_w, image_h, vfov
+    and the base64 of the (36, 2048) float32 features, tab separated, no header."""
+    lines = []
+    for scan, viewpoint, features in rows:
+        b64 = base64.b64encode(np.ascontiguousarray(features, dtype=np.float32).tobytes()).decode()
+        lines.append("\t".join([scan, viewpoint, "640", "480", "60", b64]))
+    path.write_text("".join(line + "\r\n" for line in lines))
+    return path
+
+
+def test_the_feature_store_path_yields_the_candidate_inputs_the_official_agent_builds(fixture, tmp_path):
+    # every (step, agent) panorama is a viewpoint of a TSV; fgr2r's observe, on observations whose
+    # neighbours are other viewpoints and whose headings are 11 degrees off the simulator's,
+    # must give the official candidate tensors: the agent's own views, the whole-degree angles of
+    # its snapped heading, STOP's zeros first, padding zero (checked through a random projection)
+    from fgr2r.data.features import FeatureTable
+    from fgr2r.data.features.store import viewpoint_key
+    from fgr2r.data.features.tsv import load_tsv
+    from fgr2r.sim.panoramic import PanoramicObservation
+
+    inp, out = fixture["inputs"], fixture["outputs"]
+    steps, b = inp["choice"].shape
+    names = [f"t{t}b{i}" for t in range(steps) for i in range(b)]
+    rows = [("parityScan", names[t * b + i], inp["pano"][t, i].numpy()) for t in range(steps) for i in range(b)]
+    table = FeatureTable(load_tsv(write_official_tsv(tmp_path / "features.tsv", rows)),
+                         [viewpoint_key("parityScan", n) for n in names])
+    bb = converted(fixture)
+    for t in range(steps):
+        views = inp["views"][t].numpy()
+        real = views >= 0
+        here = t * b + np.arange(b)
+        elsewhere = np.where(real, (here[:, None] + b) % len(names), -1)  # the neighbours: other viewpoints
+        zeros = np.zeros(views.shape)
+        obs = PanoramicObservation(
+            viewpoint=here, heading=inp["headings"][t].numpy() + np.radians(11), elevation=np.zeros(b),
+            view_index=inp["heading_index"][t].numpy() + 12, candidate=elsewhere, candidate_view=views,
+            candidate_heading=zeros, candidate_elevation=zeros, candidate_distance=zeros, candidate_mask=real,
+            teacher=inp["choice"][t].numpy() - 1, distance_to_goal=inp["distance"][t].numpy(),
+            ended=np.zeros(b, bool), step=t)
+        step_in = bb.observe(obs, table)
+        u = step_in.extra["u"]
+        assert torch.equal(step_in.valid, out["valid"][t])
+        assert torch.equal(step_in.teacher, inp["choice"][t])
+        assert not u[:, 0].any()  # STOP: zero features and zero angles
+        projection = inp["fingerprint"] / math.sqrt(u.shape[-1])  # as the generator scales it
+        assert_close(f"candidate inputs at step {t} (projected)", u @ projection, out["fingerprint"][t])
