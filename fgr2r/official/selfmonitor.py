@@ -48,7 +48,8 @@ KEYS = frozenset(_RENAME) | {_POSITIONAL}
 
 # saved options under which the official model is the one fgr2r builds: (name, required value)
 _OPTIONS = (("arch", "self-monitoring"), ("monitor_sigmoid", 0), ("bidirectional", 0), ("rnn_num_layers", 1),
-            ("img_fc_use_angle", 1), ("img_fc_use_batchnorm", 1), ("mlp_relu", 1), ("max_cap_length", 80))
+            ("img_fc_use_angle", 1), ("img_fc_use_batchnorm", 1), ("mlp_relu", 1), ("max_cap_length", 80),
+            ("reversed", 1), ("remove_punctuation", 0))
 
 
 def unwrap(obj: Any, part: str) -> Any:

@@ -266,6 +266,8 @@ def main() -> None:
         "free_angles": torch.tensor(free, dtype=torch.float64),
         "vocab_size": len(vocab), "max_navigable": nav, "value_loss_weight": opts.value_loss_weight,
         "ignore_index": agent.ignore_index,
+        # the options main.py saves in a checkpoint ("opts"), as plain values
+        "official_opts": {k: list(v) if isinstance(v, tuple) else v for k, v in vars(opts).items()},
     }
     provenance = {
         "repository": "https://github.com/chihyaoma/selfmonitoring-agent", "commit": commit,
