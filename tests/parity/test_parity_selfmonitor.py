@@ -279,3 +279,22 @@ def test_the_feature_store_path_yields_the_candidate_inputs_the_official_agent_b
         assert not u[:, 0].any()  # STOP: zero features and zero angles
         projection = inp["fingerprint"] / math.sqrt(u.shape[-1])  # as the generator scales it
         assert_close(f"candidate inputs at step {t} (projected)", u @ projection, out["fingerprint"][t])
+
+
+def test_the_official_choices_are_the_defaults_of_both_the_config_class_and_the_yaml():
+    # a backbone built in code (SelfMonitorConfig()) and one built from the command line
+    # (conf/agent/selfmonitor.yaml) make the same official choices
+    from dataclasses import asdict
+
+    from omegaconf import OmegaConf
+
+    from fgr2r.agents.selfmonitor import SelfMonitorConfig
+    from fgr2r.train.config import compose
+
+    official = {"candidate_views": "here", "angle_degrees": "truncated", "snap_heading": True,
+                "bn_statistics": "padded", "max_navigable": 16, "progress_mean": "batch",
+                "first_step_action_weight": 2.0, "progress_weight": 1.0, "angle_repeat": 32}
+    yaml = OmegaConf.to_container(compose(["agent=selfmonitor", "subinstr=false"]).agent.params)
+    code = asdict(SelfMonitorConfig())
+    assert {k: yaml[k] for k in official} == official
+    assert {k: code[k] for k in official} == official
