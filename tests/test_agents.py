@@ -32,8 +32,14 @@ def _goal_reached(exp, roll):
 @pytest.mark.parametrize("agent,subinstr", [("selfmonitor", True), ("selfmonitor", False), ("seq2seq", False),
                                             ("seq2seq", True)])
 def test_overfits_a_handful_of_episodes_to_success_under_argmax(real_root, tmp_path, agent, subinstr):
+    # Two official Self-Monitoring choices keep six episodes from being learned by heart: two
+    # neighbours in one 30-degree view are the same input (the view's feature and centre angles;
+    # 11.5 % of val unseen teacher steps), and g's BatchNorm keeps running statistics of the
+    # padded grid and of the previous action alike, which evaluation then uses for both. This
+    # test is of learning: each candidate reads its own neighbour's view, BatchNorm one batch.
+    own = ["agent.params.candidate_views=neighbour", "agent.params.bn_statistics=real"] if agent == "selfmonitor" else []
     _, exp = tiny_experiment(real_root, agent, subinstr, tmp_path / "run", episodes=6,
-                             extra=["agent.params.dropout=0.0", "subinstr_module.dropout=0.0"])
+                             extra=["agent.params.dropout=0.0", "subinstr_module.dropout=0.0", *own])
     _train(exp, 300)
     exp.agent.eval()
     # with the module, the pointer follows the human sub-paths here: this is the policy's test
