@@ -224,7 +224,8 @@ def test_the_readme_s_results_tables_regenerate_from_the_committed_records(patte
     assert runs, pattern
     assert main([*runs, *options]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ") and "---" not in line]
-    readme = (REPO / "README.md").read_text()
+    # the R2R tables are in the README, the R4R table in docs/findings.md
+    readme = (REPO / "README.md").read_text() + (REPO / "docs" / "findings.md").read_text()
     for row in rows[1:]:  # each row as the README prints it
         assert row in readme, row
 
@@ -402,3 +403,31 @@ def test_keep_into_keeps_the_per_episode_records_of_the_evaluation_the_table_rep
     kept = tmp_path / "kept"
     assert main([str(a), "--max-iteration", "500", "--keep-into", str(kept)]) == 0
     assert sorted(p.parent.name for p in kept.rglob("episodes_*.csv")) == ["iter000500"]  # at that budget, 500
+
+
+@pytest.mark.parametrize("backbone,variants,budget", [
+    ("ed", ("paper", "span-next", "span-adjacent"), "300"),
+    ("sm", ("paper", "span-adjacent"), "1000"),
+])
+def test_the_readme_s_intervals_regenerate_from_the_committed_records(backbone, variants, budget, capsys):
+    """README "Results": each row's ΔSR, ΔnDTW, ΔSPL and Welch cells are what ``--against`` prints."""
+    from fgr2r.results import main
+
+    runs = [str(p) for v in variants for p in sorted((REPO / "results" / "r2r").glob(f"{backbone}-{v}-seed*"))]
+    against = [str(p) for p in sorted((REPO / "results" / "r2r").glob(f"{backbone}-baseline-seed*"))]
+    assert main([*runs, "--against", *against, "--max-iteration", budget]) == 0
+    printed = {}
+    for line in capsys.readouterr().out.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if line.startswith("| ") and len(cells) == 11 and cells[0] != "agent" and "---" not in line:
+            setting = cells[3].strip("`").removeprefix("subinstr_module.")
+            printed[(cells[0], "paper's module" if setting == "–" else setting)] = cells[7:]
+    readme = (REPO / "README.md").read_text()
+    shown = {}
+    for line in readme.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) == 6 and cells[0] in ("envdrop", "selfmonitor") and "[" in cells[2]:
+            shown[(cells[0], cells[1].strip("`"))] = cells[2:]
+    agent = {"ed": "envdrop", "sm": "selfmonitor"}[backbone]
+    mine = {k: v for k, v in shown.items() if k[0] == agent}
+    assert mine and mine == printed
