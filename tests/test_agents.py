@@ -51,8 +51,10 @@ def test_overfits_a_handful_of_episodes_to_success_under_argmax(real_root, tmp_p
 
 @pytest.mark.realdata
 def test_shifting_module_learns_the_sub_path_ends_of_its_training_episodes(real_root, tmp_path):
+    # as in the overfit test above: each candidate its own view, BatchNorm one batch
     _, exp = tiny_experiment(real_root, "selfmonitor", True, tmp_path / "run", episodes=16,
-                             extra=["agent.params.dropout=0.0", "subinstr_module.dropout=0.0"])
+                             extra=["agent.params.dropout=0.0", "subinstr_module.dropout=0.0",
+                                    "agent.params.candidate_views=neighbour", "agent.params.bn_statistics=real"])
     before = _shift_f1(exp)
     _train(exp, 200)
     after = _shift_f1(exp)

@@ -162,7 +162,9 @@ def test_with_a_speaker_the_connector_sub_instruction_is_its_greedy_description(
 
     over = ["data.source=synthetic", f"run_dir={tmp_path / 'spk'}", "iterations=2", "batch_size=8", "eval_every=2",
             "progress=false", "tensorboard=false", "features=random", "features.dim=8", "max_eval_paths=4",
-            "speaker.hidden=16", "speaker.word_embedding=8", "speaker.angle_repeat=2", "speaker.max_decode=6"]
+            "speaker.hidden=16", "speaker.word_embedding=8", "speaker.angle_repeat=2", "speaker.max_decode=6",
+            # packed: a connector's description is then its own, whatever is described beside it
+            "speaker.padding=packed"]
     train_speaker(compose(over, config_name="speaker"), over, log=lambda *a: None)
     ckpt = tmp_path / "spk" / "checkpoints" / "last.pt"
     root = synthetic_data_root(seed=0)

@@ -88,7 +88,10 @@ def _tiny_speaker(vocab: Vocab, feature_dim: int, device="cpu", seed: int = 0) -
     """An untrained speaker knowing the follower's words (its own specials add <BOS>)."""
     torch.manual_seed(seed)
     words = [w for w in vocab.words if w not in vocab.specials]
-    cfg = SpeakerConfig(word_embedding=16, hidden=32, dropout=0.0, feature_dropout=0.0, angle_repeat=4)
+    # packed: a route's score must not depend on the routes scored beside it (the official
+    # padding=read lets the bi-LSTMs read a shorter path's padding, so it would)
+    cfg = SpeakerConfig(word_embedding=16, hidden=32, dropout=0.0, feature_dropout=0.0, angle_repeat=4,
+                        padding="packed")
     return Speaker(cfg, Vocab(list(SPECIALS) + words, SPECIALS), feature_dim).eval().to(device)
 
 

@@ -47,14 +47,13 @@ from fgr2r.data.episodes import (
     to_chunk_view,
 )
 from fgr2r.data.graph import NavGraph
-from fgr2r.data.r4r import R4R_DISTANCE_THRESHOLD, generate_r4r
+from fgr2r.data.r4r import FGR4R_VERSION, R4R_DISTANCE_THRESHOLD, generate_r4r
 from fgr2r.errors import DataError
 from fgr2r.text.aligner import AROUND, wrap_angle
 from fgr2r.text.spans import sub_instruction_spans
 from fgr2r.text.tokenizer import tokenize
 
 FGR4R_RULES = ("paper", "proposed")
-FGR4R_VERSION = 2  # bump when the joining rules change: cached files are keyed by it
 # (2: a connector's words say "meters" beyond one metre, as its text does)
 
 # "Describes stopping": after any leading connectives, the sub-instruction's first word is one of

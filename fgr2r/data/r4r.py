@@ -31,6 +31,7 @@ from fgr2r.data.graph import NavGraph
 
 R4R_DISTANCE_THRESHOLD = 3.0  # metres, inclusive
 R4R_VERSION = 1  # bump when the joining rule changes
+FGR4R_VERSION = 2  # bump when FGR4R's joining rules (fgr2r.data.fgr4r) change: cached files are keyed by it
 
 
 def r4r_settings(distance_threshold: float, fine_grained: bool = False, rule: str | None = None,
@@ -40,8 +41,6 @@ def r4r_settings(distance_threshold: float, fine_grained: bool = False, rule: st
     the geometric description)."""
     if not fine_grained:
         return {"kind": "r4r", "distance_threshold": float(distance_threshold), "version": R4R_VERSION}
-    from fgr2r.data.fgr4r import FGR4R_VERSION
-
     return {"kind": "fgr4r", "distance_threshold": float(distance_threshold), "version": FGR4R_VERSION,
             "rule": rule, "speaker_sha256": speaker_sha256}
 

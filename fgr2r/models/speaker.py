@@ -364,14 +364,3 @@ class Speaker(nn.Module):
                  min_words: int = 1) -> list[list[str]]:
         """Greedy instructions for B paths: per path its words (no specials, no ``<EOS>``)."""
         return self.words(self.decode(inputs, features, max_decode, min_words))
-
-
-# ---------------------------------------------------------------------------------- speaker.arch
-def build_speaker(cfg: SpeakerConfig, vocab: Vocab, feature_dim: int) -> Speaker:
-    """The speaker network ``cfg.arch`` names: :class:`Speaker` (EnvDrop's) or
-    :class:`~fgr2r.models.speaker_follower_speaker.SpeakerFollowerSpeaker`, the same interface."""
-    if cfg.arch == "speaker_follower":
-        from fgr2r.models.speaker_follower_speaker import SpeakerFollowerSpeaker
-
-        return SpeakerFollowerSpeaker(cfg, vocab, feature_dim)
-    return Speaker(cfg, vocab, feature_dim)

@@ -262,7 +262,8 @@ def _convert_speaker(layout, state, order, output, overrides, provenance) -> Pat
     """A speaker checkpoint (:func:`fgr2r.train.speaker_io.save_speaker`) of the official speaker's
     weights, under ``layout.overrides`` (``speaker.*`` values) and the user's ``overrides``."""
     from fgr2r.data.episodes import load_r2r
-    from fgr2r.models.speaker import SpeakerConfig, build_speaker
+    from fgr2r.models.speaker import SpeakerConfig
+    from fgr2r.models.speakers import build_speaker
     from fgr2r.text.tokenizer import Vocab
     from fgr2r.train.config import compose
     from fgr2r.train.speaker import derive_speaker

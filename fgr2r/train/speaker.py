@@ -25,12 +25,8 @@ from fgr2r.atomic import remove_stale_temps, write_json, write_text
 from fgr2r.data.episodes import load_r2r
 from fgr2r.data.graph import NavGraph
 from fgr2r.devices import fused_adam
-from fgr2r.models.speaker import (
-    SPECIALS,
-    SpeakerConfig,
-    build_speaker,
-    encode_instructions,
-)
+from fgr2r.models.speaker import SPECIALS, SpeakerConfig, encode_instructions
+from fgr2r.models.speakers import build_speaker
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab
 from fgr2r.train.config import SPEAKER_RULES, finish_derivation, start_derivation

@@ -20,7 +20,8 @@ from fgr2r.data.fgr4r import Connector, ConnectorText, Describer, geometry_descr
 from fgr2r.data.graph import NavGraph
 from fgr2r.devices import resolve_device
 from fgr2r.errors import DataError
-from fgr2r.models.speaker import PathInputs, Speaker, SpeakerConfig, build_speaker, path_inputs
+from fgr2r.models.speaker import PathInputs, Speaker, SpeakerConfig, path_inputs
+from fgr2r.models.speakers import build_speaker
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab, tokenize
 from fgr2r.train.checkpoint import load_checkpoint, save_checkpoint
