@@ -330,24 +330,13 @@ class Speaker(nn.Module):
             ctx, mask = self.encode(inputs, features)
             b = ctx.shape[0]
             word = torch.full((b, 1), self.bos, dtype=torch.long, device=ctx.device)
-            ended = torch.zeros(b, dtype=torch.bool, device=ctx.device)
             banned = torch.tensor([self.unk, self.pad, self.bos], device=ctx.device)
-            out, state = [], None
-            for step in range(n_max):
+
+            def step(word, state):
                 logits, state = self._decode(word, ctx, mask, state)  # (B, 1, V)
-                logits = logits[:, 0].index_fill(1, banned, float("-inf"))
-                if step < min_words:
-                    logits[:, self.eos] = float("-inf")
-                nxt = logits.argmax(-1)
-                if step == n_max - 1:
-                    nxt = torch.full_like(nxt, self.eos)
-                nxt = torch.where(ended, torch.full_like(nxt, self.pad), nxt)
-                out.append(nxt)
-                ended = ended | (nxt == self.eos)
-                if bool(ended.all()):
-                    break
-                word = nxt[:, None]
-            return torch.stack(out, 1)
+                return logits, state
+
+            return greedy_tokens(step, word, None, banned, self.eos, self.pad, n_max, min_words)
         finally:
             self.train(was_training)
 
@@ -364,3 +353,28 @@ class Speaker(nn.Module):
                  min_words: int = 1) -> list[list[str]]:
         """Greedy instructions for B paths: per path its words (no specials, no ``<EOS>``)."""
         return self.words(self.decode(inputs, features, max_decode, min_words))
+
+
+def greedy_tokens(step, word: torch.Tensor, state, banned: torch.Tensor, eos: int, pad: int, n_max: int,
+                  min_words: int) -> torch.Tensor:
+    """Greedy decoding shared by the speakers: ``step(word (B, 1), state) -> (logits (B, 1, V),
+    state)`` from the start ``word``; ``banned`` ids never produced, nor ``eos`` before
+    ``min_words`` words; ``eos`` forced at position ``n_max - 1``; ``pad`` after a row's end.
+    -> ids (B, N) long, N <= n_max."""
+    ended = torch.zeros(word.shape[0], dtype=torch.bool, device=word.device)
+    out = []
+    for t in range(n_max):
+        logits, state = step(word, state)
+        logits = logits[:, 0].index_fill(1, banned, float("-inf"))
+        if t < min_words:
+            logits[:, eos] = float("-inf")
+        nxt = logits.argmax(-1)
+        if t == n_max - 1:
+            nxt = torch.full_like(nxt, eos)
+        nxt = torch.where(ended, torch.full_like(nxt, pad), nxt)
+        out.append(nxt)
+        ended = ended | (nxt == eos)
+        if bool(ended.all()):
+            break
+        word = nxt[:, None]
+    return torch.stack(out, 1)

@@ -45,7 +45,7 @@ from torch.nn import functional as F
 from fgr2r.data.feature_dropout import drop_visual_channels
 from fgr2r.models.attention import SoftDotAttention
 from fgr2r.models.dropout import Dropout
-from fgr2r.models.speaker import SPECIALS, PathInputs, Speaker, SpeakerConfig
+from fgr2r.models.speaker import SPECIALS, PathInputs, Speaker, SpeakerConfig, greedy_tokens
 from fgr2r.text.tokenizer import Vocab
 
 VIEW_STEP = np.pi / 6  # 30 degrees between the 12 view headings
@@ -176,23 +176,12 @@ class SpeakerFollowerSpeaker(Speaker):
             ctx, mask, state = self.encode_state(inputs, features)
             b = ctx.shape[0]
             word = torch.full((b, 1), self.bos, dtype=torch.long, device=ctx.device)
-            ended = torch.zeros(b, dtype=torch.bool, device=ctx.device)
             banned = torch.tensor([self.pad, self.bos], device=ctx.device)
-            out = []
-            for step in range(n_max):
+
+            def step(word, state):
                 logits, _, state = self.decode_steps(word, ctx, mask, state)
-                logits = logits[:, 0].index_fill(1, banned, float("-inf"))
-                if step < min_words:
-                    logits[:, self.eos] = float("-inf")
-                nxt = logits.argmax(-1)
-                if step == n_max - 1:
-                    nxt = torch.full_like(nxt, self.eos)
-                nxt = torch.where(ended, torch.full_like(nxt, self.pad), nxt)
-                out.append(nxt)
-                ended = ended | (nxt == self.eos)
-                if bool(ended.all()):
-                    break
-                word = nxt[:, None]
-            return torch.stack(out, 1)
+                return logits, state
+
+            return greedy_tokens(step, word, state, banned, self.eos, self.pad, n_max, min_words)
         finally:
             self.train(was_training)
