@@ -158,51 +158,22 @@ def comparison_table(runs: Sequence[str | Path], against: Sequence[str | Path], 
     for r in evaluated:
         if not (r["run"] / "eval" / r["evaluation"] / episodes_file(split)).is_file():
             lost[r["run"]] = f"eval/{r['evaluation']}/{episodes_file(split)}"
-    b_side = side(describe(b_key), b_runs, split)
-    tail = (1 - level) / 2
+    b_seeds = tuple(r["seed"] for r in b_runs)
     head = ["agent", "module", "features"] + (["settings"] if varying else []) + \
         ["seeds", "against seeds", "compared", "ΔSR", "ΔnDTW", "ΔSPL", "ΔSR, Welch t on seeds"]
     title = (f"{split}: A − B in points, each A a row, B = {describe(b_key)}, seeds "
-             f"{','.join(map(str, b_side.seeds))}; [{100 * level:g} % interval] of a hierarchical bootstrap, "
+             f"{','.join(map(str, b_seeds))}; [{100 * level:g} % interval] of a hierarchical bootstrap, "
              f"{resamples} resamples, numpy default_rng([{seed}, crc32 of the row's name])")
     lines = [title, "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     notes, one_seed = [], False
     for key, a_runs in rows:
-        a_side = side(describe(key), a_runs, split)
-        arrays, how = aligned([a_side, b_side])
-        estimate = 100 * (np.mean([x.mean(axis=1) for x in arrays[0]], axis=0)
-                          - np.mean([x.mean(axis=1) for x in arrays[1]], axis=0))
-        # a generator per row, from the seed and the row's name: a row's interval is the same in
-        # whatever table it appears
-        rng = np.random.default_rng([seed, zlib.crc32(describe(key).encode())])
-        samples = 100 * bootstrap_differences(arrays[0], arrays[1], how != "unpaired", resamples, rng)
-        low, high = np.quantile(samples, [tail, 1 - tail], axis=0)
-        episodes = arrays[0][0].shape[1]
-        compared = f"{episodes} episodes, paired" if how == "paired" else \
-            "episodes, unpaired" if how == "unpaired" else "seed-level"
-        degenerate = how == "seed-level" and len(a_side.seeds) == 1 and len(b_side.seeds) == 1
-        one_seed |= min(len(a_side.seeds), len(b_side.seeds)) == 1
+        d = difference(a_runs, b_runs, split, describe(key), resamples, seed, level)
+        one_seed |= min(len(d.seeds_a), len(d.seeds_b)) == 1
         cells = [key[2], "yes" if key[3] else "no", key[4]] + \
             ([f"`{key[5]}`" if key[5] != "–" else "–"] if varying else []) + \
-            [",".join(map(str, a_side.seeds)), ",".join(map(str, b_side.seeds)), compared]
-        for e, lo, hi in zip(estimate, low, high):
-            cells.append(f"{points(e)} (no interval)" if degenerate else
-                         f"{points(e)} [{points(lo)}, {points(hi)}]" + ("*" if lo > 0 or hi < 0 else ""))
-        welch = welch_interval(100 * np.array([x[0].mean() for x in arrays[0]]),
-                               100 * np.array([x[0].mean() for x in arrays[1]]), level)
-        cells.append("–" if welch is None else f"[{points(welch[0])}, {points(welch[1])}]"
-                     + ("*" if welch[0] > 0 or welch[1] < 0 else ""))
+            [",".join(map(str, d.seeds_a)), ",".join(map(str, d.seeds_b)), d.compared] + d.cells()
         lines.append("| " + " | ".join(cells) + " |")
-    count = len(rows) * len(DELTAS)
-    family = (f"{count} comparisons ({len(rows)} row{'s' * (len(rows) != 1)} × {len(DELTAS)} metrics); * marks an "
-              f"interval that excludes zero. Where nothing differs, each does so with probability about "
-              f"{1 - level:.2g}: about {count * (1 - level):.2g} of these by chance alone (a level of "
-              f"1 − {1 - level:.2g}/{count} = {1 - (1 - level) / count:.4g} holds for the whole table).")
-    small = ("ΔSR, Welch t on seeds: Welch's t interval of the seeds' SR at the same level (– with one seed a "
-             "side). With few seeds it is the wider one and the one to read: a bootstrap draws seeds as if the seen "
-             "ones were all there are, so with three a side its seed term is about 0.8 of the usual estimate and has "
-             "no t quantile (a seed-level interval of 3 against 3 is about half of Welch's or less).")
-    lines += ["", family, small]
+    lines += ["", family_note(len(rows), level), WELCH_NOTE]
     for run, name in lost.items():
         notes.append(f"{run}: no per-episode records ({name}; an evaluation from before they were kept): "
                      "its rows are compared seed-level (seeds drawn, each run's mean as is; no episode draw)")
@@ -211,6 +182,76 @@ def comparison_table(runs: Sequence[str | Path], against: Sequence[str | Path], 
                      + ("; seed-level with one seed a side: no interval" if any(
                          "(no interval)" in line for line in lines) else ""))
     return "\n".join(lines + notes)
+
+
+@dataclass(frozen=True)
+class Difference:
+    """A − B of one row, in points: ``estimate``, ``low`` and ``high`` (K,) = len(DELTAS), the
+    bootstrap interval's ends; ``welch`` Welch's t interval of ΔSR on the seeds (None with one
+    seed a side); ``how`` paired | unpaired | seed-level; ``episodes`` per run."""
+
+    estimate: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    welch: tuple[float, float] | None
+    how: str
+    episodes: int
+    seeds_a: tuple[int, ...]
+    seeds_b: tuple[int, ...]
+
+    @property
+    def degenerate(self) -> bool:
+        """Seed-level with one seed a side: nothing to resample."""
+        return self.how == "seed-level" and len(self.seeds_a) == 1 and len(self.seeds_b) == 1
+
+    @property
+    def compared(self) -> str:
+        return f"{self.episodes} episodes, paired" if self.how == "paired" else \
+            "episodes, unpaired" if self.how == "unpaired" else "seed-level"
+
+    def cells(self) -> list[str]:
+        """The ΔSR, ΔnDTW, ΔSPL cells ("estimate [low, high]", * where it excludes zero) and the
+        Welch cell."""
+        out = [f"{points(e)} (no interval)" if self.degenerate else
+               f"{points(e)} [{points(lo)}, {points(hi)}]" + ("*" if lo > 0 or hi < 0 else "")
+               for e, lo, hi in zip(self.estimate, self.low, self.high)]
+        w = self.welch
+        return out + ["–" if w is None else f"[{points(w[0])}, {points(w[1])}]" + ("*" if w[0] > 0 or w[1] < 0 else "")]
+
+
+def difference(a_runs: Sequence[dict], b_runs: Sequence[dict], split: str, name: str, resamples: int = 10000,
+               seed: int = 0, level: float = 0.95) -> Difference:
+    """A − B of two sides' evaluated runs (:func:`~fgr2r.eval.results.evaluated_runs` dicts) with
+    the ``level`` percentile interval of :func:`bootstrap_differences`; the generator is numpy's
+    ``default_rng([seed, crc32(name)])``, so a row's interval is the same in whatever table it
+    appears."""
+    a_side, b_side = side(name, a_runs, split), side("B", b_runs, split)
+    arrays, how = aligned([a_side, b_side])
+    estimate = 100 * (np.mean([x.mean(axis=1) for x in arrays[0]], axis=0)
+                      - np.mean([x.mean(axis=1) for x in arrays[1]], axis=0))
+    rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
+    samples = 100 * bootstrap_differences(arrays[0], arrays[1], how != "unpaired", resamples, rng)
+    tail = (1 - level) / 2
+    low, high = np.quantile(samples, [tail, 1 - tail], axis=0)
+    welch = welch_interval(100 * np.array([x[0].mean() for x in arrays[0]]),
+                           100 * np.array([x[0].mean() for x in arrays[1]]), level)
+    return Difference(estimate, low, high, welch, how, arrays[0][0].shape[1], a_side.seeds, b_side.seeds)
+
+
+def family_note(rows: int, level: float) -> str:
+    """How many comparisons a table of ``rows`` rows holds, and how many intervals exclude zero by
+    chance alone at ``level``."""
+    count = rows * len(DELTAS)
+    return (f"{count} comparisons ({rows} row{'s' * (rows != 1)} × {len(DELTAS)} metrics); * marks an "
+            f"interval that excludes zero. Where nothing differs, each does so with probability about "
+            f"{1 - level:.2g}: about {count * (1 - level):.2g} of these by chance alone (a level of "
+            f"1 − {1 - level:.2g}/{count} = {1 - (1 - level) / count:.4g} holds for the whole table).")
+
+
+WELCH_NOTE = ("ΔSR, Welch t on seeds: Welch's t interval of the seeds' SR at the same level (– with one seed a "
+              "side). With few seeds it is the wider one and the one to read: a bootstrap draws seeds as if the seen "
+              "ones were all there are, so with three a side its seed term is about 0.8 of the usual estimate and has "
+              "no t quantile (a seed-level interval of 3 against 3 is about half of Welch's or less).")
 
 
 def welch_interval(a: np.ndarray, b: np.ndarray, level: float) -> tuple[float, float] | None:
