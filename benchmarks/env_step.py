@@ -1,7 +1,7 @@
 """Panoramic environment step with the full observation, batch 64, vs a per-agent Python build.
 
 Workload: 64 start points = ``random.Random(0).sample`` of the 2349 R2R val_unseen instructions
-(as the MatterSim anchor in shared/docs/evaluation.md); each step every agent moves to a uniformly
+(the workload MatterSim's own batch of 64 was timed on); each step every agent moves to a uniformly
 random neighbour and the observation is built in full: candidate viewpoints, view indices,
 relative headings, elevations, distances, masks, the teacher and the distance to the goal.
 

@@ -1,4 +1,5 @@
-"""Details of the backbones that follow the official codes (shared/docs/agents.md §1.3, §3.4)."""
+"""Details of the backbones that follow the official codes (Seq2Seq's ``tasks/R2R/model.py::AttnDecoderLSTM``, Self-Monitoring's
+``tasks/R2R-pano/agents/pano_agent.py`` loss)."""
 
 import numpy as np
 import torch

@@ -21,7 +21,7 @@ def test_every_agent_yaml_has_a_registered_backbone():
     assert AGENTS == known_backbones()
 
 
-# The official codes' schedules and sizes (shared/docs/agents.md §1-4), written out here.
+# The official codes' schedules and sizes (each official ``train.py`` or ``param.py``), written out here.
 OFFICIAL = {
     "seq2seq": {"batch_size": 100, "iterations": 20000, "max_steps": 20, "hidden": 512, "word_embedding": 256,
                 "optimizer": "adam", "lr": 1e-4, "weight_decay": 5e-4},

@@ -1,6 +1,7 @@
 """Model inputs of a panoramic step shared by the backbones that read the exact neighbour
 directions (Speaker-Follower, EnvDrop): they differ only in where STOP goes and how the angle
-features are laid out (``shared/docs/agents.md`` §5)."""
+features are laid out (Speaker-Follower's ``tasks/R2R/env.py`` puts STOP first, EnvDrop's
+``r2r_src/env.py::make_candidate`` last)."""
 
 from __future__ import annotations
 

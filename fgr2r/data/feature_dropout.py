@@ -1,4 +1,4 @@
-"""Environmental dropout (EnvDrop, Tan et al. 2019, ``shared/docs/agents.md`` §4.7).
+"""Environmental dropout (EnvDrop, Tan et al. 2019; ``r2r_src/agent.py::rollout`` with a speaker).
 
 One channel mask per augmented batch, m = Dropout_p(ones(D)) (kept channels scaled by
 1 / (1 - p)), applied to every view and candidate feature of every item and step of the batch,

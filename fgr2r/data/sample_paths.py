@@ -1,7 +1,8 @@
 """Augmentation paths: shortest paths in the training scans with R2R's length statistics.
 
 Speaker-Follower and EnvDrop train their followers on paths the data does not have, with
-instructions a speaker writes for them (``shared/docs/agents.md`` §2.4, §4.7). The paths are
+instructions a speaker writes for them (Speaker-Follower's ``tasks/R2R/train.py``, EnvDrop's
+``r2r_src/train.py`` with its augmentation environment). The paths are
 shortest paths between viewpoint pairs of the training scans, shaped like R2R's: 4 to 7
 viewpoints and about 5 to 20 m. Pairs that R2R's validation or test paths use (in either
 direction) are left out, so augmentation never teaches an evaluated route.

@@ -1,6 +1,6 @@
 """Per-agent choices on top of the panoramic observation: where STOP goes, and angle features.
 
-The four official agents differ here (``shared/docs/agents.md`` §5): Speaker-Follower and
+The four official agents differ here (each one's ``env.py``): Speaker-Follower and
 Self-Monitoring put STOP first, EnvDrop last; Speaker-Follower and Self-Monitoring lay angles out
 as four blocks of 32 (sin h, cos h, sin e, cos e), EnvDrop interleaves them.
 """

@@ -1,7 +1,8 @@
 """The low-level action space of the Seq2Seq agent, with MatterSim's discretised semantics.
 
 Actions: 0 left, 1 right, 2 up, 3 down, 4 forward, 5 stop (the Seq2Seq ``env_actions`` order).
-Semantics, as verified against MatterSim (``shared/docs/evaluation.md``):
+Semantics, as verified against MatterSim (``src/lib/MatterSim.cpp``: ``setHeadingElevation``,
+``makeAction``, ``populateNavigable``):
 
 - heading snaps to multiples of 30 degrees (``k = round(h / 30)``, 12 -> 0), measured from +y,
   clockwise; elevation is one of -30, 0, +30 degrees (a turn past them is capped);

@@ -1,6 +1,6 @@
 """Augmentation data for training: speaker-generated instructions for sampled paths.
 
-The Speaker-Follower schedule (``shared/docs/agents.md`` §2.4): the follower first trains on
+The Speaker-Follower schedule (``tasks/R2R/train.py`` and its README): the follower first trains on
 R2R train together with the augmented episodes for ``augment.pretrain_iterations`` updates, then
 on R2R train alone (same optimiser state). The augmented file is R2R-format JSON, one
 instruction per path (``python -m fgr2r.speak generate``).

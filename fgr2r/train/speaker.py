@@ -5,8 +5,8 @@ instructions), Adam, gradient-norm clipping; every ``eval_every`` iterations and
 instructions for every path of the evaluation splits, scored with corpus BLEU-4 (nltk) against
 all of the path's human instructions. Checkpoints ``last.pt`` and
 ``best_<select_split>_bleu.pt`` hold the model, the optimiser, the vocabulary and the config;
-:func:`load_speaker` reads either back. Official values (EnvDrop, ``shared/docs/agents.md``
-§4.6): dropout 0.6, Adam 1e-4, batch 64, clip 40, 80,000 iterations, selection on val unseen BLEU.
+:func:`load_speaker` reads either back. Official values (EnvDrop,
+``r2r_src/param.py`` and ``r2r_src/speaker.py``): dropout 0.6, Adam 1e-4, batch 64, clip 40, 80,000 iterations, selection on val unseen BLEU.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Pragmatic inference (Speaker-Follower, Fried et al. 2018): search, rescore with the speaker, choose.
 
 An evaluation mode beside the greedy rollout of :mod:`fgr2r.eval.evaluate`, never the default
-(``shared/docs/agents.md`` §2.6):
+(Speaker-Follower's ``tasks/R2R/rational_follower.py``):
 
 1. **Search.** For every instruction the follower's search yields up to ``beam`` complete routes
    (:func:`search_routes`), each with its follower log-probability F = sum over its steps of
