@@ -162,7 +162,7 @@ COMMANDS = {"shifts": cmd_shifts, "pointer": cmd_pointer, "trace": cmd_trace, "c
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(prog="python -m fgr2r.analyze", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.analyze", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         p = sub.add_parser(name)

@@ -67,7 +67,7 @@ def _parser(args):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = ArgumentParser(prog="python -m fgr2r.chunk", description=__doc__.splitlines()[0].strip("`"))
+    ap = ArgumentParser(prog="python -m fgr2r.chunk", description=__doc__.split("\n\n")[0].strip("`"))
     ap.add_argument("input", help="R2R-format JSON file (a list of items with 'instructions')")
     ap.add_argument("-o", "--output", required=True, help="FGR2R-format JSON file to write")
     ap.add_argument("--parser", choices=("spacy", "stanza", "conllu"), default=None,

@@ -21,7 +21,7 @@ from fgr2r.official import convert, get_layout, known_layouts
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = ArgumentParser(prog="python -m fgr2r.convert", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.convert", description=__doc__.split("\n\n")[0])
     parser.add_argument("--from", dest="layout", required=True,
                         choices=sorted({name.split()[0] for name in known_layouts()}),
                         help="the official code that saved the files")

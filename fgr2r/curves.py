@@ -21,7 +21,7 @@ PICTURES = (".png", ".pdf", ".svg")
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(prog="python -m fgr2r.curves", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.curves", description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", nargs="+", help="run directories")
     parser.add_argument("--split", default="val_unseen")
     parser.add_argument("--metric", default="sr", choices=METRICS)

@@ -177,7 +177,7 @@ def report(root: Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(prog="python -m fgr2r.doctor", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.doctor", description=__doc__.split("\n\n")[0])
     parser.add_argument("--data-dir", default=None, help="data root (default: $FGR2R_DATA or ./data)")
     args = parser.parse_args(argv)
     return run_command(lambda: print(report(data_root(args.data_dir))))

@@ -84,7 +84,13 @@ def run_command(action, *also: type[BaseException], interrupted: str = "interrup
 class ArgumentParser(argparse.ArgumentParser):
     """argparse, with a bad command line as one line ``error: <prog>: <what> (see --help)`` and
     exit code 2, like every other bad input (argparse prints the usage first). Subcommand
-    parsers inherit it."""
+    parsers inherit it. A ``description`` taken from a docstring's first paragraph is one
+    paragraph in ``--help``, reflowed (not cut at the docstring's first line break)."""
+
+    def __init__(self, *args, description: str | None = None, **kwargs):
+        if description is not None:
+            description = " ".join(description.split())
+        super().__init__(*args, description=description, **kwargs)
 
     def error(self, message: str):
         print(f"error: {self.prog}: {message} (see --help)", file=sys.stderr)

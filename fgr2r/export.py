@@ -13,7 +13,7 @@ from fgr2r.train.checkpoint import export_checkpoint
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = ArgumentParser(prog="python -m fgr2r.export", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.export", description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoint", help="a checkpoint written by training (e.g. checkpoints/best_val_unseen_sr.pt)")
     parser.add_argument("-o", "--output", required=True, help="where to write the exported model")
     args = parser.parse_args(argv)

@@ -40,7 +40,7 @@ def episode_scores(metrics: Mapping[str, float], by: str = "ndtw") -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(prog="python -m fgr2r.plot", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.plot", description=__doc__.split("\n\n")[0])
     parser.add_argument("run_dir")
     parser.add_argument("--split", default="val_unseen")
     parser.add_argument("--eval", "--eval-dir", dest="eval", default=None,

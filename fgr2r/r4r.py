@@ -30,7 +30,7 @@ def release_splits(data_dir: str | None) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(prog="python -m fgr2r.r4r", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.r4r", description=__doc__.split("\n\n")[0])
     parser.add_argument("--split", required=True, help="R2R split: train, val_seen or val_unseen")
     parser.add_argument("--data-dir", default=None, help="data root (default: $FGR2R_DATA or data/)")
     parser.add_argument("-o", "--output", default=None, help="output file (default: under the data root, see above)")

@@ -28,7 +28,7 @@ from fgr2r.eval.results import plan_keeping, results_table, write_records
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(prog="python -m fgr2r.results", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.results", description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", nargs="+", help="run directories")
     parser.add_argument("--split", default="val_unseen")
     parser.add_argument("--max-iteration", type=count(0), default=None,

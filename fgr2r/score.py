@@ -62,7 +62,7 @@ def resolve_inputs(path: Path, split: str, eval_name: str | None, data_dir: str 
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(prog="python -m fgr2r.score", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="python -m fgr2r.score", description=__doc__.split("\n\n")[0])
     parser.add_argument("trajectories", help="leaderboard-format JSON: [{instr_id, trajectory}, ...], or a run folder")
     parser.add_argument("--split", required=True, help="val_seen, val_unseen, train (not test: no paths)")
     parser.add_argument("--data-dir", default=None,

@@ -51,3 +51,18 @@ def test_eval_help_lists_its_options():
 def test_the_help_examples_are_the_readme_s_commands():
     readme = README.read_text()
     assert [e for e in (*TRAIN_EXAMPLES, *EVAL_EXAMPLES) if e not in readme] == []
+
+
+def test_each_command_s_description_is_its_docstring_s_whole_first_paragraph(capsys):
+    import importlib
+
+    import pytest
+
+    for name in ("analyze", "convert", "curves", "doctor", "export", "plot", "r4r", "results", "score"):
+        module = importlib.import_module(f"fgr2r.{name}")
+        with pytest.raises(SystemExit):
+            module.main(["--help"])
+        out = " ".join(capsys.readouterr().out.split())
+        first = " ".join(module.__doc__.split("\n\n")[0].split())
+        assert first in out, name
+        assert first.endswith("."), name
