@@ -71,3 +71,28 @@ def test_the_library_has_the_modules_it_is_checked_on():
 def test_imports_among_library_modules_have_no_cycle():
     cycles = sorted(nx.simple_cycles(import_graph()), key=len)
     assert cycles == [], "import cycles: " + "; ".join(" -> ".join(c + c[:1]) for c in cycles[:5])
+
+
+def package_of(module: str) -> str:
+    """``fgr2r.data.graph`` -> ``fgr2r.data``; a top-level module is its own package."""
+    return ".".join(module.split(".")[:2])
+
+
+def package_cycles(graph: nx.DiGraph) -> set[frozenset[str]]:
+    """Pairs of packages that import each other, through any of their modules."""
+    edges = {(package_of(a), package_of(b)) for a, b in graph.edges() if package_of(a) != package_of(b)}
+    return {frozenset(e) for e in edges if e[::-1] in edges}
+
+
+# Packages that still import each other, each to be cut by a run layer below train and eval and by
+# the aligner moving under data; the test fails when one is cut (take it off) or a new one appears.
+STILL_MUTUAL = {frozenset({"fgr2r.train", "fgr2r.eval"}), frozenset({"fgr2r.data", "fgr2r.text"})}
+
+
+def test_the_package_checker_sees_two_packages_that_import_each_other():
+    graph = nx.DiGraph([("fgr2r.a.x", "fgr2r.b.y"), ("fgr2r.b.z", "fgr2r.a.w"), ("fgr2r.a.x", "fgr2r.c.v")])
+    assert package_cycles(graph) == {frozenset({"fgr2r.a", "fgr2r.b"})}
+
+
+def test_no_two_packages_import_each_other_beyond_the_listed_ones():
+    assert package_cycles(import_graph()) == STILL_MUTUAL

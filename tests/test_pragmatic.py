@@ -49,7 +49,8 @@ from fgr2r.models.speaker import (
     path_inputs,
 )
 from fgr2r.models.subinstr import SubInstructionConfig
-from fgr2r.sim.panoramic import PanoramicEnv, nearest_view
+from fgr2r.data.views import nearest_view
+from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab
 from fgr2r.train.speaker import save_speaker
 

@@ -9,7 +9,8 @@ from fgr2r.data.graph import NavGraph
 from fgr2r.eval.score import score
 from fgr2r.sim.actions import StopLayout, angle_features, panorama_angles
 from fgr2r.sim.lowlevel import DOWN, FORWARD, LEFT, RIGHT, STOP, UP, LowLevelEnv
-from fgr2r.sim.panoramic import PanoramicEnv, nearest_view
+from fgr2r.data.views import nearest_view
+from fgr2r.sim.panoramic import PanoramicEnv
 from worlds import write_connectivity
 
 

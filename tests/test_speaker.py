@@ -28,7 +28,7 @@ from fgr2r.models.speaker import (
     encode_instructions,
     path_inputs,
 )
-from fgr2r.sim.panoramic import nearest_view
+from fgr2r.data.views import nearest_view
 from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, Vocab, tokenize
 from fgr2r.train.speaker import corpus_bleu4, load_speaker
 

@@ -57,10 +57,9 @@ from torch import nn
 from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
 from fgr2r.agents.inputs import candidate_and_panorama_inputs
-from fgr2r.data.feature_dropout import drop_visual_channels
 from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import SoftDotAttention
-from fgr2r.models.dropout import Dropout
+from fgr2r.models.dropout import Dropout, drop_visual_channels
 from fgr2r.models.encoder import EncodedInstruction
 from fgr2r.models.recurrent import run_lstm
 from fgr2r.sim.actions import StopLayout, angle_features

@@ -61,6 +61,7 @@ from torch import nn
 from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
 from fgr2r.data.features import FeatureTable
+from fgr2r.data.views import VIEW_STEP
 from fgr2r.errors import DataError
 from fgr2r.models.attention import SoftDotAttention
 from fgr2r.models.dropout import Dropout
@@ -72,7 +73,6 @@ from fgr2r.transfers import to_device
 
 SPECIALS = (PAD, UNK, EOS)
 HEADINGS = ("view", "exact")  # what the angle features' headings are relative to (see the module docstring)
-VIEW_STEP = np.pi / 6  # 30 degrees between the 12 view headings
 
 
 def facing_view_heading(obs):

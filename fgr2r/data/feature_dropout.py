@@ -62,15 +62,3 @@ class ChannelMaskedFeatures:
         out = self.table.panorama_with_angles(vp, heading, elevation, layout, repeat)
         out[..., : self.dim].mul_(self.mask)
         return out
-
-
-def drop_visual_channels(x: torch.Tensor, dim: int, p: float, training: bool, features) -> torch.Tensor:
-    """Feature dropout (element-wise, ``p``) on the first ``dim`` (visual) channels of model
-    inputs ``x`` (..., dim + E), the angles untouched; in place, as ``x`` is a fresh buffer from
-    ``features.views_with_angles`` that needs no gradient. A no-op outside training, and on features
-    that carry an environmental-dropout mask (it replaces the ordinary dropout). -> ``x``."""
-    if training and p > 0 and not getattr(features, "replaces_feature_dropout", False):
-        from fgr2r.models.dropout import dropout
-
-        dropout(x[..., :dim], p, True, inplace=True)
-    return x

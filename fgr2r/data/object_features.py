@@ -24,7 +24,7 @@ scans, ``min_count=15``, ``num_buckets=8``) that is ``180 + 8 + 8 = 196``. Chann
    normalised name (stable across runs, machines and Python versions; never ``hash``).
 3. **Geometry block** (8 channels, ``geometry:<channel>``), from the graph only, so it is set
    for the viewpoints without any annotated object too. A viewpoint *lies in* view ``ix`` when
-   :func:`fgr2r.sim.panoramic.nearest_view` of its direction (heading, elevation from this
+   :func:`fgr2r.data.views.nearest_view` of its direction (heading, elevation from this
    viewpoint's position) is ``ix``, i.e. it is inside the view's 30 x 30 degree cell (above
    +45 / below -45 degrees counts as the top / bottom row).
 
@@ -73,6 +73,7 @@ import numpy as np
 from fgr2r.atomic import check_not_input, write_json
 from fgr2r.data.features import allocate_features
 from fgr2r.data.graph import NavGraph
+from fgr2r.data.views import nearest_view
 from fgr2r.errors import ArgumentParser, DataError, count, read_json, run_command
 from fgr2r.paths import data_root
 
@@ -246,19 +247,13 @@ def split_file(root: str | os.PathLike, split: str) -> Path:
 
 
 # ---------------------------------------------------------------------------------- geometry
-def _nearest_view(heading: np.ndarray, elevation: np.ndarray) -> np.ndarray:
-    from fgr2r.sim.panoramic import nearest_view
-
-    return nearest_view(heading, elevation)
-
-
 def _directions(src_pos: np.ndarray, dst_pos: np.ndarray):
     """Views (int64), distances and dz from src to dst positions (both (P, 3))."""
     d = dst_pos - src_pos
     horiz = np.hypot(d[:, 0], d[:, 1])
     heading = np.mod(np.arctan2(d[:, 0], d[:, 1]), 2 * np.pi)
     elevation = np.arctan2(d[:, 2], horiz)
-    return _nearest_view(heading, elevation), np.linalg.norm(d, axis=1), d[:, 2]
+    return nearest_view(heading, elevation), np.linalg.norm(d, axis=1), d[:, 2]
 
 
 def _first_per_cell(cell: np.ndarray, dist: np.ndarray) -> np.ndarray:

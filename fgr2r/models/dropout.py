@@ -33,3 +33,13 @@ class Dropout(nn.Dropout):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return dropout(x, self.p, self.training, self.inplace)
+
+
+def drop_visual_channels(x: torch.Tensor, dim: int, p: float, training: bool, features) -> torch.Tensor:
+    """Feature dropout (element-wise, ``p``) on the first ``dim`` (visual) channels of model
+    inputs ``x`` (..., dim + E), the angles untouched; in place, as ``x`` is a fresh buffer from
+    ``features.views_with_angles`` that needs no gradient. A no-op outside training, and on features
+    that carry an environmental-dropout mask (it replaces the ordinary dropout). -> ``x``."""
+    if training and p > 0 and not getattr(features, "replaces_feature_dropout", False):
+        dropout(x[..., :dim], p, True, inplace=True)
+    return x

@@ -49,11 +49,10 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from fgr2r.data.feature_dropout import drop_visual_channels
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
 from fgr2r.models.attention import masked_softmax
-from fgr2r.models.dropout import Dropout
+from fgr2r.models.dropout import Dropout, drop_visual_channels
 from fgr2r.models.recurrent import run_lstm
 from fgr2r.sim.actions import NUM_VIEWS
 from fgr2r.sim.panoramic import STOP, PanoramicEnv

@@ -42,13 +42,11 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from fgr2r.data.feature_dropout import drop_visual_channels
+from fgr2r.data.views import VIEW_STEP
 from fgr2r.models.attention import SoftDotAttention
-from fgr2r.models.dropout import Dropout
+from fgr2r.models.dropout import Dropout, drop_visual_channels
 from fgr2r.models.speaker import SPECIALS, PathInputs, Speaker, SpeakerConfig, greedy_tokens
 from fgr2r.text.tokenizer import Vocab
-
-VIEW_STEP = np.pi / 6  # 30 degrees between the 12 view headings
 
 
 def facing_view_heading(heading: torch.Tensor) -> torch.Tensor:

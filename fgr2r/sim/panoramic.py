@@ -26,17 +26,10 @@ import numpy as np
 
 from fgr2r.data.episodes import Episode
 from fgr2r.data.graph import NavGraph
+from fgr2r.data.views import nearest_view
 from fgr2r.sim.base import TWO_PI, EpisodeStarts, TrajectoryRecorder
 
 STOP = -1  # the action that ends an episode, in neighbour-slot terms
-VIEW_STEP = np.pi / 6  # 30 degrees
-
-
-def nearest_view(heading: np.ndarray, elevation: np.ndarray) -> np.ndarray:
-    """View index (0..35) whose centre is nearest the absolute direction (radians)."""
-    h = np.mod(np.rint(np.mod(heading, TWO_PI) / VIEW_STEP), 12)
-    level = np.clip(np.rint(elevation / VIEW_STEP) + 1, 0, 2)
-    return (h + 12 * level).astype(np.int64)
 
 
 @dataclass
