@@ -27,7 +27,7 @@ from fgr2r.train.config import compose, derive
 from fgr2r.train.trainer import Trainer
 from fgr2r.transfers import EMULATED_DEVICE, TrafficCounter
 
-QUIET = lambda *a, **k: None  # noqa: E731
+QUIET = lambda *a, **k: None
 
 PER_STEP = {False: 1, True: 2}
 PER_ROLLOUT = {"seq2seq": 5, "speaker_follower": 5, "selfmonitor": 6, "envdrop": 6}
