@@ -343,6 +343,70 @@ def test_a_failed_object_store_build_still_raises_when_no_other_process_built_it
         load_features(_objects_config(root), graph, [SCAN], log=lambda *_: None)
 
 
+def test_a_cached_object_store_recording_another_format_version_is_rebuilt(world):
+    from fgr2r.data.object_features import FORMAT_VERSION
+    from fgr2r.train.features import load_features
+
+    root, graph = world
+    load_features(_objects_config(root), graph, [SCAN], log=lambda *_: None)
+    (store,) = (root / "cache" / "features").iterdir()
+    meta = json.loads((store / VOCAB_FILE).read_text())
+    (store / VOCAB_FILE).write_text(json.dumps({**meta, "version": FORMAT_VERSION - 1}))  # an older writer's
+    lines = []
+    load_features(_objects_config(root), graph, [SCAN], log=lines.append)
+    assert any(f"version={FORMAT_VERSION - 1} (the run's {FORMAT_VERSION}); rebuilding" in line for line in lines)
+    assert load_vocabulary(store)["version"] == FORMAT_VERSION
+
+
+def test_a_cached_object_store_recording_this_run_s_settings_is_reused(world):
+    from fgr2r.train.features import load_features
+
+    root, graph = world
+    load_features(_objects_config(root), graph, [SCAN], log=lambda *_: None)
+    lines = []
+    load_features(_objects_config(root), graph, [SCAN], log=lines.append)
+    assert lines == []
+
+
+@pytest.mark.parametrize("built, field", [({"min_count": 2}, "min_count"), ({"num_buckets": 4}, "num_buckets")])
+def test_a_given_object_store_built_with_other_settings_is_refused_naming_the_setting(world, tmp_path, built, field):
+    from fgr2r.train.features import load_features
+
+    root, graph = world
+    store = tmp_path / "store"
+    save_object_store(store, graph, root / "objects", vocab_scans=[SCAN], **{"min_count": 1, **built})
+    cfg = _objects_config(root)
+    cfg.features.path = str(store)
+    with pytest.raises(DataError) as err:
+        load_features(cfg, graph, [SCAN], log=lambda *_: None)
+    assert str(err.value).startswith(f"{store / VOCAB_FILE}: field 'features.{field}': the store was built with "
+                                     f"{field}={built[field]} (the run's {cfg.features[field]})")
+
+
+def test_a_given_object_store_built_with_the_run_s_settings_is_read(world, tmp_path):
+    from fgr2r.train.features import load_features
+
+    root, graph = world
+    save_object_store(tmp_path / "store", graph, root / "objects", vocab_scans=[SCAN], min_count=1)
+    cfg = _objects_config(root)
+    cfg.features.path = str(tmp_path / "store")
+    table = load_features(cfg, graph, [SCAN], log=lambda *_: None)
+    _, array, _ = build_object_features(graph, root / "objects", vocab_scans=[SCAN], min_count=1)
+    np.testing.assert_array_equal(table.panorama(torch.tensor([1])).numpy()[0], array[1])
+
+
+def test_a_given_store_without_an_object_vocabulary_is_refused_under_features_kind_objects(world, tmp_path):
+    from fgr2r.data.features import write_memmap_store
+    from fgr2r.train.features import load_features
+
+    root, graph = world
+    write_memmap_store(tmp_path / "resnet", list(graph.keys), np.zeros((len(graph.keys), 36, 4), np.float32), 4)
+    cfg = _objects_config(root)
+    cfg.features.path = str(tmp_path / "resnet")
+    with pytest.raises(DataError, match=r"resnet/vocabulary.json: field 'features.path': features.kind=objects needs"):
+        load_features(cfg, graph, [SCAN], log=lambda *_: None)
+
+
 def test_main_build_objects(world, tmp_path, capsys):
     root, _ = world
     (root / "R2R").mkdir()
