@@ -272,3 +272,97 @@ def test_generating_train_sub_instructions_without_the_parser_is_one_line_with_b
     assert message.startswith(f"{released}: is not here, and generating the training sub-instructions needs")
     assert "pip install 'fgr2r[spacy]'" in message and f"python -m fgr2r.download --only FGR2R --data-dir {root}" in message
     assert "\n" not in message
+
+
+# ------------------------------------------------------------ the settings a generated file records
+def _train_source(root, vps):
+    (root / "R2R").mkdir(exist_ok=True)
+    items = [{k: v for k, v in it.items() if k != "new_instructions"} for it in _items(vps)]
+    src = root / "R2R" / "R2R_train.json"
+    src.write_text(json.dumps(items))
+    return src
+
+
+def test_a_generated_file_records_the_aligner_version_and_the_source_it_was_made_from(world):
+    import hashlib
+
+    root, vps, aligner = world
+    src = _train_source(root, vps)
+    items = json.loads(make_generated_train(root, _fake_chunks, aligner=aligner).read_text())
+    (settings,) = {json.dumps(it[al.SETTINGS_KEY], sort_keys=True) for it in items}
+    settings = json.loads(settings)
+    assert settings["version"] == al.ALIGNER_VERSION
+    assert settings["source_sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
+    assert (settings["parser"], settings["aligner"]) == ("spacy", aligner.fingerprint())
+
+
+@pytest.mark.parametrize("recorded", [{"version": al.ALIGNER_VERSION + 1}, None])
+def test_a_cached_generated_file_recording_other_settings_is_made_again(world, recorded):
+    root, vps, aligner = world
+    _train_source(root, vps)
+    path = make_generated_train(root, _fake_chunks, aligner=aligner)
+    items = json.loads(path.read_text())
+    for it in items:  # an older writer's file at the same path
+        it[al.SETTINGS_KEY] = None if recorded is None else {**it[al.SETTINGS_KEY], **recorded}
+    path.write_text(json.dumps(items))
+    calls, lines = [], []
+    again = make_generated_train(root, lambda texts: calls.append(texts) or _fake_chunks(texts), aligner=aligner,
+                                 log=lines.append)
+    assert again == path and len(calls) == 1
+    assert any("generating it again" in line for line in lines)
+    assert json.loads(path.read_text())[0][al.SETTINGS_KEY] == al.generated_settings(
+        root / "R2R" / "R2R_train.json", aligner_fingerprint=aligner.fingerprint())
+
+
+def _run_config(root, choice):
+    from omegaconf import OmegaConf
+
+    return OmegaConf.create({"subinstr": True, "progress": False,
+                             "data": {"root": str(root), "train_split": "train", "train_subinstr": choice}})
+
+
+def _generated_file(path, vps, settings):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps([{**it, al.SETTINGS_KEY: settings} for it in _items(vps)]))
+    return path
+
+
+@pytest.mark.parametrize("stale", [False, True])
+def test_training_regenerates_a_cached_train_file_only_when_it_records_other_settings(world, monkeypatch, stale):
+    from fgr2r.train import experiment
+
+    root, vps, _ = world
+    src = _train_source(root, vps)
+    settings = al.generated_settings(src)
+    cached = _generated_file(al.generated_train_path(root), vps,
+                             {**settings, "version": settings["version"] - 1} if stale else settings)
+    made = []
+    monkeypatch.setattr(experiment, "generate_train_subinstr", lambda *a, **k: made.append(a) or cached)
+    assert experiment.train_subinstr_file(_run_config(root, "auto"), log=lambda *a: None) == cached
+    assert len(made) == int(stale)
+
+
+@pytest.mark.parametrize("change, field", [({"version": al.ALIGNER_VERSION + 1}, "version"),
+                                           ({"source_sha256": "0" * 64}, "source_sha256")])
+def test_a_given_generated_train_file_of_other_settings_is_refused_naming_the_setting(world, tmp_path, change, field):
+    from fgr2r.train.experiment import train_subinstr_file
+
+    root, vps, _ = world
+    src = _train_source(root, vps)
+    given = _generated_file(tmp_path / "mine.json", vps, {**al.generated_settings(src), **change})
+    with pytest.raises(DataError) as err:
+        train_subinstr_file(_run_config(root, str(given)), log=lambda *a: None)
+    assert str(err.value).startswith(f"{given}: field 'subinstr_settings.{field}': ")
+    assert "\n" not in str(err.value)
+
+
+def test_a_given_train_file_generated_from_the_run_s_split_or_recording_nothing_is_taken(world, tmp_path):
+    from fgr2r.train.experiment import train_subinstr_file
+
+    root, vps, _ = world
+    src = _train_source(root, vps)
+    generated = _generated_file(tmp_path / "generated.json", vps, al.generated_settings(src))
+    released = tmp_path / "released.json"
+    released.write_text(json.dumps(_items(vps)))
+    for file in (generated, released):
+        assert train_subinstr_file(_run_config(root, str(file)), log=lambda *a: None) == file

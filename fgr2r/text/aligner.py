@@ -122,12 +122,14 @@ __all__ = [  # the aligner's names, wherever they are defined
     "CHUNK_BATCH", "CONCEPTS", "CUES", "DEFAULT_PARSER", "DEFAULT_WEIGHT_TABLE", "DOWN_WORDS",
     "ENTER_WORDS", "EXIT_WORDS", "LEFT_WORDS", "MAX_LEN_BIN", "MEASURES", "MIN_PATH_CLIMB",
     "MIN_TOKEN_COUNT", "NON_LANDMARK", "N_GEOMETRY", "N_OBJECT", "ObjectIndex", "PAST_WORDS",
-    "PIPELINE_SOURCES", "PRIORS", "QUARTER", "RIGHT_WORDS", "STAIR_WORDS", "STOP_WORDS",
-    "STRAIGHT_WORDS", "SubPath", "SubPathAligner", "TRAIN_SOURCES", "TURN_WORDS", "UP_WORDS",
-    "chunk_and_align", "cue_vector", "decode", "default_weights", "end_agreement", "end_marginals",
-    "ends_to_sub_paths", "fit_weights", "generated_train_path", "geometry_measures",
-    "make_generated_train", "object_measures", "path_turns", "prior_measures",
-    "proportional_sub_paths", "text_pipeline_fingerprint", "training_fgr2r_file", "wrap_angle",
+    "PIPELINE_SOURCES", "PRIORS", "QUARTER", "RIGHT_WORDS", "SETTINGS_KEY", "STAIR_WORDS",
+    "STOP_WORDS", "STRAIGHT_WORDS", "SubPath", "SubPathAligner", "TRAIN_SOURCES", "TURN_WORDS",
+    "UP_WORDS", "chunk_and_align", "cue_vector", "decode", "default_aligner_fingerprint",
+    "default_weights", "end_agreement", "end_marginals", "ends_to_sub_paths", "fit_weights",
+    "generated_settings", "generated_train_path", "geometry_measures", "make_generated_train",
+    "object_measures", "path_turns", "prior_measures", "proportional_sub_paths",
+    "recorded_settings", "settings_differences", "text_pipeline_fingerprint", "training_fgr2r_file",
+    "wrap_angle",
 ]
 
 ALIGNER_VERSION = 1
@@ -267,6 +269,11 @@ def text_pipeline_fingerprint(parser: str = DEFAULT_PARSER, directory: str | os.
     return h.hexdigest()[:12]
 
 
+def default_aligner_fingerprint() -> str:
+    """The fingerprint of the shipped aligner with objects (:meth:`SubPathAligner.fingerprint`)."""
+    return f"v{ALIGNER_VERSION}-{default_weights().fingerprint()}-marginal-objects"
+
+
 def generated_train_path(root: str | os.PathLike | None = None, parser: str = DEFAULT_PARSER,
                          aligner_fingerprint: str | None = None) -> Path:
     """Where the generated train file lives in the cache: keyed by the sha256 of
@@ -277,10 +284,43 @@ def generated_train_path(root: str | os.PathLike | None = None, parser: str = DE
     if not src.exists():
         raise DataError("no such file (run `python -m fgr2r.download`)", file=str(src))
     if aligner_fingerprint is None:
-        aligner_fingerprint = f"v{ALIGNER_VERSION}-{default_weights().fingerprint()}-marginal-objects"
+        aligner_fingerprint = default_aligner_fingerprint()
     code = text_pipeline_fingerprint(parser)
     key = hashlib.sha1(f"{file_sha256(src)}|{parser}|{aligner_fingerprint}|{code}".encode()).hexdigest()[:16]
     return cache_dir() / "generated" / f"FGR2R_train_{parser}_{key}.json"
+
+
+SETTINGS_KEY = "subinstr_settings"  # the item field of a generated file that records what made it
+
+
+def generated_settings(src: str | os.PathLike, parser: str = DEFAULT_PARSER,
+                       aligner_fingerprint: str | None = None) -> dict:
+    """What a generated FGR2R file depends on, recorded in each of its items (``subinstr_settings``):
+    the aligner's version, the sha256 of the R2R-format file it was made from, the chunker's
+    parser, the aligner's fingerprint (default: the shipped one, with objects) and the
+    chunker and aligner code's (:func:`text_pipeline_fingerprint`)."""
+    return {"kind": "chunker+aligner", "version": ALIGNER_VERSION, "source_sha256": file_sha256(src),
+            "parser": parser, "aligner": aligner_fingerprint or default_aligner_fingerprint(),
+            "code": text_pipeline_fingerprint(parser)}
+
+
+def recorded_settings(items: Sequence) -> dict | None:
+    """The ``subinstr_settings`` of a file's items: None when none records them (a released
+    FGR2R file, or one generated before they were recorded), ``{"kind": "mixed"}`` when its
+    items disagree."""
+    found = [it.get(SETTINGS_KEY) if isinstance(it, dict) else None for it in items]
+    if not found or all(f is None for f in found):
+        return None
+    return found[0] if all(f == found[0] for f in found) else {"kind": "mixed"}
+
+
+def settings_differences(found: dict | None, wanted: dict, keys: Iterable[str] | None = None) -> list[str]:
+    """``key=recorded`` for each setting (of ``keys``, default all) where ``found`` is not
+    ``wanted``; a file without recorded settings differs in all of them."""
+    keys = list(wanted if keys is None else keys)
+    if found is None:
+        return ["no recorded settings"]
+    return [f"{k}={found.get(k)}" for k in keys if found.get(k) != wanted[k]]
 
 
 def _fallback_words(text: str) -> list[str]:
@@ -344,24 +384,30 @@ def make_generated_train(root: str | os.PathLike | None = None,
     through :func:`chunk_and_align` (``chunk_fn`` default: the chunker,
     :func:`fgr2r.text.chunker.chunk_instructions` with ``parser``; this aligner). Default
     ``out_path``: :func:`generated_train_path` in the cache, reused when present (unless
-    ``overwrite``). ``progress``: tqdm bars. Returns the path."""
+    ``overwrite``, or unless the settings its items record, :func:`generated_settings`, are not
+    these). ``progress``: tqdm bars. Returns the path."""
     from fgr2r.data.episodes import read_items
 
     root = data_root(root)
     if aligner is None:
         aligner = SubPathAligner.from_data_root(root)
     out = Path(out_path) if out_path is not None else generated_train_path(root, parser, aligner.fingerprint())
+    src = Path(src) if src is not None else root / "R2R" / "R2R_train.json"
+    settings = generated_settings(src, parser, aligner.fingerprint())
     if out.exists() and not overwrite:
-        return out
+        differ = settings_differences(recorded_settings(read_items(out)), settings)
+        if not differ:
+            return out
+        if log:  # a file of an older writer, or of other settings, at this path: made again
+            log(f"{out}: {', '.join(differ)}, not these settings; generating it again")
     if chunk_fn is None:
         from fgr2r.text.chunker import chunk_instructions
         from fgr2r.text.parsers import get_parser
 
         backend = get_parser(parser)  # loaded once, for every batch
         chunk_fn = lambda texts: chunk_instructions(texts, backend)
-    src = Path(src) if src is not None else root / "R2R" / "R2R_train.json"
     fg_items = chunk_and_align(read_items(src), str(src), chunk_fn, aligner, log, progress)
-    write_json(out, fg_items)
+    write_json(out, [{**item, SETTINGS_KEY: settings} for item in fg_items])
     return out
 
 
