@@ -1,6 +1,10 @@
-"""``resume=true`` continues a run as it was configured: a changed setting (less what only places
-a run) is refused in one line naming each key, and the run's records stay as they were;
-``init_from=CKPT`` is the new run that starts from a checkpoint's weights."""
+"""``resume=true`` and ``resume=auto`` continue a run as it was configured: a changed setting
+(less what only places a run), the sub-instruction module's options and EnvDrop's
+``agent.a2c_pointer`` included, is refused in one line naming each key, the run's records stay
+as they were and no new run starts instead; ``init_from=CKPT`` is the new run that starts from a
+checkpoint's weights."""
+
+from pathlib import Path
 
 import pytest
 import torch
@@ -44,10 +48,14 @@ def test_envdrop_s_a2c_pointer_is_part_of_the_run(tmp_path):
         [("agent.shift_weight", "separate", "imitation")]
 
 
+def _cfg_overrides(root, run_dir, iterations, extra=()):
+    return tiny_overrides(root, "selfmonitor", True, run_dir, episodes=6,
+                          extra=[f"iterations={iterations}", "batch_size=3", "eval_every=2", "log_every=1",
+                                 "data.max_eval_episodes=3", *extra])
+
+
 def _cfg(root, run_dir, iterations, extra=()):
-    return compose(tiny_overrides(root, "selfmonitor", True, run_dir, episodes=6,
-                                  extra=[f"iterations={iterations}", "batch_size=3", "eval_every=2", "log_every=1",
-                                         "data.max_eval_episodes=3", *extra]))
+    return compose(_cfg_overrides(root, run_dir, iterations, extra))
 
 
 @pytest.fixture(scope="module")
@@ -64,13 +72,49 @@ def _records(folder):
 
 
 @pytest.mark.realdata
+@pytest.mark.parametrize("resume", ["true", "auto"])
 @pytest.mark.parametrize("change, key", [("seed=7", "seed"), ("subinstr_module.span=adjacent", "subinstr_module.span"),
                                          ("subinstr_module.shift_sampling=0.5", "subinstr_module.shift_sampling")])
-def test_resume_with_a_changed_setting_is_refused_and_the_records_stay(real_root, run, change, key):
+def test_resume_with_a_changed_setting_is_refused_and_the_records_stay(real_root, run, change, key, resume):
     before = _records(run)
     with pytest.raises(DataError, match=f"config.yaml: field '{key}': resume continues the run as it was configured"):
-        train(_cfg(real_root, run, 4, ["resume=true", change]), log=QUIET)
+        train(_cfg(real_root, run, 4, [f"resume={resume}", change]), log=QUIET)
     assert _records(run) == before
+
+
+@pytest.mark.realdata
+def test_resume_auto_of_the_latest_matching_run_with_a_changed_module_option_is_refused(real_root, tmp_path,
+                                                                                        monkeypatch):
+    # no run_dir: resume=auto continues the latest run of this agent, module and seed under ./runs
+    monkeypatch.chdir(tmp_path)
+
+    def unplaced(overrides):
+        return compose([o for o in overrides if not o.startswith("run_dir=")])
+
+    first = Path(train(unplaced(_cfg_overrides(real_root, None, 2)), log=QUIET)["run_dir"])
+    assert tmp_path / "runs" in first.parents
+    before = _records(first)
+    with pytest.raises(DataError, match="field 'subinstr_module.span': resume continues the run"):
+        train(unplaced(_cfg_overrides(real_root, None, 4, ["resume=auto", "subinstr_module.span=adjacent"])),
+              log=QUIET)
+    assert _records(first) == before
+    assert [p.parent for p in (tmp_path / "runs").rglob("config.yaml")] == [first]  # no new run beside it
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("resume", ["true", "auto"])
+def test_resume_of_an_envdrop_module_run_with_another_a2c_pointer_is_refused(real_root, tmp_path, resume):
+    def cfg(iterations, extra=()):
+        return compose(tiny_overrides(real_root, "envdrop", True, tmp_path / "run", episodes=6,
+                                      extra=[f"iterations={iterations}", "batch_size=3", "eval_every=2",
+                                             "data.max_eval_episodes=3", *extra]))
+
+    train(cfg(1), log=QUIET)
+    before = _records(tmp_path / "run")
+    with pytest.raises(DataError, match="field 'agent.a2c_pointer': resume continues the run as it was configured, "
+                                        "and 1 setting"):
+        train(cfg(2, [f"resume={resume}", "agent.a2c_pointer=teacher"]), log=QUIET)
+    assert _records(tmp_path / "run") == before
 
 
 @pytest.mark.realdata
