@@ -2,19 +2,22 @@
 
 Tests marked ``cuda`` are skipped without a CUDA device (``scripts/gpu_check.sh`` runs them on
 a GPU machine). Each compares CUDA with CPU through a helper that the unmarked tests here run
-on CPU against CPU, so the comparisons themselves are exercised on every machine.
+on CPU against CPU, so the comparisons themselves are exercised on every machine. The sampled
+paths (``feedback=sample``, dropout masks) draw from a generator on each device, so they are
+compared by distribution; shift sampling draws on the host, so it compares number for number.
 """
 
 from __future__ import annotations
 
 import os
+from collections import Counter
 
 import numpy as np
 import pytest
 import torch
 
 from agent_fixtures import tiny_overrides
-from device_runs import AGENTS, QUIET, differences, run_updates
+from device_runs import AGENTS, QUIET, differences, first_moves, run_updates, same_distribution
 from fgr2r.data.features import FeatureTable, InMemoryFeatureStore, allocate_features, write_memmap_store
 from fgr2r.train.checkpoint import load_checkpoint
 from fgr2r.train.config import compose, derive
@@ -77,6 +80,96 @@ def test_updates_and_evaluation_on_cuda_give_the_cpu_numbers(real_root, tmp_path
     on_cuda = run_updates(real_root, agent, subinstr, "cuda", tmp_path / "cuda", initial=on_cpu.initial)
     assert differences(on_cpu, on_cuda) == []
     assert sum(not torch.equal(on_cpu.initial[k], on_cpu.final[k]) for k in on_cpu.final) > 0  # it trained
+
+
+# ------------------------------------------------------------------ sampled paths
+P_SAME = 1e-3  # below this p-value two samples are not of one distribution (4 episodes: 0.4% false alarms)
+
+
+@pytest.fixture(scope="module")
+def cpu_moves(real_root, tmp_path_factory):
+    return first_moves(real_root, "selfmonitor", True, "cpu", tmp_path_factory.mktemp("moves"), seed=1)
+
+
+@pytest.mark.realdata
+def test_sampled_first_moves_of_two_cpu_seeds_are_of_one_distribution(cpu_moves, real_root, tmp_path):
+    weights, moves = cpu_moves
+    _, again = first_moves(real_root, "selfmonitor", True, "cpu", tmp_path, seed=2, initial=weights)
+    assert moves != again  # other draws
+    assert all(sum(m.values()) == 256 and len(m) > 1 for m in moves)  # a sampled move, not a fixed one
+    assert min(same_distribution(a, b) for a, b in zip(moves, again)) > P_SAME
+
+
+@pytest.mark.realdata
+def test_the_distribution_comparison_tells_another_policy_apart(cpu_moves, real_root, tmp_path):
+    weights, moves = cpu_moves
+    _, other = first_moves(real_root, "selfmonitor", True, "cpu", tmp_path, seed=2, initial=weights, perturb=0.05)
+    assert min(same_distribution(a, b) for a, b in zip(moves, other)) < P_SAME
+
+
+@cuda
+@pytest.mark.realdata
+@pytest.mark.parametrize("agent", ["selfmonitor", "seq2seq"])  # panoramic and low-level actions
+def test_sampled_actions_on_cuda_follow_the_cpu_distribution(real_root, tmp_path, agent, strict_float32):
+    weights, on_cpu = first_moves(real_root, agent, True, "cpu", tmp_path / "cpu", seed=1)
+    _, on_cuda = first_moves(real_root, agent, True, "cuda", tmp_path / "cuda", seed=1, initial=weights)
+    assert min(same_distribution(a, b) for a, b in zip(on_cpu, on_cuda)) > P_SAME
+
+
+@pytest.mark.realdata
+def test_shift_sampling_changes_the_comparable_run(cpu_reference, real_root, tmp_path):
+    sampled = run_updates(real_root, "selfmonitor", True, "cpu", tmp_path, initial=cpu_reference.initial,
+                          extra=["subinstr_module.shift_sampling=0.5"])
+    assert any(line.startswith("update") for line in differences(cpu_reference, sampled))
+
+
+@cuda
+@pytest.mark.realdata
+def test_shift_sampling_on_cuda_gives_the_cpu_numbers(real_root, tmp_path, strict_float32):
+    extra = ["subinstr_module.shift_sampling=0.5"]  # drawn from the host generator on either device
+    on_cpu = run_updates(real_root, "selfmonitor", True, "cpu", tmp_path / "cpu", extra=extra)
+    on_cuda = run_updates(real_root, "selfmonitor", True, "cuda", tmp_path / "cuda", initial=on_cpu.initial,
+                          extra=extra)
+    assert differences(on_cpu, on_cuda) == []
+
+
+def _dropped(device: str, seed: int, kind: str, p: float = 0.3, dim: int = 64, angles: int = 8) -> torch.Tensor:
+    """What EnvDrop's dropouts leave of ones: the feature dropout of a (256, 36, dim + angles)
+    input (the angle channels must stay 1), or 4,096 environmental-dropout channel masks; drawn on
+    ``device`` from a generator seeded with ``seed`` (the global one for feature dropout, as there)."""
+    from fgr2r.data.feature_dropout import drop_visual_channels, environment_dropout_mask
+
+    if kind == "feature":
+        torch.manual_seed(seed)
+        if device == "cuda":
+            torch.cuda.manual_seed(seed)
+        x = torch.ones(256, 36, dim + angles, device=device)
+        out = drop_visual_channels(x, dim, p, True, None)
+        assert torch.equal(out[..., dim:], torch.ones_like(out[..., dim:]))
+        return out[..., :dim].cpu()
+    gen = torch.Generator(device).manual_seed(seed)
+    return torch.stack([environment_dropout_mask(dim, p, gen, device) for _ in range(4096)]).cpu()
+
+
+def _zeros_and_kept(values: torch.Tensor, p: float = 0.3) -> Counter:
+    kept = values != 0
+    assert torch.allclose(values[kept], torch.full_like(values[kept], 1 / (1 - p)))  # inverted dropout
+    return Counter({"zero": int((~kept).sum()), "kept": int(kept.sum())})
+
+
+@pytest.mark.parametrize("kind", ["feature", "environment"])
+def test_two_cpu_seeds_drop_channels_at_one_rate_and_another_rate_is_told_apart(kind):
+    a, b = _zeros_and_kept(_dropped("cpu", 1, kind)), _zeros_and_kept(_dropped("cpu", 2, kind))
+    assert a != b and same_distribution(a, b) > P_SAME
+    other = _zeros_and_kept(_dropped("cpu", 2, kind, p=0.31), p=0.31)
+    assert same_distribution(a, other) < P_SAME
+
+
+@cuda
+@pytest.mark.parametrize("kind", ["feature", "environment"])
+def test_dropout_on_cuda_drops_channels_at_the_cpu_rate(kind):
+    on_cpu, on_cuda = _zeros_and_kept(_dropped("cpu", 1, kind)), _zeros_and_kept(_dropped("cuda", 1, kind))
+    assert same_distribution(on_cpu, on_cuda) > P_SAME
 
 
 # ------------------------------------------------------------------ the feature gather
