@@ -296,22 +296,28 @@ def test_a_generated_file_records_the_aligner_version_and_the_source_it_was_made
     assert (settings["parser"], settings["aligner"]) == ("spacy", aligner.fingerprint())
 
 
-@pytest.mark.parametrize("recorded", [{"version": al.ALIGNER_VERSION + 1}, None])
-def test_a_cached_generated_file_recording_other_settings_is_made_again(world, recorded):
+@pytest.mark.parametrize("recorded, made_again", [({"version": al.ALIGNER_VERSION + 1}, True),
+                                                  ({"source_sha256": "0" * 64}, True),
+                                                  (None, False)])  # from before settings were recorded
+def test_a_cached_generated_file_recording_other_settings_is_made_again(world, recorded, made_again):
     root, vps, aligner = world
     _train_source(root, vps)
     path = make_generated_train(root, _fake_chunks, aligner=aligner)
     items = json.loads(path.read_text())
-    for it in items:  # an older writer's file at the same path
-        it[al.SETTINGS_KEY] = None if recorded is None else {**it[al.SETTINGS_KEY], **recorded}
+    for it in items:  # another writer's file at the same path
+        if recorded is None:
+            del it[al.SETTINGS_KEY]
+        else:
+            it[al.SETTINGS_KEY] = {**it[al.SETTINGS_KEY], **recorded}
     path.write_text(json.dumps(items))
     calls, lines = [], []
     again = make_generated_train(root, lambda texts: calls.append(texts) or _fake_chunks(texts), aligner=aligner,
                                  log=lines.append)
-    assert again == path and len(calls) == 1
-    assert any("generating it again" in line for line in lines)
-    assert json.loads(path.read_text())[0][al.SETTINGS_KEY] == al.generated_settings(
-        root / "R2R" / "R2R_train.json", aligner_fingerprint=aligner.fingerprint())
+    assert again == path and len(calls) == int(made_again)
+    assert any("generating it again" in line for line in lines) == made_again
+    if made_again:
+        assert json.loads(path.read_text())[0][al.SETTINGS_KEY] == al.generated_settings(
+            root / "R2R" / "R2R_train.json", aligner_fingerprint=aligner.fingerprint())
 
 
 def _run_config(root, choice):
@@ -327,15 +333,17 @@ def _generated_file(path, vps, settings):
     return path
 
 
-@pytest.mark.parametrize("stale", [False, True])
-def test_training_regenerates_a_cached_train_file_only_when_it_records_other_settings(world, monkeypatch, stale):
+@pytest.mark.parametrize("recorded, stale", [("the run's", False), ("an older version", True), ("none", False)])
+def test_training_regenerates_a_cached_train_file_only_when_it_records_other_settings(world, monkeypatch, recorded,
+                                                                                      stale):
     from fgr2r.train import experiment
 
     root, vps, _ = world
     src = _train_source(root, vps)
     settings = al.generated_settings(src)
-    cached = _generated_file(al.generated_train_path(root), vps,
-                             {**settings, "version": settings["version"] - 1} if stale else settings)
+    cached = _generated_file(al.generated_train_path(root), vps, {
+        "the run's": settings, "an older version": {**settings, "version": settings["version"] - 1},
+        "none": None}[recorded])
     made = []
     monkeypatch.setattr(experiment, "generate_train_subinstr", lambda *a, **k: made.append(a) or cached)
     assert experiment.train_subinstr_file(_run_config(root, "auto"), log=lambda *a: None) == cached

@@ -385,7 +385,8 @@ def make_generated_train(root: str | os.PathLike | None = None,
     :func:`fgr2r.text.chunker.chunk_instructions` with ``parser``; this aligner). Default
     ``out_path``: :func:`generated_train_path` in the cache, reused when present (unless
     ``overwrite``, or unless the settings its items record, :func:`generated_settings`, are not
-    these). ``progress``: tqdm bars. Returns the path."""
+    these; a file recording none is from before they were recorded, and its path's key holds
+    them). ``progress``: tqdm bars. Returns the path."""
     from fgr2r.data.episodes import read_items
 
     root = data_root(root)
@@ -395,7 +396,9 @@ def make_generated_train(root: str | os.PathLike | None = None,
     src = Path(src) if src is not None else root / "R2R" / "R2R_train.json"
     settings = generated_settings(src, parser, aligner.fingerprint())
     if out.exists() and not overwrite:
-        differ = settings_differences(recorded_settings(read_items(out)), settings)
+        # a file without recorded settings was written before they were: its path's key holds them
+        found = recorded_settings(read_items(out))
+        differ = [] if found is None else settings_differences(found, settings)
         if not differ:
             return out
         if log:  # a file of an older writer, or of other settings, at this path: made again

@@ -80,9 +80,11 @@ def train_subinstr_file(cfg: DictConfig, log: Callable = print) -> Path | None:
 
         file = generated_train_path(root)
         # once per data root and chunker/aligner version, then cached; a file at that path that
-        # records other settings (an older writer's) is made again
-        differ = settings_differences(recorded_settings(read_items(file)), generated_settings(
-            root / "R2R" / "R2R_train.json")) if file.exists() else ["missing"]
+        # records other settings is made again (one recording none predates the record, and the
+        # path's key holds its settings)
+        found = recorded_settings(read_items(file)) if file.exists() else None
+        differ = ["missing"] if not file.exists() else [] if found is None else settings_differences(
+            found, generated_settings(root / "R2R" / "R2R_train.json"))
         if differ:
             log(f"train sub-instructions: generating them with the chunker and aligner into {file} "
                 f"({'missing' if differ == ['missing'] else ', '.join(differ) + ' recorded there'}; about a "
