@@ -24,7 +24,7 @@ from common import emit, real_data_root
 
 from fgr2r.data.episodes import load_fgr2r
 from fgr2r.data.graph import NavGraph
-from fgr2r.text.aligner import (
+from fgr2r.data.aligner import (
     ObjectIndex,
     SubPathAligner,
     decode,

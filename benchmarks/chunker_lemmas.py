@@ -19,7 +19,7 @@ from pathlib import Path
 from common import REPO, emit, real_data_root
 
 from fgr2r.atomic import write_text
-from fgr2r.text.agreement import load_released
+from fgr2r.data.episodes import load_released
 from fgr2r.text.chunker import word_token
 from fgr2r.text.parsers import SpacyParser, normalise_text
 from fgr2r.text.spacy_ud import doc_tokens, sentences_to_ud

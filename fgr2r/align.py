@@ -1,4 +1,4 @@
-"""Command line of the sub-path aligner (:mod:`fgr2r.text.aligner`).
+"""Command line of the sub-path aligner (:mod:`fgr2r.data.aligner`).
 
     python -m fgr2r.align IN.json -o OUT.json [--data-dir DIR] [--decode marginal|viterbi]
     python -m fgr2r.align --make-train [--data-dir DIR] [--parser spacy] [--force]
@@ -7,7 +7,7 @@ The first form reads FGR2R-format items (``scan``, ``path``, ``new_instructions`
 optional, any other keys kept) and writes them back with ``chunk_view`` (per instruction, 1-based
 ``[start, end]`` pairs into ``path``). The second writes the generated train file (chunker
 sub-instructions over ``R2R/R2R_train.json``, aligner sub-paths) into the cache directory, where
-:func:`fgr2r.text.aligner.training_fgr2r_file` finds it. Bad input exits 1 with a message naming
+:func:`fgr2r.data.aligner.training_fgr2r_file` finds it. Bad input exits 1 with a message naming
 the file, the item and the field.
 """
 
@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from fgr2r.atomic import checked_target, write_json
 from fgr2r.errors import ArgumentParser, DataError, run_command
 from fgr2r.paths import data_root
-from fgr2r.text.aligner import (
+from fgr2r.data.aligner import (
     SubPathAligner,
     make_generated_train,
 )

@@ -297,7 +297,7 @@ def prepare(source: Path, data: Path, generated: Path | None) -> int:
     target = data / GENERATED
     target.parent.mkdir(parents=True, exist_ok=True)
     if generated is None and not target.is_file():
-        from fgr2r.text.aligner import generated_train_path, make_generated_train
+        from fgr2r.data.aligner import generated_train_path, make_generated_train
 
         generated = generated_train_path(source)  # training makes the same file there
         if not generated.is_file():

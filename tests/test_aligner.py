@@ -10,11 +10,8 @@ import numpy as np
 import pytest
 from worlds import write_connectivity
 
-from fgr2r.data.episodes import check_sub_paths, load_fgr2r, to_chunk_view
-from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError
-from fgr2r.text import aligner as al
-from fgr2r.text.aligner import (
+from fgr2r.data import aligner as al
+from fgr2r.data.aligner import (
     ObjectIndex,
     SubPathAligner,
     end_agreement,
@@ -22,6 +19,9 @@ from fgr2r.text.aligner import (
     proportional_sub_paths,
     training_fgr2r_file,
 )
+from fgr2r.data.episodes import check_sub_paths, load_fgr2r, to_chunk_view
+from fgr2r.data.graph import NavGraph
+from fgr2r.errors import DataError
 
 # North for 3 edges (+y, heading 0), then a 90 degree right turn at viewpoint 3, east for 3.
 TURN_POSITIONS = [(0, 0, 0), (0, 2, 0), (0, 4, 0), (0, 6, 0), (2, 6, 0), (4, 6, 0), (6, 6, 0)]
@@ -170,6 +170,16 @@ def test_generated_train_file_is_cached_and_resolved(world):
     assert al.generated_train_path(root) != path
 
 
+def test_the_pipeline_fingerprint_reads_every_source_of_the_package_and_refuses_a_missing_one(tmp_path):
+    import fgr2r
+
+    package = Path(fgr2r.__file__).parent
+    assert all((package / name).is_file() for name in al.PIPELINE_SOURCES)
+    assert al.text_pipeline_fingerprint("stanza") == al.text_pipeline_fingerprint("stanza", package)
+    with pytest.raises(FileNotFoundError):
+        al.text_pipeline_fingerprint("stanza", tmp_path)
+
+
 def test_generated_train_key_changes_with_the_chunker_and_aligner_code(world, tmp_path, monkeypatch):
     root, vps, _ = world
     (root / "R2R").mkdir()
@@ -177,10 +187,11 @@ def test_generated_train_key_changes_with_the_chunker_and_aligner_code(world, tm
     src = tmp_path / "src"
     src.mkdir()
     for name in al.PIPELINE_SOURCES:
+        (src / name).parent.mkdir(exist_ok=True)
         (src / name).write_text(f"# {name}\n")
     before = al.text_pipeline_fingerprint("spacy", src)
     assert al.text_pipeline_fingerprint("spacy", src) == before
-    (src / "spacy_ud.py").write_text("# spacy_ud.py, a new adapter rule\n")
+    (src / "text" / "spacy_ud.py").write_text("# spacy_ud.py, a new adapter rule\n")
     assert al.text_pipeline_fingerprint("spacy", src) != before
     # and the cache path follows the fingerprint
     path = al.generated_train_path(root)
@@ -236,7 +247,7 @@ def test_the_full_output_on_a_hand_built_walk_with_two_turns(tmp_path):
 
 
 def test_with_a_progress_bar_the_chunker_runs_in_batches_and_gives_the_same_items(world):
-    from fgr2r.text.aligner import CHUNK_BATCH, chunk_and_align
+    from fgr2r.data.aligner import CHUNK_BATCH, chunk_and_align
 
     _, vps, aligner = world
     items = [{k: v for k, v in it.items() if k != "new_instructions"} for it in _items(vps)]

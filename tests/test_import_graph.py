@@ -84,9 +84,9 @@ def package_cycles(graph: nx.DiGraph) -> set[frozenset[str]]:
     return {frozenset(e) for e in edges if e[::-1] in edges}
 
 
-# Packages that still import each other, each to be cut by a run layer below train and eval and by
-# the aligner moving under data; the test fails when one is cut (take it off) or a new one appears.
-STILL_MUTUAL = {frozenset({"fgr2r.train", "fgr2r.eval"}), frozenset({"fgr2r.data", "fgr2r.text"})}
+# Packages that still import each other, to be cut by a run layer below train and eval; the test
+# fails when one is cut (take it off) or a new one appears.
+STILL_MUTUAL = {frozenset({"fgr2r.train", "fgr2r.eval"})}
 
 
 def test_the_package_checker_sees_two_packages_that_import_each_other():

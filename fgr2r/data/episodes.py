@@ -305,3 +305,30 @@ def load_episodes(dataset: str, split: str, root: str | os.PathLike | None = Non
     if dataset == "fgr4r":
         return load_fgr2r(split, root, graph, file=kwargs.pop("file", None) or split_file("fgr4r", split, root), **kwargs)
     raise ValueError(f"unknown dataset '{dataset}'; known: r2r, fgr2r, r4r, fgr4r")
+
+
+@dataclass(frozen=True)
+class Released:
+    """The released sub-instructions of one instruction of an FGR2R file."""
+
+    instr_id: str  # f"{path_id}_{k}"
+    text: str  # the R2R instruction
+    chunks: list[list[str]]
+
+
+def load_released(path) -> list[Released]:
+    """Every instruction of an FGR2R file that has released ``new_instructions``.
+
+    An item may have fewer chunked instructions than instructions (val_seen path 757): the
+    instruction k is paired with ``new_instructions[k]``, and the rest are left out.
+    """
+    file = str(path)
+    out = []
+    for k, item in enumerate(read_items(path)):
+        name, texts = item_instructions(item, file, k)
+        if "new_instructions" not in item:
+            raise DataError("missing key", file=file, item=name, field="new_instructions")
+        chunks = parse_new_instructions(item["new_instructions"], file, name)
+        for j, (text, c) in enumerate(zip(texts, chunks)):
+            out.append(Released(f"{name}_{j}", text, c))
+    return out

@@ -49,7 +49,7 @@ from fgr2r.data.episodes import (
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.r4r import FGR4R_VERSION, R4R_DISTANCE_THRESHOLD, generate_r4r
 from fgr2r.errors import DataError
-from fgr2r.text.aligner import AROUND, wrap_angle
+from fgr2r.data.aligner import AROUND, wrap_angle
 from fgr2r.text.spans import sub_instruction_spans
 from fgr2r.text.tokenizer import tokenize
 
@@ -110,7 +110,7 @@ Describer = Callable[[Sequence[Connector]], list[ConnectorText]]
 def geometry_description(graph: NavGraph, connector: Connector) -> ConnectorText:
     """A plain description from the connector's first turn and its length: "walk forward",
     "turn left/right" (from 30 degrees) or "turn around" (from 135 degrees, the aligner's
-    :data:`~fgr2r.text.aligner.AROUND`), then "and walk N meters" with N the length in whole metres
+    :data:`~fgr2r.data.aligner.AROUND`), then "and walk N meters" with N the length in whole metres
     (at least 1). Left is anticlockwise (the heading decreases)."""
     if connector.edges < 1:
         raise ValueError("a connector without edges has nothing to describe")

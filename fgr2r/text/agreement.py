@@ -134,33 +134,3 @@ def agreement(hyps: Sequence[Chunking], refs: Sequence[Chunking]) -> Agreement:
                      precision=precision, recall=recall, f1=f1, bleu4=float(bleu),
                      chunks_per_instruction=sum(len(h) for h in hyps) / n,
                      ref_chunks_per_instruction=sum(len(r) for r in refs) / n)
-
-
-@dataclass(frozen=True)
-class Released:
-    """The released sub-instructions of one instruction of an FGR2R file."""
-
-    instr_id: str  # f"{path_id}_{k}"
-    text: str  # the R2R instruction
-    chunks: list[list[str]]
-
-
-def load_released(path) -> list[Released]:
-    """Every instruction of an FGR2R file that has released ``new_instructions``.
-
-    An item may have fewer chunked instructions than instructions (val_seen path 757): the
-    instruction k is paired with ``new_instructions[k]``, and the rest are left out.
-    """
-    from fgr2r.data.episodes import item_instructions, parse_new_instructions, read_items
-    from fgr2r.errors import DataError
-
-    file = str(path)
-    out = []
-    for k, item in enumerate(read_items(path)):
-        name, texts = item_instructions(item, file, k)
-        if "new_instructions" not in item:
-            raise DataError("missing key", file=file, item=name, field="new_instructions")
-        chunks = parse_new_instructions(item["new_instructions"], file, name)
-        for j, (text, c) in enumerate(zip(texts, chunks)):
-            out.append(Released(f"{name}_{j}", text, c))
-    return out

@@ -27,7 +27,7 @@ from fgr2r.paths import cache_dir
 def fine_grained_file(src: str | os.PathLike, data_root: str | os.PathLike, parser: str = "spacy",
                       log: Callable = print) -> Path:
     """The FGR2R version of the R2R-format file ``src`` (chunker + aligner), cached."""
-    from fgr2r.text.aligner import SubPathAligner, make_generated_train
+    from fgr2r.data.aligner import SubPathAligner, make_generated_train
 
     src = Path(src)
     if not src.is_file():
@@ -55,7 +55,7 @@ def episodes_from_items(items: list[dict], file: str, graph: NavGraph, subinstr:
     with chunked sub-instructions and aligned sub-paths (single-viewpoint ones merged) when
     ``subinstr``."""
     from fgr2r.data.episodes import attach_fine_grained, merge_single_viewpoint_sub_paths, parse_items
-    from fgr2r.text.aligner import chunk_and_align
+    from fgr2r.data.aligner import chunk_and_align
 
     if not subinstr:
         return parse_items(items, file, graph)

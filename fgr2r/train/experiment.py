@@ -71,7 +71,7 @@ def train_subinstr_file(cfg: DictConfig, log: Callable = print) -> Path | None:
         log(f"train sub-instructions: released ({file})")
     else:
         from fgr2r.data.episodes import read_items
-        from fgr2r.text.aligner import (
+        from fgr2r.data.aligner import (
             generated_settings,
             generated_train_path,
             recorded_settings,
@@ -102,7 +102,7 @@ def _check_given_generated(file: Path, source: Path) -> None:
     none and is taken as it is."""
     from fgr2r.data.episodes import read_items
     from fgr2r.paths import file_sha256
-    from fgr2r.text.aligner import ALIGNER_VERSION, SETTINGS_KEY, recorded_settings
+    from fgr2r.data.aligner import ALIGNER_VERSION, SETTINGS_KEY, recorded_settings
 
     found = recorded_settings(read_items(file))
     if found is None:
@@ -122,10 +122,10 @@ def _check_given_generated(file: Path, source: Path) -> None:
 
 
 def generate_train_subinstr(root: Path, released: Path, log: Callable, progress: bool) -> Path:
-    """The chunker and aligner's train file (:func:`fgr2r.text.aligner.make_generated_train`).
+    """The chunker and aligner's train file (:func:`fgr2r.data.aligner.make_generated_train`).
     Without the chunker's parser (spaCy: an optional dependency, see the README) it is one
     line naming both ways out: install it, or get the released file."""
-    from fgr2r.text.aligner import make_generated_train
+    from fgr2r.data.aligner import make_generated_train
     from fgr2r.text.parsers import ParserUnavailableError
 
     try:

@@ -139,7 +139,7 @@ class BackTranslation:
         self.mask_gen = torch.Generator(device="cpu").manual_seed(int(trainer.cfg.seed) + 3)
         self.chunk_fn = self.aligner = None
         if trainer.cfg.subinstr:
-            from fgr2r.text.aligner import SubPathAligner
+            from fgr2r.data.aligner import SubPathAligner
             from fgr2r.text.chunker import chunk_instructions
             from fgr2r.text.parsers import get_parser
 

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fgr2r.text.aligner_decode import SubPath
-from fgr2r.text.aligner_scores import CUES, MEASURES, PRIORS, AlignmentProblem
+from fgr2r.data.aligner_decode import SubPath
+from fgr2r.data.aligner_scores import CUES, MEASURES, PRIORS, AlignmentProblem
 
 
 # ------------------------------------------------------------------------------------ weights

@@ -1,5 +1,5 @@
 """What the sub-path aligner scores: the cues of a sub-instruction, the measures of a candidate
-sub-path, and the priors (:mod:`fgr2r.text.aligner` gives the model).
+sub-path, and the priors (:mod:`fgr2r.data.aligner` gives the model).
 
 :func:`cue_vector` reads a sub-instruction's lemmatised words against the lexicon;
 :func:`geometry_measures` (turns, climb, length from the navigation graph),
@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from fgr2r.text.aligner_weights import AlignerWeights
+    from fgr2r.data.aligner_weights import AlignerWeights
 
 
 MAX_LEN_BIN = 6  # sub-path edge counts 0..5 one-hot, 6 and more share the last bin

@@ -49,9 +49,9 @@ directory, keyed by the input's hash, the aligner's fingerprint and the parser;
 ``generated`` (that cache file), or ``auto`` (released when it exists).
 
 **Modules.** This module holds :class:`SubPathAligner` and the generated train file; what it
-scores is in :mod:`fgr2r.text.aligner_scores` (cues, measures, priors, :class:`ObjectIndex`), its
-weights, their fit and the shipped table in :mod:`fgr2r.text.aligner_weights`, decoding, the
-baseline and the agreement of ends in :mod:`fgr2r.text.aligner_decode`. Every public name of
+scores is in :mod:`fgr2r.data.aligner_scores` (cues, measures, priors, :class:`ObjectIndex`), its
+weights, their fit and the shipped table in :mod:`fgr2r.data.aligner_weights`, decoding, the
+baseline and the agreement of ends in :mod:`fgr2r.data.aligner_decode`. Every public name of
 those modules is importable from here too.
 """
 
@@ -68,7 +68,7 @@ from fgr2r.atomic import write_json
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
 from fgr2r.paths import cache_dir, data_root, file_sha256
-from fgr2r.text.aligner_decode import (
+from fgr2r.data.aligner_decode import (
     SubPath,
     decode,
     end_agreement,
@@ -76,7 +76,7 @@ from fgr2r.text.aligner_decode import (
     ends_to_sub_paths,
     proportional_sub_paths,
 )
-from fgr2r.text.aligner_scores import (
+from fgr2r.data.aligner_scores import (
     AROUND,
     AROUND_WORDS,
     CONCEPTS,
@@ -110,7 +110,7 @@ from fgr2r.text.aligner_scores import (
     prior_measures,
     wrap_angle,
 )
-from fgr2r.text.aligner_weights import (
+from fgr2r.data.aligner_weights import (
     DEFAULT_WEIGHT_TABLE,
     AlignerWeights,
     default_weights,
@@ -242,8 +242,9 @@ TRAIN_SOURCES = ("auto", "released", "generated")
 DEFAULT_PARSER = "spacy"
 
 
-PIPELINE_SOURCES = ("chunker.py", "spacy_ud.py", "lemma_table.py", "parsers.py", "tokenizer.py", "aligner.py",
-                    "aligner_scores.py", "aligner_weights.py", "aligner_decode.py")
+# the sources of the code that writes a generated train file, relative to the package's folder
+PIPELINE_SOURCES = ("text/chunker.py", "text/spacy_ud.py", "text/lemma_table.py", "text/parsers.py", "text/tokenizer.py",
+                    "data/aligner.py", "data/aligner_scores.py", "data/aligner_weights.py", "data/aligner_decode.py")
 
 
 def text_pipeline_fingerprint(parser: str = DEFAULT_PARSER, directory: str | os.PathLike | None = None) -> str:
@@ -251,13 +252,13 @@ def text_pipeline_fingerprint(parser: str = DEFAULT_PARSER, directory: str | os.
     chunker, the spaCy adapter, its lemma table, the parser backends and the aligner (this module
     and its ``aligner_*`` modules: any edit to the rules, cues or weights changes it), plus the
     spaCy version for the spaCy backend.
-    ``directory``: where those sources are (default: this package's ``fgr2r/text``)."""
+    ``directory``: the folder :data:`PIPELINE_SOURCES` are relative to (default: the ``fgr2r``
+    package's); a source missing there is an error, not a fingerprint of less code."""
     h = hashlib.sha1()
-    here = Path(directory) if directory is not None else Path(__file__).resolve().parent
+    here = Path(directory) if directory is not None else Path(__file__).resolve().parents[1]
     for name in PIPELINE_SOURCES:
-        f = here / name
         h.update(name.encode())
-        h.update(f.read_bytes() if f.exists() else b"-")
+        h.update((here / name).read_bytes())
     if parser == "spacy":
         from importlib import metadata
 
