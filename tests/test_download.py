@@ -20,7 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from fgr2r import download as dl
+from fgr2r.data import download as dl
+from fgr2r.download import main as download_main
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -203,7 +204,7 @@ def test_404_is_a_clear_error(server: Served, tmp_path: Path,
     # The CLI says it in one line, with a non-zero exit and no traceback.
     path = tmp_path / "manifest.json"
     path.write_text(json.dumps(manifest))
-    code = dl.main(["--manifest", str(path), "--data-dir", str(tmp_path / "data"),
+    code = download_main(["--manifest", str(path), "--data-dir", str(tmp_path / "data"),
                     "--no-progress"])
     stderr = capsys.readouterr().err.strip().splitlines()
     assert code != 0
