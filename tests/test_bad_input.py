@@ -54,7 +54,7 @@ TRAIN_CASES = [
     (["data.max_train_episodes=0"], "field 'data.max_train_episodes'"),
     (["agent.optimizer.lr=nan"], "field 'agent.optimizer.lr'"),
     (["agent.params.dropout=inf"], "field 'agent.params.dropout': got inf; expected a number in [0, 1)"),
-    (["subinstr_module.threshold=1.5"], "field 'subinstr_module.threshold'"),
+    (["subinstr_module.threshold=-0.5"], "field 'subinstr_module.threshold'"),
     (["agent=unknown"], "field 'agent': unknown choice agent=unknown; known: envdrop, selfmonitor, seq2seq, "
                         "speaker_follower"),
     (["features=nope"], "known: objects, random, resnet152"),

@@ -45,6 +45,16 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from fgr2r.conf.options import (
+    BOOL,
+    COUNT,
+    DROPOUT,
+    FRACTION,
+    NONNEG,
+    check_fields,
+    one_of,
+    option,
+)
 from fgr2r.models.dropout import Dropout
 from fgr2r.transfers import to_device
 
@@ -54,44 +64,35 @@ CALIBRATIONS = ("none", "prior")
 
 @dataclass(frozen=True)
 class SubInstructionConfig:
-    """Options of the module (``subinstr_module`` in the configs). The defaults are the paper's
+    """Options of the module (``subinstr_module`` in the configs), each declared here once with
+    its help and range (the schema :mod:`fgr2r.conf.schema` reads them; a bad value is one
+    :class:`fgr2r.errors.DataError` naming ``subinstr_module.KEY``). The defaults are the paper's
     module; the options after ``dropout`` are variants it leaves open (each off by default)."""
 
-    threshold: float = 0.5  # shift when p^s_t exceeds this (evaluation)
-    max_sub_instructions: int = 10  # size of the one-hot e_t (counts above are capped)
-    hidden: int = 512  # width of W_c0 h_t
-    count_embedding: int = 32  # width of W_c3 e_t
-    radius: float = 0.5  # metres: "at the end of the sub-path"
-    max_shift_per_step: int = 1  # 1: the paper's single step; >1 passes single-viewpoint sub-paths
-    reread_on_backtrack: bool = False  # go back one sub-instruction when the agent returns to its start
-    loss_weight: float = 1.0  # weight of the shift BCE beside the action loss
-    dropout: float = 0.5  # on h_t and h^c_t, as in the public definition
-    # the words attended: the current sub-instruction's (paper), with the instruction's <EOS>
-    # position, with the next sub-instruction's words too (a late pointer still sees them), or
-    # with the previous and the next ones' ("adjacent": a pointer one off either way still sees them)
-    span: str = "current"
-    # share of training episodes whose pointer follows its own predicted shifts instead of the
-    # ground truth (scheduled sampling of the shift; the label follows the pointer)
-    shift_sampling: float = 0.0
-    # "prior": add log(pi / (1 - pi)) to the shift logit, pi the shift rate among the training
-    # steps; the balanced loss trains p^s for a 50 % prior whatever the rate of shifts
-    calibration: str = "none"
-    # the predicted pointer leaves a sub-instruction only after this many actions under it
-    # (1: the paper, a shift after any action)
-    min_steps: int = 1
+    threshold: float = option(0.5, "shift when p_shift > threshold (evaluation); above 1 the pointer never moves "
+                              "(a control)", NONNEG)
+    max_sub_instructions: int = option(10, "size of the one-hot count e_t of sub-instructions left (capped)", COUNT)
+    hidden: int = option(512, "width of W_c0 h_t", COUNT)
+    count_embedding: int = option(32, "width of W_c3 e_t", COUNT)
+    radius: float = option(0.5, "[m] \"at the end of the sub-path\", for the shift label", NONNEG)
+    max_shift_per_step: int = option(1, ">1: pass several single-viewpoint sub-paths in one step", COUNT)
+    reread_on_backtrack: bool = option(False, "evaluation: back to the previous sub-instruction when the agent "
+                                       "returns to its start", BOOL)
+    loss_weight: float = option(1.0, "weight of the shift BCE beside the action loss", NONNEG)
+    dropout: float = option(0.5, "on h_t and h^c_t, as in the public definition", DROPOUT)
+    # the variants the paper leaves open, each off by default
+    span: str = option("current", "words attended: current | current_eos (+ the <EOS> position, the encoder's "
+                       "summary) | current_next (+ the next sub-instruction: a late pointer still sees it) | "
+                       "adjacent (+ the previous and the next)", one_of(*SPANS))
+    shift_sampling: float = option(0.0, "share of training episodes whose pointer follows its own predicted shifts "
+                                   "(scheduled sampling; the label follows the pointer)", FRACTION)
+    calibration: str = option("none", "prior: add the training shift rate's log-odds to the shift logit (the "
+                              "balanced loss trains p_shift for a 50 % prior)", one_of(*CALIBRATIONS))
+    min_steps: int = option(1, "the predicted pointer leaves a sub-instruction after at least this many actions "
+                            "under it (1: the paper)", COUNT)
 
     def __post_init__(self):
-        if self.span not in SPANS:
-            raise ValueError(f"subinstr_module.span: unknown '{self.span}'; known: {', '.join(SPANS)}")
-        if self.calibration not in CALIBRATIONS:
-            raise ValueError(f"subinstr_module.calibration: unknown '{self.calibration}'; "
-                             f"known: {', '.join(CALIBRATIONS)}")
-        if not 0.0 <= self.shift_sampling <= 1.0:
-            raise ValueError(f"subinstr_module.shift_sampling: {self.shift_sampling} is not in [0, 1]")
-        if self.min_steps < 1:
-            raise ValueError(f"subinstr_module.min_steps: {self.min_steps} is below 1")
-        if not self.threshold >= 0.0:  # above 1: a pointer that never moves (a control)
-            raise ValueError(f"subinstr_module.threshold: {self.threshold} is not a probability threshold >= 0")
+        check_fields(self, "subinstr_module.")
 
     @property
     def is_paper(self) -> bool:

@@ -10,14 +10,23 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
 
-from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf, open_dict
 
-from fgr2r.devices import DEVICE_NAMES, resolve_device, valid_device
+from fgr2r.conf import schema
+from fgr2r.conf.options import (
+    COUNT,
+    DROPOUT,
+    NONNEG,
+    POSITIVE,
+    Check,
+    check_value,
+    nullable,
+)
+from fgr2r.devices import resolve_device
 from fgr2r.errors import DataError, os_error, read_json
-from fgr2r.eval.threshold import SWEEP_METRICS
 from fgr2r.paths import data_root, file_sha256
 from fgr2r.perf import choose_threads
 from fgr2r.train.datasets import derive_dataset
@@ -57,98 +66,24 @@ def _first_lines(message: str) -> str:
 
 
 # ---------------------------------------------------------------------------------- checks
-# The type and range of every setting a user sets: dotted key -> (check, what is expected).
-# A key missing from the config (another command's) is skipped; a null is allowed where the
-# key's comment in the YAML says what null means.
-Rule = tuple[Callable[[Any], bool], str]
+# The type and range of every setting a user sets: dotted key -> Check (what passes, and the
+# same in words). The follower's and the evaluation's come from the schema (fgr2r.conf.schema,
+# where each option is declared once); the speaker's own keys are listed here. A key missing
+# from the config (another agent's, another command's) is skipped.
+Rule = Check
 
-
-def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _is_real(v) -> bool:
-    return (isinstance(v, (int, float)) and not isinstance(v, bool)) and math.isfinite(v)
-
-
-BOOL: Rule = (lambda v: isinstance(v, bool), "true or false")
-COUNT: Rule = (lambda v: _is_int(v) and v >= 1, "an integer >= 1")
-COUNT0: Rule = (lambda v: _is_int(v) and v >= 0, "an integer >= 0")
-POSITIVE: Rule = (lambda v: _is_real(v) and v > 0, "a finite number > 0")
-NONNEG: Rule = (lambda v: _is_real(v) and v >= 0, "a finite number >= 0")
-FRACTION: Rule = (lambda v: _is_real(v) and 0 <= v <= 1, "a number in [0, 1]")
-DROPOUT: Rule = (lambda v: _is_real(v) and 0 <= v < 1, "a number in [0, 1)")
-TEXT: Rule = (lambda v: isinstance(v, str) and v != "", "a non-empty path")
-DEVICE: Rule = (valid_device, DEVICE_NAMES)
-FRACTIONS: Rule = (lambda v: isinstance(v, (list, tuple, ListConfig)) and len(v) > 0
-                   and all(_is_real(x) and 0 <= x <= 1 for x in v), "a non-empty list of numbers in [0, 1]")
-
-
-BELOW_ONE: Rule = (lambda v: _is_real(v) and v < 1, "a finite number below 1 (the progress target's top)")
-RESUME: Rule = (lambda v: isinstance(v, bool) or (isinstance(v, str) and v.lower() == "auto"), "true, false or auto")
-
-
-def nullable(rule: Rule) -> Rule:
-    check, expected = rule
-    return (lambda v: v is None or check(v), f"{expected}, or null")
-
-
-def one_of(*choices: str) -> Rule:
-    return (lambda v: v in choices, "one of " + ", ".join(choices))
-
-
-_RUN = {"seed": COUNT0, "device": DEVICE, "threads": nullable(COUNT), "iterations": nullable(COUNT),
-        "batch_size": nullable(COUNT), "eval_every": nullable(COUNT), "log_every": COUNT,
-        "tensorboard": BOOL, "progress": BOOL,
-        "data.source": one_of("auto", "real", "synthetic"), "data.official_ids": BOOL,
-        "data.max_train_episodes": nullable(COUNT), "data.max_eval_episodes": nullable(COUNT),
-        "data.synthetic_seed": COUNT0, "data.synthetic_iterations": COUNT, "data.synthetic_batch_size": COUNT,
-        "data.synthetic_lr": nullable(POSITIVE)}
-TRAIN_RULES: dict[str, Rule] = {
-    **_RUN, "subinstr": BOOL, "resume": RESUME, "deterministic": BOOL, "keep_freed_memory": BOOL,
-    "tb_pictures": COUNT0, "augment.pretrain_iterations": COUNT0,
-    "agent.batch_size": COUNT, "agent.iterations": COUNT, "agent.eval_every": COUNT,
-    "agent.optimizer.lr": POSITIVE, "agent.optimizer.weight_decay": NONNEG,
-    "agent.optimizer.grad_clip": nullable(NONNEG),
-    "subinstr_module.threshold": FRACTION, "subinstr_module.max_sub_instructions": COUNT,
-    "subinstr_module.hidden": COUNT, "subinstr_module.count_embedding": COUNT,
-    "subinstr_module.radius": NONNEG, "subinstr_module.max_shift_per_step": COUNT,
-    "subinstr_module.reread_on_backtrack": BOOL, "subinstr_module.loss_weight": NONNEG,
-    "subinstr_module.dropout": DROPOUT,
-    "subinstr_module.span": one_of("current", "current_eos", "current_next", "adjacent"),
-    "subinstr_module.shift_sampling": FRACTION, "subinstr_module.calibration": one_of("none", "prior"),
-    "subinstr_module.min_steps": COUNT, "agent.shift_weight": one_of("separate", "imitation"),
-    "agent.a2c_pointer": one_of("predicted", "teacher"), "data.eval_subinstr_dir": nullable(TEXT),
-    "data.merge_eval_single_viewpoint": BOOL, "init_from": nullable(TEXT),
-    # the backbone's sizes and rates (every agent's params that the four share)
-    **{f"agent.params.{k}": COUNT for k in ("word_embedding", "hidden", "projection", "max_length", "max_steps",
-                                             "angle_repeat", "action_embedding")},
-    **{f"agent.params.{k}": DROPOUT for k in ("dropout", "positional_dropout", "feature_dropout")},
-    "agent.params.success_distance": NONNEG, "agent.params.progress_weight": NONNEG,
-    "agent.params.progress_floor": nullable(BELOW_ONE), "agent.params.progress_monitor": BOOL,
-    "agent.imitation_weight": NONNEG, "agent.feedback": one_of("teacher", "sample", "argmax"),
-    "agent.eval_feedback": one_of("argmax", "sample"),
-    # the dataset group (conf/dataset/r4r.yaml)
-    "dataset.name": one_of("r2r", "r4r"), "dataset.rule": one_of("paper", "proposed"),
-    "dataset.speaker": nullable(TEXT), "dataset.distance_threshold": NONNEG, "dataset.max_length": COUNT,
-    "dataset.max_steps": nullable(COUNT), "dataset.progress_floor": nullable(BELOW_ONE),
-    "dataset.eval_subset": nullable(COUNT), "dataset.eval_subset_seed": COUNT0, "dataset.final_full_eval": BOOL}
-SPEAKER_RULES: dict[str, Rule] = {
-    **_RUN, **{f"{s}.{k}": COUNT for s in ("official", "synthetic") for k in ("iterations", "batch_size")},
+TRAIN_RULES: dict[str, Check] = schema.rules(schema.TRAIN_NODES)
+EVAL_RULES: dict[str, Check] = schema.rules(schema.EVAL_NODES)
+_RUN = {k: TRAIN_RULES[k] for k in ("seed", "device", "threads", "iterations", "batch_size", "eval_every", "log_every",
+                                    "tensorboard", "progress")}
+SPEAKER_RULES: dict[str, Check] = {
+    **_RUN, **{k: c for k, c in TRAIN_RULES.items() if k.startswith("data.")},
+    **{f"{s}.{k}": COUNT for s in ("official", "synthetic") for k in ("iterations", "batch_size")},
     "official.eval_every": COUNT, "synthetic.eval_every": nullable(COUNT), "official.lr": POSITIVE,
     "synthetic.lr": POSITIVE, "max_eval_paths": nullable(COUNT), "vocab_min_count": COUNT,
     **{f"speaker.{k}": COUNT for k in ("word_embedding", "hidden", "angle_repeat", "max_length", "max_decode")},
     "speaker.dropout": DROPOUT, "speaker.feature_dropout": DROPOUT,
     "optimizer.lr": nullable(POSITIVE), "optimizer.weight_decay": NONNEG, "optimizer.grad_clip": nullable(NONNEG)}
-EVAL_RULES: dict[str, Rule] = {
-    "device": DEVICE, "batch_size": COUNT, "max_episodes": nullable(COUNT), "feedback": one_of("argmax", "sample"),
-    "oracle_shift": BOOL, "shift_threshold": nullable(FRACTION), "progress": BOOL,
-    "calibration": nullable(one_of("none", "prior")), "min_steps": nullable(COUNT),
-    "eval_subinstr_dir": nullable(TEXT), "merge_single_viewpoint": BOOL,
-    "threshold_sweep": nullable(FRACTIONS), "sweep_split": one_of("val_seen", "val_unseen"), "sweep_metric": one_of(*SWEEP_METRICS),
-    "pragmatic.enabled": BOOL, "pragmatic.beam": COUNT, "pragmatic.weight": FRACTION,
-    "pragmatic.search": one_of("state_factored", "beam"), "pragmatic.batch_size": COUNT,
-    "pragmatic.speaker_batch_size": COUNT, "pragmatic.physical_traversal": BOOL, "pragmatic.save_candidates": BOOL}
 _ABSENT = object()
 
 
@@ -156,19 +91,13 @@ def check_config(cfg: DictConfig, rules: dict[str, Rule]) -> None:
     """Refuse a setting of the wrong type or range (``subinstr=flase``, ``iterations=-5``,
     ``batch_size=0``, ``seed=abc``, ``device=tpu``) and any NaN or infinite number anywhere, as
     one :class:`DataError` naming the key; the commands' derivations all call this first."""
-    for key, (check, expected) in rules.items():
+    for key, check in rules.items():
         value = OmegaConf.select(cfg, key, default=_ABSENT, throw_on_missing=False)  # absent or ???: skipped
-        if value is _ABSENT:
-            continue
-        if not check(value):
-            raise DataError(f"got {_show(value)}; expected {expected}", field=key)
+        if value is not _ABSENT:
+            check_value(key, value, check)
     for key, value in _leaves(OmegaConf.to_container(cfg, resolve=False)):
         if isinstance(value, float) and not math.isfinite(value):
             raise DataError(f"got {value}; expected a finite number", field=key)
-
-
-def _show(value) -> str:
-    return "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
 
 
 def _leaves(tree, key: str = ""):
@@ -227,9 +156,7 @@ def resolve_data(data: DictConfig, log=print) -> tuple[Path, str]:
     ``synthetic``); the synthetic world (``data.synthetic_seed``) is generated on first use.
     Shared by every derivation (the follower's, the speaker's)."""
     root = data_root(data.root).resolve()
-    source = data.source
-    if source not in ("auto", "real", "synthetic"):
-        raise ValueError(f"data.source={source}; known: auto, real, synthetic")
+    source = data.source  # one of auto, real, synthetic: checked with the rules
     if source == "auto":
         source = "real" if real_data_present(root) else "synthetic"
     if source == "real":
@@ -308,8 +235,6 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
                 cfg.data.train_subinstr = pinned
         if cfg.select.split not in cfg.eval_splits:
             raise ValueError(f"select.split={cfg.select.split} is not among eval_splits={list(cfg.eval_splits)}")
-        if cfg.select.metric not in ("pl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "cls"):
-            raise ValueError(f"select.metric={cfg.select.metric}; known: sr, spl, ndtw, sdtw, cls, osr, ne, pl")
     return finish_derivation(cfg)
 
 

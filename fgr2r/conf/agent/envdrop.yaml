@@ -1,5 +1,9 @@
 # Back-Translation / EnvDrop listener (Tan et al. 2019), official stage-1 hyperparameters
 # (airsplay/R2R-EnvDrop run/agent.bash): imitation + A2C on two batches per update.
+defaults:
+  - /schema/envdrop_module@_here_  # agent.shift_weight, agent.a2c_pointer (fgr2r.conf.schema.EnvDropModuleOptions)
+  - _self_
+
 name: envdrop
 params:                   # fgr2r.agents.envdrop.EnvDropConfig
   word_embedding: 256      # word embedding size
@@ -17,10 +21,6 @@ iterations: 80000          # the official stage-1 schedule
 eval_every: 1000           # the official code evaluates every 100; 1000 keeps CPU runs affordable
 recipe: il_a2c             # fgr2r.train.recipes: a teacher-forced imitation pass + a sampled A2C pass
 imitation_weight: 0.2      # mlWeight: the imitation loss's weight beside A2C
-shift_weight: separate     # with the module: the shift loss on subinstr_module.loss_weight alone (separate)
-                           # or also times imitation_weight, as the action loss (imitation)
-a2c_pointer: predicted     # with the module: the A2C pass's pointer follows its predicted shifts (the paper's
-                           # "shift trained on the imitation branch" read as: the sampled pass uses its own) | teacher
 feedback: sample           # the A2C pass samples its actions
 eval_feedback: argmax
 a2c:                       # fgr2r.agents.base.A2CConfig

@@ -1,2 +1,3 @@
 # R2R (with subinstr=true: FGR2R), the paper's main setting.
-name: r2r
+defaults:
+  - /schema/dataset_r2r@_here_
