@@ -1,16 +1,19 @@
-"""``--help`` of the Hydra commands: the documented options (the comments of the config files,
-which are the documentation) and the README's example commands, instead of Hydra's banner.
+"""``--help`` of the Hydra commands: the option table generated from the schema
+(:mod:`fgr2r.conf.schema`: ``key=default  help (accepted values)``), each agent's own values (the
+comments of its YAML file, with the schema's range where it has one) and the README's example
+commands, instead of Hydra's banner.
 
-Every key of ``fgr2r/conf`` carries a one-line comment with its unit; :func:`documented_options`
-turns a YAML file into ``key=value  comment`` lines, nested keys dotted, a comment's
-continuation lines joined. Hydra's own help stays under ``--hydra-help``.
+:func:`documented_options` turns a YAML file into ``key=value  comment`` lines, nested keys
+dotted, a comment's continuation lines joined. Hydra's own help stays under ``--hydra-help``.
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Sequence
+
+from fgr2r.conf import schema
 
 CONF = Path(__file__).resolve().parent
 _KEY = re.compile(r"^(?P<indent> *)(?P<key>[A-Za-z_][\w.-]*):(?P<value>[^#]*?)\s*(?:#\s?(?P<comment>.*))?$")
@@ -38,16 +41,18 @@ def wants_help(argv: Sequence[str]) -> bool:
     return "--help" in argv or "-h" in argv
 
 
-def documented_options(path: Path, prefix: str = "", skip: Sequence[str] = ("defaults", "hydra")) -> list[str]:
+def documented_options(path: Path, prefix: str = "", skip: Sequence[str] = ("defaults", "hydra"),
+                       accepted: Mapping[str, str] | None = None) -> list[str]:
     """``prefix + key=value  comment`` for every key of the YAML file at ``path`` (sections give
-    their keys a dotted prefix; the top-level keys in ``skip`` and their contents are left out)."""
-    lines: list[str] = []
+    their keys a dotted prefix; the top-level keys in ``skip`` and their contents are left out);
+    ``(what is accepted)`` after the comment of a key in ``accepted``."""
+    entries: list[list[str]] = []  # [option, comment, dotted key] of each line
     stack: list[tuple[int, str]] = []  # (indent, section name) of the open sections
     skipping: int | None = None  # indent of a skipped section
     for raw in path.read_text().splitlines():
         more = _MORE.match(raw)
-        if more and lines and skipping is None:
-            lines[-1] += f" {more['comment'].strip()}"
+        if more and entries and skipping is None:
+            entries[-1][1] += f" {more['comment'].strip()}"
             continue
         m = _KEY.match(raw)
         if not m:
@@ -65,10 +70,12 @@ def documented_options(path: Path, prefix: str = "", skip: Sequence[str] = ("def
         if not value:  # a section
             stack.append((indent, key))
             if m["comment"]:
-                lines.append(_option(f"{name}.*", m["comment"]))
+                entries.append([f"{name}.*", m["comment"], ""])
             continue
-        lines.append(_option(f"{name}={value}", m["comment"]))
-    return lines
+        entries.append([f"{name}={value}", m["comment"] or "", name])
+    accepted = accepted or {}
+    return [_option(option, f"{comment} ({accepted[name]})".strip() if name in accepted else comment)
+            for option, comment, name in entries]
 
 
 def _option(option: str, comment: str | None, width: int = 34) -> str:
@@ -101,24 +108,44 @@ def _indent(lines: Sequence[str]) -> str:
     return "\n".join(f"  {line}" for line in lines)
 
 
+def _schema_lines(node: schema.Node) -> str:
+    return _indent([schema.help_line(o) for o in schema.options([node]).values()])
+
+
+def _node(store: str) -> schema.Node:
+    return next(n for n in (*schema.TRAIN_NODES, *schema.EVAL_NODES) if n.store == store)
+
+
+def _agent_nodes(agent_file: Path) -> list[schema.Node]:
+    """The schema nodes an agent's file names in its defaults list (``/schema/NAME@_here_``)."""
+    return [_node(m) for m in re.findall(r"^\s*- /schema/(\w+)@_here_", agent_file.read_text(), flags=re.MULTILINE)]
+
+
 def train_help(argv: Sequence[str] = ()) -> str:
     """``python -m fgr2r.train --help`` (``agent=NAME --help``: that agent's options)."""
     agent = _choice(argv, "agent", "selfmonitor")
     agent_file = CONF / "agent" / f"{agent}.yaml"
     if not agent_file.is_file():
         agent, agent_file = "selfmonitor", CONF / "agent" / "selfmonitor.yaml"
+    accepted = {k: c.expected for k, c in schema.rules(schema.TRAIN_NODES).items()}
+    agent_lines = documented_options(agent_file, "agent.", accepted=accepted)
+    agent_lines += [schema.help_line(o) for n in _agent_nodes(agent_file) for o in schema.options([n]).values()]
     return _page(
         "usage: python -m fgr2r.train [KEY=VALUE ...]    (Hydra overrides; -m KEY=A,B,... for a sweep)",
         "Trains a follower (with or without the sub-instruction module), evaluates it every eval_every\n"
         "iterations, keeps the best and the last checkpoint, and ends by printing the run folder and\n"
         "the checkpoints' paths. Without the R2R data it trains on the synthetic world.",
         TRAIN_EXAMPLES,
-        [("options (fgr2r/conf/train.yaml):", _indent(documented_options(CONF / "train.yaml"))),
-         ("data (fgr2r/conf/data/default.yaml):", _indent(documented_options(CONF / "data" / "default.yaml", "data."))),
+        [("options (fgr2r.conf.schema.TrainOptions; key=default  what (accepted values)):", _schema_lines(_node("train"))),
+         ("data (fgr2r.conf.schema.DataOptions):", _schema_lines(_node("data"))),
+         ("datasets (dataset=NAME):", _group("dataset")),
+         ("options of dataset=r4r (fgr2r.conf.schema.R4ROptions):",
+          _indent([schema.help_line(o) for o in schema.options([_node("dataset_r4r")]).values()
+                   if o.key != "dataset.name"])),
          ("agents (agent=NAME; each key of the agent's file is agent.KEY=...):", _group("agent")),
          ("features:", _group("features")),
          (f"options of agent={agent} (fgr2r/conf/agent/{agent}.yaml; `agent=NAME --help` shows another's):",
-          _indent(documented_options(agent_file, "agent.")))])
+          _indent(agent_lines))])
 
 
 def eval_help() -> str:
@@ -129,7 +156,8 @@ def eval_help() -> str:
         "(leaderboard format), metrics_<split>.json and steps_<split>.json; prints the metrics and\n"
         "then the folder it wrote. RUN_DIR is the run folder training printed.",
         EVAL_EXAMPLES,
-        [("options (fgr2r/conf/eval.yaml):", _indent(documented_options(CONF / "eval.yaml")))])
+        [("options (fgr2r.conf.schema.EvalOptions; key=default  what (accepted values)):",
+          _schema_lines(_node("eval")))])
 
 
 def _page(usage: str, about: str, examples: Sequence[str], sections: Sequence[tuple[str, str]]) -> str:

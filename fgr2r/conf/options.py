@@ -128,6 +128,8 @@ def show(value) -> str:
         return "null"
     if isinstance(value, bool):
         return str(value).lower()
+    if value == "":
+        return "''"
     if _is_list(value):
         return "[" + ",".join(show(v) for v in value) + "]"
     return str(value)

@@ -367,7 +367,8 @@ def option_table(keys: Iterable[str], nodes: Sequence[Node] = TRAIN_NODES, label
 
 
 def _cell(text: str) -> str:
-    return text.replace("|", "\\|")
+    """Help text in a Markdown cell: ``|`` escaped, ``<EOS>``-like words shown rather than read as HTML."""
+    return text.replace("|", "\\|").replace("<", "&lt;")
 
 
 TABLE_HEAD = ("| option | default | accepted | what |", "|---|---|---|---|")
@@ -375,24 +376,33 @@ TABLE_HEAD = ("| option | default | accepted | what |", "|---|---|---|---|")
 MODULE_KEYS = ("subinstr", "subinstr_module.*", "agent.shift_weight", "agent.a2c_pointer")
 EVAL_MODULE_KEYS = ("oracle_shift", "shift_threshold", "threshold_sweep", "sweep_split", "sweep_metric",
                     "calibration", "min_steps", "eval_subinstr_dir", "merge_single_viewpoint")
-BEGIN, END = "<!-- options: python -m fgr2r.conf.schema --write -->", "<!-- /options -->"
+MARKER = "<!-- options: generated from fgr2r/conf/schema.py by python -m fgr2r.conf.schema --write -->"
 REPO = Path(__file__).resolve().parents[2]
 
 
 def generated_tables() -> dict[Path, list[str]]:
-    """The generated table of each document that holds one (between :data:`BEGIN` and :data:`END`)."""
+    """The generated table of each document that holds one (the table lines after :data:`MARKER`)."""
     module = [*TABLE_HEAD, *option_table(MODULE_KEYS)]
     return {REPO / "README.md": module,
             REPO / "docs" / "module.md": [*module, *option_table(EVAL_MODULE_KEYS, EVAL_NODES, "eval ")]}
 
 
+def committed_table(text: str, name: str = "the document") -> tuple[int, int]:
+    """(first, end) line numbers of the table after the document's one :data:`MARKER` line."""
+    lines = text.split("\n")
+    if lines.count(MARKER) != 1:
+        raise ValueError(f"{name} must hold the line {MARKER} once")
+    first = end = lines.index(MARKER) + 1
+    while end < len(lines) and lines[end].startswith("|"):
+        end += 1
+    return first, end
+
+
 def with_table(text: str, rows: Sequence[str], name: str = "the document") -> str:
-    """``text`` with its generated table replaced by ``rows``."""
-    if text.count(BEGIN) != 1 or text.count(END) != 1:
-        raise ValueError(f"{name} must hold the markers {BEGIN} and {END} once each")
-    head, rest = text.split(BEGIN)
-    _, tail = rest.split(END)
-    return head + BEGIN + "\n" + "\n".join(rows) + "\n" + END + tail
+    """``text`` with the table after its marker replaced by ``rows``."""
+    first, end = committed_table(text, name)
+    lines = text.split("\n")
+    return "\n".join([*lines[:first], *rows, *lines[end:]])
 
 
 def write_tables() -> list[Path]:

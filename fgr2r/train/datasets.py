@@ -35,14 +35,9 @@ def derive_dataset(cfg: DictConfig, log: Callable = print) -> None:
     """The dataset's part of the one derivation step (``cfg`` open): R4R's instruction positions,
     decoding steps and, for an agent with a progress monitor, the progress target's floor replace
     the agent's R2R ones."""
-    name = dataset_name(cfg)
-    if name not in ("r2r", "r4r"):
-        raise ValueError(f"dataset={name}; known: r2r, r4r")
-    if name != "r4r":
+    if dataset_name(cfg) != "r4r":  # dataset.* values are checked before, by the schema's rules
         return
     ds = cfg.dataset
-    if ds.rule not in ("paper", "proposed"):
-        raise ValueError(f"dataset.rule={ds.rule}; known: paper, proposed")
     if ds.speaker is not None:
         if ds.rule != "proposed":
             raise ValueError("dataset.speaker writes the proposed rule's connector sub-instructions: set "

@@ -32,10 +32,14 @@ import torch
 from omegaconf import OmegaConf
 
 from fgr2r.agents.base import A2CConfig
+from fgr2r.conf.options import check_value
+from fgr2r.conf.schema import options
 from fgr2r.train.sampler import EpisodeSampler
 
 if TYPE_CHECKING:
     from fgr2r.train.trainer import Trainer
+
+SHIFT_WEIGHT, A2C_POINTER = (options()[f"agent.{k}"] for k in ("shift_weight", "a2c_pointer"))  # EnvDrop's
 
 
 def _backward(trainer: Trainer, losses: dict[str, torch.Tensor], sync: bool) -> dict[str, float]:
@@ -53,16 +57,12 @@ def imitation(trainer: Trainer) -> dict[str, float]:
     return _backward(trainer, roll.losses, sync=True)
 
 
-SHIFT_WEIGHTS = ("separate", "imitation")
-A2C_POINTERS = ("predicted", "teacher")
-
-
 def imitation_pass_weights(losses: dict[str, torch.Tensor], weight: float, shift_weight: str) -> dict[str, torch.Tensor]:
     """The imitation pass's losses weighted: ``action`` by ``weight`` (EnvDrop's mlWeight); the
     ``shift`` loss by it too when ``shift_weight`` is ``imitation``, on its own weight when
-    ``separate``; the backbone's other losses as they are."""
-    if shift_weight not in SHIFT_WEIGHTS:
-        raise ValueError(f"agent.shift_weight: unknown '{shift_weight}'; known: {', '.join(SHIFT_WEIGHTS)}")
+    ``separate``; the backbone's other losses as they are. Another ``shift_weight`` is the
+    schema's one-line error (a notebook may call this without a derived config)."""
+    check_value("agent.shift_weight", shift_weight, SHIFT_WEIGHT.check)
     scaled = ("action", "shift") if shift_weight == "imitation" else ("action",)
     return {k: weight * v if k in scaled else v for k, v in losses.items()}
 
@@ -81,12 +81,11 @@ def _il_a2c_pair(trainer: Trainer, batches, features, weight: float, last: bool,
     the A2C pass's pointer follows its predicted shifts or the ground truth (``agent.a2c_pointer``)."""
     cfg = trainer.cfg.agent
     a2c = A2CConfig(**OmegaConf.to_container(cfg.a2c))
-    a2c_pointer = str(cfg.get("a2c_pointer", "predicted"))
-    if a2c_pointer not in A2C_POINTERS:
-        raise ValueError(f"agent.a2c_pointer: unknown '{a2c_pointer}'; known: {', '.join(A2C_POINTERS)}")
+    # both checked with the config's other options (fgr2r.conf.schema.EnvDropModuleOptions)
+    a2c_pointer = str(cfg.get("a2c_pointer", A2C_POINTER.default))
     teacher = trainer.model(trainer.env, batches(), features, feedback="teacher", generator=trainer.sample_gen,
                             host_generator=trainer.host_gen)
-    losses = imitation_pass_weights(teacher.losses, weight, str(cfg.get("shift_weight", "separate")))
+    losses = imitation_pass_weights(teacher.losses, weight, str(cfg.get("shift_weight", SHIFT_WEIGHT.default)))
     logged = _backward(trainer, losses, sync=False)
     sampled = trainer.model(trainer.env, batches(), features, feedback=cfg.feedback, generator=trainer.sample_gen,
                             host_generator=trainer.host_gen, a2c=a2c, teacher_forced_shift=a2c_pointer == "teacher")
