@@ -16,7 +16,13 @@ from fgr2r.conf import schema
 from fgr2r.conf.options import PER_AGENT, show
 from fgr2r.errors import DataError
 from fgr2r.models.subinstr import SubInstructionConfig
-from fgr2r.train.config import CONFIG_DIR, EVAL_RULES, TRAIN_RULES, check_overrides, compose
+from fgr2r.train.config import (
+    CONFIG_DIR,
+    EVAL_RULES,
+    TRAIN_RULES,
+    check_overrides,
+    compose,
+)
 
 TRAIN = schema.options(schema.TRAIN_NODES)
 EVAL = schema.options(schema.EVAL_NODES)
@@ -146,8 +152,8 @@ def test_the_committed_option_table_is_the_generated_one(path):
 
 def test_a_changed_default_changes_the_generated_table():
     rows = schema.option_table(["subinstr_module.threshold"])
-    assert rows == ["| `subinstr_module.threshold` | `0.5` | a finite number >= 0 | shift when p_shift > threshold "
-                    "(evaluation); above 1 the pointer never moves (a control) |"]
+    assert rows == [("| `subinstr_module.threshold` | `0.5` | a finite number >= 0 | shift when p_shift > threshold "
+                     "(evaluation); above 1 the pointer never moves (a control) |")]
     drifted = schema.with_table(f"x\n{schema.MARKER}\n| a |\n\ny", ["| b |"])
     assert drifted == f"x\n{schema.MARKER}\n| b |\n\ny"
 
@@ -161,7 +167,7 @@ def test_the_readme_table_names_every_module_option():
 
 def test_train_help_prints_every_schema_option_with_its_default_and_range():
     done = subprocess.run([sys.executable, "-m", "fgr2r.train", "agent=envdrop", "--help"], capture_output=True,
-                          text=True, timeout=120)
+                          text=True, timeout=120, check=False)
     lines = [line.strip() for line in done.stdout.splitlines()]
     missing = [k for k, o in TRAIN.items() if o.default is not PER_AGENT and k != "dataset.name" and not any(
         line.startswith(f"{k}={show(o.default)} ") and line.endswith(f"({o.check.expected})") for line in lines)]
