@@ -173,3 +173,14 @@ def test_train_help_prints_every_schema_option_with_its_default_and_range():
         line.startswith(f"{k}={show(o.default)} ") and line.endswith(f"({o.check.expected})") for line in lines)]
     choices = [line.split()[0] for line in lines if line.startswith("dataset=")]  # dataset.name: the group's choice
     assert (done.returncode, missing, choices) == (0, [], ["dataset=r2r", "dataset=r4r"])
+
+
+def test_the_pragmatic_schema_has_the_defaults_of_the_pragmatic_search():
+    """PragmaticConfig (the search's own options, checked in code) keeps its defaults beside the
+    schema's ``pragmatic.*``; the two must not drift apart."""
+    from dataclasses import fields
+
+    from fgr2r.eval.pragmatic.config import PragmaticConfig
+
+    ours = {f.name: f.default for f in fields(PragmaticConfig)}
+    assert {k: EVAL[f"pragmatic.{k}"].default for k in ours} == ours
