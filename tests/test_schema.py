@@ -27,7 +27,8 @@ from fgr2r.train.config import (
 TRAIN = schema.options(schema.TRAIN_NODES)
 EVAL = schema.options(schema.EVAL_NODES)
 # where each YAML file's keys land in the composed config, and the options that may sit there
-PLACES = {"train.yaml": ("", TRAIN), "eval.yaml": ("", EVAL), "speaker.yaml": None,
+SPEAKER = schema.options(schema.SPEAKER_NODES)
+PLACES = {"train.yaml": ("", TRAIN), "eval.yaml": ("", EVAL), "speaker.yaml": ("", SPEAKER),
           "data/default.yaml": ("data.", TRAIN), "dataset/r2r.yaml": ("dataset.", TRAIN),
           "dataset/r4r.yaml": ("dataset.", TRAIN)}
 
@@ -90,6 +91,16 @@ def test_hydra_composes_exactly_the_schema_defaults(store):
         value = OmegaConf.select(cfg, o.key, default="<absent>")
         got = OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
         assert (o.key, got) == (o.key, o.default)
+
+
+def test_the_speaker_config_composes_the_speaker_schema_defaults():
+    from omegaconf import OmegaConf
+
+    cfg = compose([], config_name="speaker")
+    got = {k: OmegaConf.select(cfg, k) for k, o in SPEAKER.items() if o.default is not PER_AGENT}
+    got = {k: OmegaConf.to_container(v) if OmegaConf.is_config(v) else v for k, v in got.items()}
+    assert got == {k: o.default for k, o in SPEAKER.items() if o.default is not PER_AGENT}
+    assert all(SPEAKER[k].check.test(v) for k, v in yaml_keys(CONFIG_DIR / "speaker.yaml").items() if k in SPEAKER)
 
 
 def test_the_eval_config_composes_the_eval_schema_defaults():

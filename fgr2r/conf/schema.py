@@ -303,6 +303,80 @@ class EvalOptions:
         "speaker is set")
 
 
+# ------------------------------------------------------------------- python -m fgr2r.speak train
+@dataclass(frozen=True)
+class OfficialSpeakerSchedule:
+    """The schedule on the real R2R data (EnvDrop's run/speaker.bash)."""
+
+    iterations: int = option(80000, "training updates", COUNT)
+    batch_size: int = option(64, "instructions per update", COUNT)
+    eval_every: int = option(2000, "BLEU evaluation every N iterations (a choice: the official code gives none)",
+                             COUNT)
+    lr: float = option(1.0e-4, "Adam's learning rate", POSITIVE)
+
+
+@dataclass(frozen=True)
+class SyntheticSpeakerSchedule:
+    """The small default on the synthetic world (a few minutes on 2 CPU cores)."""
+
+    iterations: int = option(400, "training updates", COUNT)
+    batch_size: int = option(32, "instructions per update", COUNT)
+    eval_every: int | None = option(None, "BLEU evaluation every N iterations; null: iterations / 4",
+                                    nullable(COUNT))
+    lr: float = option(1.0e-3, "Adam's learning rate (400 updates at 1e-4 leave BLEU near 0 there)", POSITIVE)
+
+
+@dataclass(frozen=True)
+class SpeakerOptimizer:
+    lr: float | None = option(None, "null: official.lr on real data, synthetic.lr on the synthetic world",
+                              nullable(POSITIVE))
+    weight_decay: float = option(0.0, "Adam's L2 weight decay", NONNEG)
+    grad_clip: float | None = option(40.0, "gradient-norm clip; null or 0: none", nullable(NONNEG))
+
+
+@dataclass(frozen=True)
+class SpeakerRunOptions:
+    """``python -m fgr2r.speak train`` (``conf/speaker.yaml`` names this node; the network's own
+    values, ``speaker.*``, are in that file)."""
+
+    seed: int = option(1, "python, numpy and torch generators are all seeded from it", COUNT0)
+    device: str = option("auto", "auto (cuda when available, else cpu) | cpu | cuda | cuda:N", DEVICE)
+    threads: int | None = option(None, "torch CPU threads (null: torch's default)", nullable(COUNT))
+    iterations: int | None = option(None, "training updates; null: official.iterations on real data, "
+                                    "synthetic.iterations on the synthetic world", nullable(COUNT))
+    batch_size: int | None = option(None, "instructions per update; null: official / synthetic batch_size",
+                                    nullable(COUNT))
+    eval_every: int | None = option(None, "BLEU evaluation every N iterations; null: official / synthetic "
+                                    "eval_every", nullable(COUNT))
+    official: OfficialSpeakerSchedule = section(OfficialSpeakerSchedule)  # noqa: RUF009 (a frozen dataclass)
+    synthetic: SyntheticSpeakerSchedule = section(SyntheticSpeakerSchedule)  # noqa: RUF009 (a frozen dataclass)
+    eval_splits: Sequence[str] = option(["val_seen", "val_unseen"], "the splits BLEU is evaluated on", NAMES)
+    select_split: str = option("val_unseen", "best_<split>_bleu.pt is kept on this split's BLEU-4 (official: val "
+                               "unseen)", NAME)
+    max_eval_paths: int | None = option(None, "evaluate the first N paths of each split (debugging); null: all",
+                                        nullable(COUNT))
+    vocab_min_count: int = option(5, "the vocabulary: R2R train words with at least this count (official 5)", COUNT)
+    log_every: int = option(50, "iterations between loss logs", COUNT)
+    run_dir: str | None = option(None, "null: a new folder runs/<world>/speaker-seed<seed>-<time stamp> "
+                                 "(fgr2r.train.runs)", nullable(TEXT))
+    tensorboard: bool = option(True, "write TensorBoard events", BOOL)
+    progress: bool = option(True, "tqdm bars", BOOL)
+    optimizer: SpeakerOptimizer = section(SpeakerOptimizer, "Adam")  # noqa: RUF009 (a frozen dataclass)
+
+
+@dataclass(frozen=True)
+class SpeakerNetwork:
+    """``speaker.*`` checks (fgr2r.models.speaker.SpeakerConfig; values in ``conf/speaker.yaml``)."""
+
+    word_embedding: int = option(PER_AGENT, "word embedding size", COUNT)
+    hidden: int = option(PER_AGENT, "decoder LSTM and path-context size", COUNT)
+    dropout: float = option(PER_AGENT, "dropout of the encoder outputs, word embeddings, decoder outputs", DROPOUT)
+    feature_dropout: float = option(PER_AGENT, "dropout of the visual channels", DROPOUT)
+    angle_repeat: int = option(PER_AGENT, "repeats of the 4 angle features", COUNT)
+    max_length: int = option(PER_AGENT, "[instruction positions] in training, <BOS> and <EOS> included", COUNT)
+    max_decode: int = option(PER_AGENT, "greedy decoding: at most this many tokens", COUNT)
+
+
 # -------------------------------------------------------------------------------- the nodes
 class Node(NamedTuple):
     """A dataclass of the schema, where its options sit in the composed config (``prefix``) and
@@ -317,6 +391,8 @@ TRAIN_NODES = (Node(TrainOptions, "", "train"), Node(DataOptions, "data.", "data
                Node(R2ROptions, "dataset.", "dataset_r2r"), Node(R4ROptions, "dataset.", "dataset_r4r"),
                Node(AgentOptions, "agent.", None), Node(EnvDropModuleOptions, "agent.", "envdrop_module"))
 EVAL_NODES = (Node(EvalOptions, "", "eval"),)
+SPEAKER_NODES = (Node(SpeakerRunOptions, "", "speaker"), Node(DataOptions, "data.", "data"),
+                 Node(SpeakerNetwork, "speaker.", None))
 
 
 def options(nodes: Sequence[Node] = TRAIN_NODES) -> dict[str, Option]:
@@ -342,7 +418,7 @@ def register() -> None:
     from hydra.core.config_store import ConfigStore
 
     store = ConfigStore.instance()
-    for node in (*TRAIN_NODES, *EVAL_NODES):
+    for node in dict.fromkeys((*TRAIN_NODES, *EVAL_NODES, *SPEAKER_NODES)):
         if node.store is not None:
             store.store(group="schema", name=node.store, node=defaults_of(node.cls))
 

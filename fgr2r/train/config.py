@@ -16,15 +16,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from fgr2r.conf import schema
-from fgr2r.conf.options import (
-    COUNT,
-    DROPOUT,
-    NONNEG,
-    POSITIVE,
-    Check,
-    check_value,
-    nullable,
-)
+from fgr2r.conf.options import Check, check_value
 from fgr2r.devices import resolve_device
 from fgr2r.errors import DataError, os_error, read_json
 from fgr2r.paths import data_root, file_sha256
@@ -67,23 +59,13 @@ def _first_lines(message: str) -> str:
 
 # ---------------------------------------------------------------------------------- checks
 # The type and range of every setting a user sets: dotted key -> Check (what passes, and the
-# same in words). The follower's and the evaluation's come from the schema (fgr2r.conf.schema,
-# where each option is declared once); the speaker's own keys are listed here. A key missing
-# from the config (another agent's, another command's) is skipped.
+# same in words), from the schema (fgr2r.conf.schema), where each option is declared once. A key
+# missing from the config (another agent's) is skipped.
 Rule = Check
 
 TRAIN_RULES: dict[str, Check] = schema.rules(schema.TRAIN_NODES)
 EVAL_RULES: dict[str, Check] = schema.rules(schema.EVAL_NODES)
-_RUN = {k: TRAIN_RULES[k] for k in ("seed", "device", "threads", "iterations", "batch_size", "eval_every", "log_every",
-                                    "tensorboard", "progress")}
-SPEAKER_RULES: dict[str, Check] = {
-    **_RUN, **{k: c for k, c in TRAIN_RULES.items() if k.startswith("data.")},
-    **{f"{s}.{k}": COUNT for s in ("official", "synthetic") for k in ("iterations", "batch_size")},
-    "official.eval_every": COUNT, "synthetic.eval_every": nullable(COUNT), "official.lr": POSITIVE,
-    "synthetic.lr": POSITIVE, "max_eval_paths": nullable(COUNT), "vocab_min_count": COUNT,
-    **{f"speaker.{k}": COUNT for k in ("word_embedding", "hidden", "angle_repeat", "max_length", "max_decode")},
-    "speaker.dropout": DROPOUT, "speaker.feature_dropout": DROPOUT,
-    "optimizer.lr": nullable(POSITIVE), "optimizer.weight_decay": NONNEG, "optimizer.grad_clip": nullable(NONNEG)}
+SPEAKER_RULES: dict[str, Check] = schema.rules(schema.SPEAKER_NODES)
 _ABSENT = object()
 
 
