@@ -1,4 +1,4 @@
-"""``--help`` of the Hydra commands: the config files' documented options and the README's examples."""
+"""``--help`` of the Hydra commands: the schema's options, each agent's documented values and the README's examples."""
 
 import subprocess
 import sys
