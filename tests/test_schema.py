@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from fgr2r.conf import schema
-from fgr2r.conf.options import PER_AGENT, show
+from fgr2r.conf.options import FROM_YAML, show
 from fgr2r.errors import DataError
 from fgr2r.models.subinstr import SubInstructionConfig
 from fgr2r.train.config import (
@@ -47,7 +47,7 @@ def yaml_keys(path: Path, prefix: str = "") -> dict[str, object]:
 
 def redeclared(path: Path, prefix: str, known: dict) -> list[str]:
     """The schema options (with a default of their own) that a YAML file sets again."""
-    return sorted(k for k in yaml_keys(path, prefix) if k in known and known[k].default is not PER_AGENT)
+    return sorted(k for k in yaml_keys(path, prefix) if k in known and known[k].default is not FROM_YAML)
 
 
 def conf_files() -> list[tuple[Path, str, dict]]:
@@ -97,9 +97,9 @@ def test_the_speaker_config_composes_the_speaker_schema_defaults():
     from omegaconf import OmegaConf
 
     cfg = compose([], config_name="speaker")
-    got = {k: OmegaConf.select(cfg, k) for k, o in SPEAKER.items() if o.default is not PER_AGENT}
+    got = {k: OmegaConf.select(cfg, k) for k, o in SPEAKER.items() if o.default is not FROM_YAML}
     got = {k: OmegaConf.to_container(v) if OmegaConf.is_config(v) else v for k, v in got.items()}
-    assert got == {k: o.default for k, o in SPEAKER.items() if o.default is not PER_AGENT}
+    assert got == {k: o.default for k, o in SPEAKER.items() if o.default is not FROM_YAML}
     assert all(SPEAKER[k].check.test(v) for k, v in yaml_keys(CONFIG_DIR / "speaker.yaml").items() if k in SPEAKER)
 
 
@@ -180,7 +180,7 @@ def test_train_help_prints_every_schema_option_with_its_default_and_range():
     done = subprocess.run([sys.executable, "-m", "fgr2r.train", "agent=envdrop", "--help"], capture_output=True,
                           text=True, timeout=120, check=False)
     lines = [line.strip() for line in done.stdout.splitlines()]
-    missing = [k for k, o in TRAIN.items() if o.default is not PER_AGENT and k != "dataset.name" and not any(
+    missing = [k for k, o in TRAIN.items() if o.default is not FROM_YAML and k != "dataset.name" and not any(
         line.startswith(f"{k}={show(o.default)} ") and line.endswith(f"({o.check.expected})") for line in lines)]
     choices = [line.split()[0] for line in lines if line.startswith("dataset=")]  # dataset.name: the group's choice
     assert (done.returncode, missing, choices) == (0, [], ["dataset=r2r", "dataset=r4r"])

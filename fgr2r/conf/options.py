@@ -65,12 +65,12 @@ def one_of(*choices: str) -> Check:
     return Check(lambda v: isinstance(v, str) and v in choices, "one of " + ", ".join(choices))
 
 
-PER_AGENT = "<the agent's>"  # the default of an option whose value each agent's YAML file gives
+FROM_YAML = "<its YAML file's>"  # the default of an option whose value a YAML file gives (each agent's own)
 
 
 def option(default: Any, help: str, check: Check) -> Any:
     """A dataclass field that is an option: ``default`` (a list is copied per instance;
-    :data:`PER_AGENT`: set by each agent's file), one line of ``help``, and its ``check``."""
+    :data:`FROM_YAML`: set by a YAML file, each agent's), one line of ``help``, and its ``check``."""
     meta = {"help": help, "check": check}
     if isinstance(default, list):
         return dataclasses.field(default_factory=lambda: list(default), metadata=meta)
@@ -110,14 +110,14 @@ def options_of(cls: type, prefix: str = "") -> list[Option]:
 
 def defaults_of(cls: type) -> dict[str, Any]:
     """The nested plain tree of ``cls``'s defaults (what Hydra composes), options whose default is
-    :data:`PER_AGENT` left out."""
+    :data:`FROM_YAML` left out."""
     tree: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         if "section" in f.metadata:
             tree[f.name] = defaults_of(f.metadata["section"])
             continue
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        if default is not PER_AGENT:
+        if default is not FROM_YAML:
             tree[f.name] = default
     return tree
 

@@ -32,10 +32,10 @@ from fgr2r.conf.options import (
     DROPOUT,
     FRACTION,
     FRACTIONS,
+    FROM_YAML,
     NAME,
     NAMES,
     NONNEG,
-    PER_AGENT,
     POSITIVE,
     RESUME,
     TEXT,
@@ -182,31 +182,31 @@ class R4ROptions:
 
 @dataclass(frozen=True)
 class OptimizerOptions:
-    lr: float = option(PER_AGENT, "learning rate", POSITIVE)
-    weight_decay: float = option(PER_AGENT, "L2 weight decay (the official optimisers get none unless set)", NONNEG)
-    grad_clip: float | None = option(PER_AGENT, "gradient-norm clip; null: none", nullable(NONNEG))
+    lr: float = option(FROM_YAML, "learning rate", POSITIVE)
+    weight_decay: float = option(FROM_YAML, "L2 weight decay (the official optimisers get none unless set)", NONNEG)
+    grad_clip: float | None = option(FROM_YAML, "gradient-norm clip; null: none", nullable(NONNEG))
 
 
 @dataclass(frozen=True)
 class BackboneParams:
     """The sizes and rates the backbones share (each backbone's dataclass holds the rest)."""
 
-    word_embedding: int = option(PER_AGENT, "word embedding size", COUNT)
-    hidden: int = option(PER_AGENT, "LSTM size", COUNT)
-    projection: int = option(PER_AGENT, "width of the candidate MLP (Self-Monitoring)", COUNT)
-    action_embedding: int = option(PER_AGENT, "action embedding size (Seq2Seq, EnvDrop)", COUNT)
-    max_length: int = option(PER_AGENT, "[instruction positions]", COUNT)
-    max_steps: int = option(PER_AGENT, "[decoding steps]", COUNT)
-    angle_repeat: int = option(PER_AGENT, "repeats of the 4 angle features", COUNT)
-    dropout: float = option(PER_AGENT, "the backbone's dropout", DROPOUT)
-    positional_dropout: float = option(PER_AGENT, "dropout of the positional encoding (Self-Monitoring)", DROPOUT)
-    feature_dropout: float = option(PER_AGENT, "dropout of the visual channels (EnvDrop)", DROPOUT)
-    success_distance: float = option(PER_AGENT, "[m] the progress target is 1 within it (Self-Monitoring)", NONNEG)
-    progress_weight: float = option(PER_AGENT, "the progress monitor's loss weight (Self-Monitoring)", NONNEG)
-    progress_floor: float | None = option(PER_AGENT, "the lowest progress target; null: unbounded "
+    word_embedding: int = option(FROM_YAML, "word embedding size", COUNT)
+    hidden: int = option(FROM_YAML, "LSTM size", COUNT)
+    projection: int = option(FROM_YAML, "width of the candidate MLP (Self-Monitoring)", COUNT)
+    action_embedding: int = option(FROM_YAML, "action embedding size (Seq2Seq, EnvDrop)", COUNT)
+    max_length: int = option(FROM_YAML, "[instruction positions]", COUNT)
+    max_steps: int = option(FROM_YAML, "[decoding steps]", COUNT)
+    angle_repeat: int = option(FROM_YAML, "repeats of the 4 angle features", COUNT)
+    dropout: float = option(FROM_YAML, "the backbone's dropout", DROPOUT)
+    positional_dropout: float = option(FROM_YAML, "dropout of the positional encoding (Self-Monitoring)", DROPOUT)
+    feature_dropout: float = option(FROM_YAML, "dropout of the visual channels (EnvDrop)", DROPOUT)
+    success_distance: float = option(FROM_YAML, "[m] the progress target is 1 within it (Self-Monitoring)", NONNEG)
+    progress_weight: float = option(FROM_YAML, "the progress monitor's loss weight (Self-Monitoring)", NONNEG)
+    progress_floor: float | None = option(FROM_YAML, "the lowest progress target; null: unbounded "
                                              "(Self-Monitoring; dataset=r4r sets dataset.progress_floor)",
                                              nullable(BELOW_ONE))
-    progress_monitor: bool = option(PER_AGENT, "Self-Monitoring's progress monitor (off with subinstr=true, as in "
+    progress_monitor: bool = option(FROM_YAML, "Self-Monitoring's progress monitor (off with subinstr=true, as in "
                                     "the paper)", BOOL)
 
 
@@ -214,13 +214,13 @@ class BackboneParams:
 class AgentOptions:
     """``agent.*`` that every agent has; their values are in the agent's file (``agent=NAME``)."""
 
-    batch_size: int = option(PER_AGENT, "the official batch size (per pass)", COUNT)
-    iterations: int = option(PER_AGENT, "the official number of updates", COUNT)
-    eval_every: int = option(PER_AGENT, "evaluation interval [iterations]", COUNT)
-    imitation_weight: float = option(PER_AGENT, "the imitation loss's weight beside A2C (EnvDrop's mlWeight)", NONNEG)
-    feedback: str = option(PER_AGENT, "training actions: teacher | sample (student forcing) | argmax",
+    batch_size: int = option(FROM_YAML, "the official batch size (per pass)", COUNT)
+    iterations: int = option(FROM_YAML, "the official number of updates", COUNT)
+    eval_every: int = option(FROM_YAML, "evaluation interval [iterations]", COUNT)
+    imitation_weight: float = option(FROM_YAML, "the imitation loss's weight beside A2C (EnvDrop's mlWeight)", NONNEG)
+    feedback: str = option(FROM_YAML, "training actions: teacher | sample (student forcing) | argmax",
                            one_of(*FEEDBACK))
-    eval_feedback: str = option(PER_AGENT, "evaluation actions: argmax | sample", one_of("argmax", "sample"))
+    eval_feedback: str = option(FROM_YAML, "evaluation actions: argmax | sample", one_of("argmax", "sample"))
     params: BackboneParams = section(BackboneParams)  # noqa: RUF009 (a frozen dataclass)
     optimizer: OptimizerOptions = section(OptimizerOptions)  # noqa: RUF009 (a frozen dataclass)
 
@@ -371,13 +371,13 @@ class SpeakerRunOptions:
 class SpeakerNetwork:
     """``speaker.*`` checks (fgr2r.models.speaker.SpeakerConfig; values in ``conf/speaker.yaml``)."""
 
-    word_embedding: int = option(PER_AGENT, "word embedding size", COUNT)
-    hidden: int = option(PER_AGENT, "decoder LSTM and path-context size", COUNT)
-    dropout: float = option(PER_AGENT, "dropout of the encoder outputs, word embeddings, decoder outputs", DROPOUT)
-    feature_dropout: float = option(PER_AGENT, "dropout of the visual channels", DROPOUT)
-    angle_repeat: int = option(PER_AGENT, "repeats of the 4 angle features", COUNT)
-    max_length: int = option(PER_AGENT, "[instruction positions] in training, <BOS> and <EOS> included", COUNT)
-    max_decode: int = option(PER_AGENT, "greedy decoding: at most this many tokens", COUNT)
+    word_embedding: int = option(FROM_YAML, "word embedding size", COUNT)
+    hidden: int = option(FROM_YAML, "decoder LSTM and path-context size", COUNT)
+    dropout: float = option(FROM_YAML, "dropout of the encoder outputs, word embeddings, decoder outputs", DROPOUT)
+    feature_dropout: float = option(FROM_YAML, "dropout of the visual channels", DROPOUT)
+    angle_repeat: int = option(FROM_YAML, "repeats of the 4 angle features", COUNT)
+    max_length: int = option(FROM_YAML, "[instruction positions] in training, <BOS> and <EOS> included", COUNT)
+    max_decode: int = option(FROM_YAML, "greedy decoding: at most this many tokens", COUNT)
 
 
 # -------------------------------------------------------------------------------- the nodes
