@@ -1,6 +1,6 @@
 """A training callback that draws a few evaluated episodes to TensorBoard after each evaluation.
 
-``tb_pictures: N`` (``conf/train.yaml``) picks N episodes of ``select.split`` once (a fixed,
+``tb_pictures=N`` (``fgr2r.conf.schema.TrainOptions``) picks N episodes of ``select.split`` once (a fixed,
 seeded choice, so the same episodes are watched across training) and, after every evaluation,
 renders them (:func:`fgr2r.viz.trajectory.add_episode_figures`) from the files the evaluation
 just wrote (``RUN_DIR/eval/iterNNNNNN/``). It must come after ``evaluate_and_select`` in the
