@@ -13,9 +13,9 @@ import pytest
 import yaml
 
 from fgr2r.conf import schema
-from fgr2r.conf.options import FROM_YAML, show
 from fgr2r.errors import DataError
 from fgr2r.models.subinstr import SubInstructionConfig
+from fgr2r.options import FROM_YAML, show
 from fgr2r.train.config import (
     CONFIG_DIR,
     EVAL_RULES,
@@ -123,7 +123,7 @@ def test_each_agent_s_own_values_pass_the_schema_checks():
 def test_a_key_two_nodes_share_must_be_declared_alike():
     from dataclasses import dataclass
 
-    from fgr2r.conf.options import NAME, option
+    from fgr2r.options import NAME, option
 
     @dataclass(frozen=True)
     class Other:

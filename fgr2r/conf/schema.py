@@ -1,5 +1,5 @@
 """The schema of the commands' options: each declared once, with its default, type and range
-(a :class:`fgr2r.conf.options.Check`) and one line of help.
+(a :class:`fgr2r.options.Check`) and one line of help.
 
 The YAML files under ``fgr2r/conf`` only choose between the schema's nodes (their ``defaults``
 lists name ``/schema/...``, registered in Hydra's ConfigStore by :func:`register`) and hold what
@@ -24,7 +24,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
-from fgr2r.conf.options import (
+from fgr2r.devices import DEVICE_NAMES, valid_device
+from fgr2r.models.subinstr import SubInstructionConfig
+from fgr2r.options import (
     BELOW_ONE,
     BOOL,
     COUNT,
@@ -49,12 +51,10 @@ from fgr2r.conf.options import (
     section,
     show,
 )
-from fgr2r.devices import DEVICE_NAMES, valid_device
-from fgr2r.eval.threshold import SWEEP_METRICS
-from fgr2r.models.subinstr import SubInstructionConfig
 
 DEVICE = Check(valid_device, DEVICE_NAMES)
 METRICS = ("sr", "spl", "ndtw", "sdtw", "cls", "osr", "ne", "pl")  # what a run's evaluation reports
+SWEEP_METRICS = METRICS[:6]  # those where higher is better: a threshold sweep maximises one of them
 FEEDBACK = ("teacher", "sample", "argmax")
 
 

@@ -18,8 +18,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-# metrics where higher is better (the sweep maximises one of them)
-SWEEP_METRICS = ("sr", "spl", "ndtw", "sdtw", "cls", "osr")
+from fgr2r.conf.schema import SWEEP_METRICS
+
 PAPER_THRESHOLD = 0.5
 
 

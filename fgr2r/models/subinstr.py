@@ -45,7 +45,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from fgr2r.conf.options import (
+from fgr2r.models.dropout import Dropout
+from fgr2r.options import (
     BOOL,
     COUNT,
     DROPOUT,
@@ -55,7 +56,6 @@ from fgr2r.conf.options import (
     one_of,
     option,
 )
-from fgr2r.models.dropout import Dropout
 from fgr2r.transfers import to_device
 
 SPANS = ("current", "current_eos", "current_next", "adjacent")

@@ -16,9 +16,9 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from fgr2r.conf import schema
-from fgr2r.conf.options import Check, check_value
 from fgr2r.devices import resolve_device
 from fgr2r.errors import DataError, os_error, read_json
+from fgr2r.options import Check, check_value
 from fgr2r.paths import data_root, file_sha256
 from fgr2r.perf import choose_threads
 from fgr2r.train.datasets import derive_dataset

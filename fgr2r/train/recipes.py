@@ -32,8 +32,8 @@ import torch
 from omegaconf import OmegaConf
 
 from fgr2r.agents.base import A2CConfig
-from fgr2r.conf.options import check_value
 from fgr2r.conf.schema import options
+from fgr2r.options import check_value
 from fgr2r.train.sampler import EpisodeSampler
 
 if TYPE_CHECKING:

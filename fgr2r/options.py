@@ -102,7 +102,7 @@ def options_of(cls: type, prefix: str = "") -> list[Option]:
             found += options_of(f.metadata["section"], key + ".")
             continue
         if "check" not in f.metadata:
-            raise TypeError(f"{cls.__name__}.{f.name} is not declared with fgr2r.conf.options.option")
+            raise TypeError(f"{cls.__name__}.{f.name} is not declared with fgr2r.options.option")
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         found.append(Option(key, default, f.metadata["help"], f.metadata["check"]))
     return found
