@@ -22,8 +22,6 @@ import numpy as np
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
 from common import emit, real_data_root
 
-from fgr2r.data.episodes import load_fgr2r
-from fgr2r.data.graph import NavGraph
 from fgr2r.data.aligner import (
     ObjectIndex,
     SubPathAligner,
@@ -32,6 +30,8 @@ from fgr2r.data.aligner import (
     fit_weights,
     proportional_sub_paths,
 )
+from fgr2r.data.episodes import load_fgr2r
+from fgr2r.data.graph import NavGraph
 
 
 def main(argv=None) -> int:

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import emit, real_data_root
 from train_step import overrides
 
-from fgr2r.train.config import compose, derive
+from fgr2r.run.config import compose, derive
 from fgr2r.train.trainer import Trainer
 from fgr2r.transfers import EMULATED_DEVICE, TrafficCounter
 

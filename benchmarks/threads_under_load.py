@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import emit  # noqa: E402
 
 from fgr2r.perf import choose_threads, usable_cores  # noqa: E402
-from fgr2r.train.config import compose, derive  # noqa: E402
+from fgr2r.run.config import compose, derive  # noqa: E402
 from fgr2r.train.trainer import Trainer  # noqa: E402
 
 

@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import emit, real_data_root
 from train_step import measure, overrides
 
-from fgr2r.train.config import compose
+from fgr2r.run.config import compose
 from fgr2r.train.trainer import train
 
 

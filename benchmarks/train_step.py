@@ -42,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import emit, real_data_root  # noqa: E402
 
 from fgr2r.agents.registry import known_backbones  # noqa: E402
-from fgr2r.train.config import compose, derive  # noqa: E402
+from fgr2r.run.config import compose, derive  # noqa: E402
 from fgr2r.train.trainer import Trainer  # noqa: E402
 
 SIMULATOR_CALLS = ("reset_arrays", "step")

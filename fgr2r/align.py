@@ -20,12 +20,12 @@ import time
 from collections.abc import Sequence
 
 from fgr2r.atomic import checked_target, write_json
-from fgr2r.errors import ArgumentParser, DataError, run_command
-from fgr2r.paths import data_root
 from fgr2r.data.aligner import (
     SubPathAligner,
     make_generated_train,
 )
+from fgr2r.errors import ArgumentParser, DataError, run_command
+from fgr2r.paths import data_root
 
 
 def _scans_of(items: list, file: str) -> list[str]:

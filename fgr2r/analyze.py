@@ -35,7 +35,7 @@ def _data_root(args, ev: an.Evaluation) -> str:
     cfg_file = ev.run_dir / "config.yaml"
     if not cfg_file.exists():
         raise DataError("no config.yaml to find the data root (pass --data-dir)", file=str(cfg_file))
-    from fgr2r.train.config import read_run_config
+    from fgr2r.run.config import read_run_config
 
     return str(read_run_config(cfg_file, ("data.root",)).data.root)
 

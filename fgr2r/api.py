@@ -41,11 +41,11 @@ from fgr2r.eval.pragmatic import (
     search_routes,
 )
 from fgr2r.eval.run import evaluate_checkpoint, load_experiment
-from fgr2r.train.checkpoint import export_checkpoint, load_checkpoint
-from fgr2r.train.config import compose, derive
-from fgr2r.train.experiment import Experiment, build_experiment
+from fgr2r.run.checkpoint import export_checkpoint, load_checkpoint
+from fgr2r.run.config import compose, derive
+from fgr2r.run.experiment import Experiment, build_experiment
+from fgr2r.run.speaker_io import load_speaker
 from fgr2r.train.speaker import train_speaker
-from fgr2r.train.speaker_io import load_speaker
 from fgr2r.train.trainer import train
 from fgr2r.viz.trajectory import plot_episode
 

@@ -17,7 +17,13 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from fgr2r.data.episodes import Released, load_released, parse_new_instructions, read_items, split_file
+from fgr2r.data.episodes import (
+    Released,
+    load_released,
+    parse_new_instructions,
+    read_items,
+    split_file,
+)
 from fgr2r.errors import ArgumentParser, DataError, run_command
 from fgr2r.text.agreement import Agreement, agreement
 from fgr2r.text.chunker import chunk

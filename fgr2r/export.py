@@ -9,7 +9,7 @@ import sys
 from collections.abc import Sequence
 
 from fgr2r.errors import ArgumentParser, run_command
-from fgr2r.train.checkpoint import export_checkpoint
+from fgr2r.run.checkpoint import export_checkpoint
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -19,7 +19,7 @@ from fgr2r.data.graph import NavGraph
 from fgr2r.errors import ArgumentParser, DataError, count, run_command
 from fgr2r.eval.analysis import load_evaluation, load_split_episodes
 from fgr2r.eval.score import score
-from fgr2r.train.config import read_run_config
+from fgr2r.run.config import read_run_config
 from fgr2r.viz.trajectory import plot_episode
 
 HIGHER_IS_BETTER = {"ndtw": True, "ne": False}

@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             describe = None
             if args.speaker:
                 from fgr2r.devices import resolve_device
-                from fgr2r.train.speaker_io import speaker_describer
+                from fgr2r.run.speaker_io import speaker_describer
 
                 describe = speaker_describer(args.speaker, args.data_dir, resolve_device(args.device))
             joined, stats = generate_fgr4r(items, graph, args.rule, describe, args.distance_threshold, str(src))

@@ -61,7 +61,7 @@ def _add_sample_paths(sub) -> None:
 
 def _run_train(args: argparse.Namespace) -> int:
     from fgr2r.paths import shown_path
-    from fgr2r.train.config import compose
+    from fgr2r.run.config import compose
     from fgr2r.train.speaker import train_speaker
 
     summary = train_speaker(compose(args.overrides, config_name="speaker"), overrides=args.overrides)
@@ -82,7 +82,7 @@ def _add_train(sub) -> None:
 
 
 def _load(args):
-    from fgr2r.train.speaker_io import load_speaker, speaker_world
+    from fgr2r.run.speaker_io import load_speaker, speaker_world
 
     loaded = load_speaker(args.speaker, "cpu")
     cfg, graph, env, features = speaker_world(loaded, args.data_root, args.device, log=lambda *a: None)
@@ -91,7 +91,7 @@ def _load(args):
 
 def _run_generate(args: argparse.Namespace) -> int:
     from fgr2r.data.sample_paths import read_paths, write_paths
-    from fgr2r.train.speaker_io import SpeakerPath, generate_for
+    from fgr2r.run.speaker_io import SpeakerPath, generate_for
 
     checked_target(args.out, [args.paths, args.speaker])  # a bad -o (or an input) fails now, not after the decoding
 
@@ -120,7 +120,7 @@ def write_provenance(data_file, record: dict) -> Path:
     what wrote it, from which inputs (with sha256), when, and the library's git commit."""
     import datetime
 
-    from fgr2r.train.run_info import git_sha
+    from fgr2r.run.info import git_sha
 
     side = Path(f"{data_file}.provenance.json")
     write_text(side, json.dumps({**record, "created": datetime.datetime.now(datetime.timezone.utc).isoformat(),
@@ -145,7 +145,7 @@ def _add_generate(sub) -> None:
 
 
 def _run_bleu(args: argparse.Namespace) -> int:
-    from fgr2r.train.speaker_io import speaker_bleu, split_paths
+    from fgr2r.run.speaker_io import speaker_bleu, split_paths
 
     loaded, cfg, graph, env, features = _load(args)
     paths = split_paths(args.split, cfg.data.root, graph, args.max_paths)

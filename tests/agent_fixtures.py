@@ -3,8 +3,8 @@
 
 from __future__ import annotations
 
-from fgr2r.train.config import compose, derive  # noqa: I001
-from fgr2r.train.experiment import build_experiment
+from fgr2r.run.config import compose, derive  # noqa: I001
+from fgr2r.run.experiment import build_experiment
 
 TINY = {
     "selfmonitor": ["agent.params.hidden=64", "agent.params.projection=64", "agent.params.word_embedding=32"],

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-
 from agent_fixtures import tiny_overrides
-from fgr2r.train.config import compose, derive
+
+from fgr2r.run.config import compose, derive
 from fgr2r.train.trainer import Trainer
 
 QUIET = lambda *a, **k: None  # noqa: E731

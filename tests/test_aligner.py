@@ -265,8 +265,8 @@ def test_with_a_progress_bar_the_chunker_runs_in_batches_and_gives_the_same_item
 
 
 def test_generating_train_sub_instructions_without_the_parser_is_one_line_with_both_ways_out(world, monkeypatch):
+    from fgr2r.run.experiment import generate_train_subinstr
     from fgr2r.text import parsers
-    from fgr2r.train.experiment import generate_train_subinstr
 
     root, vps, _ = world
     (root / "R2R").mkdir()
@@ -347,7 +347,7 @@ def _generated_file(path, vps, settings):
 @pytest.mark.parametrize("recorded, stale", [("the run's", False), ("an older version", True), ("none", False)])
 def test_training_regenerates_a_cached_train_file_only_when_it_records_other_settings(world, monkeypatch, recorded,
                                                                                       stale):
-    from fgr2r.train import experiment
+    from fgr2r.run import experiment
 
     root, vps, _ = world
     src = _train_source(root, vps)
@@ -364,7 +364,7 @@ def test_training_regenerates_a_cached_train_file_only_when_it_records_other_set
 @pytest.mark.parametrize("change, field", [({"version": al.ALIGNER_VERSION + 1}, "version"),
                                            ({"source_sha256": "0" * 64}, "source_sha256")])
 def test_a_given_generated_train_file_of_other_settings_is_refused_naming_the_setting(world, tmp_path, change, field):
-    from fgr2r.train.experiment import train_subinstr_file
+    from fgr2r.run.experiment import train_subinstr_file
 
     root, vps, _ = world
     src = _train_source(root, vps)
@@ -376,7 +376,7 @@ def test_a_given_generated_train_file_of_other_settings_is_refused_naming_the_se
 
 
 def test_a_given_train_file_generated_from_the_run_s_split_or_recording_nothing_is_taken(world, tmp_path):
-    from fgr2r.train.experiment import train_subinstr_file
+    from fgr2r.run.experiment import train_subinstr_file
 
     root, vps, _ = world
     src = _train_source(root, vps)

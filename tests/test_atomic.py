@@ -58,7 +58,7 @@ def test_a_full_disk_is_one_error_naming_the_target_and_leaves_nothing(tmp_path,
     """torch.save fails half-way with ENOSPC: the export command says so in one line; no
     temporary file, and no file at all at the final path."""
     from fgr2r import export
-    from fgr2r.train import checkpoint
+    from fgr2r.run import checkpoint
 
     src = tmp_path / "run" / "checkpoints" / "last.pt"
     src.parent.mkdir(parents=True)

@@ -4,13 +4,13 @@ augmented, then train alone), and the sub-instructions of augmented instructions
 import json
 
 import pytest
-
 from agent_fixtures import tiny_overrides
+
+from fgr2r.data.aligner import chunk_and_align
 from fgr2r.data.episodes import read_items
 from fgr2r.errors import DataError
-from fgr2r.data.aligner import chunk_and_align
-from fgr2r.train.augment import load_augmented_episodes
-from fgr2r.train.config import compose, derive
+from fgr2r.run.augment import load_augmented_episodes
+from fgr2r.run.config import compose, derive
 from fgr2r.train.trainer import Trainer
 
 QUIET = lambda *a, **k: None  # noqa: E731

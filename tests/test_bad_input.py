@@ -16,7 +16,14 @@ import torch
 from omegaconf import OmegaConf
 
 from fgr2r.errors import DataError, read_json
-from fgr2r.train.config import EVAL_RULES, SPEAKER_RULES, TRAIN_RULES, check_overrides, compose, derive
+from fgr2r.run.config import (
+    EVAL_RULES,
+    SPEAKER_RULES,
+    TRAIN_RULES,
+    check_overrides,
+    compose,
+    derive,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -214,14 +221,14 @@ def _agent(name: str, subinstr: bool):
     (("seq2seq", False), ("selfmonitor", False), "the weights are not this model's (another agent?): missing"),
 ])
 def test_weights_of_another_model_are_one_clear_error(saved, loaded, expected):
-    from fgr2r.train.checkpoint import load_weights
+    from fgr2r.run.checkpoint import load_weights
 
     with pytest.raises(DataError, match="^" + re.escape(f"x.pt: field 'model': {expected}")):
         load_weights(_agent(*loaded), _agent(*saved).state_dict(), "x.pt")
 
 
 def test_resuming_from_another_agents_checkpoint_is_refused():
-    from fgr2r.train.checkpoint import check_same_run
+    from fgr2r.run.checkpoint import check_same_run
 
     cfg = OmegaConf.create({"agent": {"name": "selfmonitor"}, "subinstr": True})
     check_same_run({"config": {"agent": {"name": "selfmonitor"}, "subinstr": True}}, cfg, "last.pt")
@@ -231,7 +238,7 @@ def test_resuming_from_another_agents_checkpoint_is_refused():
 
 
 def test_resuming_a_checkpoint_of_another_dataset_or_fgr4r_rule_is_refused():
-    from fgr2r.train.checkpoint import check_same_run
+    from fgr2r.run.checkpoint import check_same_run
 
     def run(name, rule="paper"):
         return {"agent": {"name": "selfmonitor"}, "subinstr": True, "dataset": {"name": name, "rule": rule}}
@@ -363,7 +370,7 @@ def test_a_half_written_last_metrics_line_is_left_out(tmp_path, capsys):
     assert curves.main([str(run)]) == 0
     out = capsys.readouterr().out
     assert "| 10 | 25.0 |" in out and "| 20 | 50.0 |" in out and "| 30 |" not in out
-    from fgr2r.train.logger import read_metrics
+    from fgr2r.run.logger import read_metrics
 
     assert [r["iteration"] for r in read_metrics(run / "metrics.jsonl")] == [10, 20]
 

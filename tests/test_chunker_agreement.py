@@ -6,9 +6,14 @@ import importlib.util
 import pytest
 
 from fgr2r.chunk_agreement import evaluate, hypotheses_from_file
-from fgr2r.errors import DataError
 from fgr2r.data.episodes import load_released
-from fgr2r.text.agreement import agreement, boundaries, instruction_agreement, position_map
+from fgr2r.errors import DataError
+from fgr2r.text.agreement import (
+    agreement,
+    boundaries,
+    instruction_agreement,
+    position_map,
+)
 
 REF = [["walk", "past", "the", "sofa"], ["and", "turn", "left"], ["stop"]]
 

@@ -10,8 +10,8 @@ from fgr2r.agents.base import Agent
 from fgr2r.agents.registry import build_backbone, known_backbones
 from fgr2r.errors import DataError
 from fgr2r.models.subinstr import SubInstructionConfig
-from fgr2r.train.config import CONFIG_DIR, compose, derive
-from fgr2r.train.experiment import build_experiment
+from fgr2r.run.config import CONFIG_DIR, compose, derive
+from fgr2r.run.experiment import build_experiment
 
 AGENTS = sorted(p.stem for p in (CONFIG_DIR / "agent").glob("*.yaml"))
 FEATURES = sorted(p.stem for p in (CONFIG_DIR / "features").glob("*.yaml"))

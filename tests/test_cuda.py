@@ -15,12 +15,24 @@ from collections import Counter
 import numpy as np
 import pytest
 import torch
-
 from agent_fixtures import tiny_overrides
-from device_runs import AGENTS, QUIET, differences, first_moves, run_updates, same_distribution
-from fgr2r.data.features import FeatureTable, InMemoryFeatureStore, allocate_features, write_memmap_store
-from fgr2r.train.checkpoint import load_checkpoint
-from fgr2r.train.config import compose, derive
+from device_runs import (
+    AGENTS,
+    QUIET,
+    differences,
+    first_moves,
+    run_updates,
+    same_distribution,
+)
+
+from fgr2r.data.features import (
+    FeatureTable,
+    InMemoryFeatureStore,
+    allocate_features,
+    write_memmap_store,
+)
+from fgr2r.run.checkpoint import load_checkpoint
+from fgr2r.run.config import compose, derive
 from fgr2r.train.trainer import Trainer
 
 cuda = pytest.mark.cuda
@@ -59,10 +71,9 @@ def test_the_comparison_reports_a_real_difference(cpu_reference, real_root, tmp_
 @pytest.mark.realdata
 @pytest.mark.parametrize("agent", AGENTS)
 def test_the_comparable_runs_have_no_dropout_and_no_sampling(real_root, tmp_path, agent):
-    from torch import nn
-
     from agent_fixtures import tiny_experiment
     from device_runs import comparable_overrides
+    from torch import nn
 
     cfg, exp = tiny_experiment(real_root, agent, True, tmp_path, extra=comparable_overrides(agent))
     rates = {name: m.p for name, m in exp.agent.named_modules() if isinstance(m, nn.Dropout)}
@@ -137,7 +148,10 @@ def _dropped(device: str, seed: int, kind: str, p: float = 0.3, dim: int = 64, a
     """What EnvDrop's dropouts leave of ones: the feature dropout of a (256, 36, dim + angles)
     input (the angle channels must stay 1), or 4,096 environmental-dropout channel masks; drawn on
     ``device`` from a generator seeded with ``seed`` (the global one for feature dropout, as there)."""
-    from fgr2r.data.feature_dropout import drop_visual_channels, environment_dropout_mask
+    from fgr2r.data.feature_dropout import (
+        drop_visual_channels,
+        environment_dropout_mask,
+    )
 
     if kind == "feature":
         torch.manual_seed(seed)

@@ -6,7 +6,7 @@ import pytest
 
 from fgr2r.conf import schema
 from fgr2r.errors import DataError
-from fgr2r.train.config import TRAIN_RULES, check_config, check_overrides, compose
+from fgr2r.run.config import TRAIN_RULES, check_config, check_overrides, compose
 
 BAD = [("dataset.eval_subset=-5", "dataset.eval_subset"), ("dataset.eval_subset=abc", "dataset.eval_subset"),
        ("dataset.eval_subset=0", "dataset.eval_subset"), ("dataset.max_steps=0", "dataset.max_steps"),

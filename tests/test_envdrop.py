@@ -9,13 +9,13 @@ teacher-forced pass; one environmental-dropout mask covers a whole batch.
 import numpy as np
 import pytest
 import torch
-
 from agent_fixtures import tiny_experiment, tiny_overrides
 from agent_fixtures import train_agent as _train
+
 from fgr2r.agents.base import A2CConfig, a2c_losses, a2c_rewards
 from fgr2r.agents.batch import collate
 from fgr2r.data.feature_dropout import ChannelMaskedFeatures, environment_dropout_mask
-from fgr2r.train.config import compose, derive
+from fgr2r.run.config import compose, derive
 from fgr2r.train.trainer import Trainer
 
 QUIET = lambda *a, **k: None  # noqa: E731
@@ -199,7 +199,7 @@ def _bt_trainer(root, tmp_path, subinstr):
                           extra=["iterations=2", "batch_size=4", "eval_every=1000", "agent.recipe=bt_envdrop",
                                  f"agent.bt.speaker={speaker_file}", f"agent.bt.paths={paths}"])
     cfg = derive(compose(over), log=QUIET)
-    from fgr2r.train.experiment import build_experiment
+    from fgr2r.run.experiment import build_experiment
 
     dim = build_experiment(cfg, log=QUIET, with_train=False).features.dim
     torch.manual_seed(0)

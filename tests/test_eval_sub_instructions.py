@@ -10,7 +10,7 @@ from worlds import grid_world
 
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
-from fgr2r.train.experiment import load_eval_episodes
+from fgr2r.run.experiment import load_eval_episodes
 
 SPLIT = "val_unseen"
 

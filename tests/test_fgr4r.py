@@ -157,7 +157,7 @@ def test_with_a_speaker_the_connector_sub_instruction_is_its_greedy_description(
     from fgr2r.data.fgr4r import arrival_heading
     from fgr2r.data.synthetic import synthetic_data_root
     from fgr2r.models.speaker import path_inputs
-    from fgr2r.train.config import compose
+    from fgr2r.run.config import compose
     from fgr2r.train.speaker import load_speaker, speaker_world, train_speaker
 
     over = ["data.source=synthetic", f"run_dir={tmp_path / 'spk'}", "iterations=2", "batch_size=8", "eval_every=2",

@@ -96,7 +96,7 @@ def test_a_checked_store_whose_array_changed_afterwards_is_read_again(tmp_path):
 
 
 def test_loading_weights_with_a_nan_names_the_checkpoint_and_the_key(tmp_path):
-    from fgr2r.train.checkpoint import load_weights
+    from fgr2r.run.checkpoint import load_weights
 
     model = torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.Linear(2, 1))
     state = {k: v.clone() for k, v in model.state_dict().items()}
@@ -113,7 +113,7 @@ def test_loading_weights_with_a_nan_names_the_checkpoint_and_the_key(tmp_path):
 
 
 def test_load_checkpoint_refuses_nan_weights(tmp_path):
-    from fgr2r.train.checkpoint import load_checkpoint, save_checkpoint
+    from fgr2r.run.checkpoint import load_checkpoint, save_checkpoint
 
     path = save_checkpoint(tmp_path / "m.pt", model={"w": torch.tensor([1.0, float("inf")])}, config={})
     with pytest.raises(DataError, match="field 'model.w': holds inf"):

@@ -84,15 +84,16 @@ def package_cycles(graph: nx.DiGraph) -> set[frozenset[str]]:
     return {frozenset(e) for e in edges if e[::-1] in edges}
 
 
-# Packages that still import each other, to be cut by a run layer below train and eval; the test
-# fails when one is cut (take it off) or a new one appears.
-STILL_MUTUAL = {frozenset({"fgr2r.train", "fgr2r.eval"})}
-
-
 def test_the_package_checker_sees_two_packages_that_import_each_other():
     graph = nx.DiGraph([("fgr2r.a.x", "fgr2r.b.y"), ("fgr2r.b.z", "fgr2r.a.w"), ("fgr2r.a.x", "fgr2r.c.v")])
     assert package_cycles(graph) == {frozenset({"fgr2r.a", "fgr2r.b"})}
 
 
-def test_no_two_packages_import_each_other_beyond_the_listed_ones():
-    assert package_cycles(import_graph()) == STILL_MUTUAL
+def test_no_two_packages_import_each_other():
+    assert package_cycles(import_graph()) == set()
+
+
+def test_neither_the_run_layer_nor_evaluation_imports_training():
+    above = [(a, b) for a, b in import_graph().edges()
+             if package_of(a) in ("fgr2r.run", "fgr2r.eval") and package_of(b) == "fgr2r.train"]
+    assert above == []

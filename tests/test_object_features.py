@@ -18,8 +18,8 @@ import zlib
 from pathlib import Path
 
 import numpy as np
-import torch
 import pytest
+import torch
 
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.object_features import (
@@ -313,7 +313,7 @@ def _objects_config(root):
 
 def test_training_uses_the_object_store_that_another_rank_built_first(world, monkeypatch):
     import fgr2r.data.object_features as object_features
-    from fgr2r.train.features import load_features
+    from fgr2r.run.features import load_features
 
     root, graph = world
     build = object_features.save_object_store
@@ -331,7 +331,7 @@ def test_training_uses_the_object_store_that_another_rank_built_first(world, mon
 
 def test_a_failed_object_store_build_still_raises_when_no_other_process_built_it(world, monkeypatch):
     import fgr2r.data.object_features as object_features
-    from fgr2r.train.features import load_features
+    from fgr2r.run.features import load_features
 
     root, graph = world
 
@@ -345,7 +345,7 @@ def test_a_failed_object_store_build_still_raises_when_no_other_process_built_it
 
 def test_a_cached_object_store_recording_another_format_version_is_rebuilt(world):
     from fgr2r.data.object_features import FORMAT_VERSION
-    from fgr2r.train.features import load_features
+    from fgr2r.run.features import load_features
 
     root, graph = world
     load_features(_objects_config(root), graph, [SCAN], log=lambda *_: None)
@@ -359,7 +359,7 @@ def test_a_cached_object_store_recording_another_format_version_is_rebuilt(world
 
 
 def test_a_cached_object_store_recording_this_run_s_settings_is_reused(world):
-    from fgr2r.train.features import load_features
+    from fgr2r.run.features import load_features
 
     root, graph = world
     load_features(_objects_config(root), graph, [SCAN], log=lambda *_: None)
@@ -370,7 +370,7 @@ def test_a_cached_object_store_recording_this_run_s_settings_is_reused(world):
 
 @pytest.mark.parametrize("built, field", [({"min_count": 2}, "min_count"), ({"num_buckets": 4}, "num_buckets")])
 def test_a_given_object_store_built_with_other_settings_is_refused_naming_the_setting(world, tmp_path, built, field):
-    from fgr2r.train.features import load_features
+    from fgr2r.run.features import load_features
 
     root, graph = world
     store = tmp_path / "store"
@@ -384,7 +384,7 @@ def test_a_given_object_store_built_with_other_settings_is_refused_naming_the_se
 
 
 def test_a_given_object_store_built_with_the_run_s_settings_is_read(world, tmp_path):
-    from fgr2r.train.features import load_features
+    from fgr2r.run.features import load_features
 
     root, graph = world
     save_object_store(tmp_path / "store", graph, root / "objects", vocab_scans=[SCAN], min_count=1)
@@ -397,7 +397,7 @@ def test_a_given_object_store_built_with_the_run_s_settings_is_read(world, tmp_p
 
 def test_a_given_store_without_an_object_vocabulary_is_refused_under_features_kind_objects(world, tmp_path):
     from fgr2r.data.features import write_memmap_store
-    from fgr2r.train.features import load_features
+    from fgr2r.run.features import load_features
 
     root, graph = world
     write_memmap_store(tmp_path / "resnet", list(graph.keys), np.zeros((len(graph.keys), 36, 4), np.float32), 4)

@@ -14,7 +14,7 @@ from fgr2r import export as export_cli
 from fgr2r import r4r as r4r_cli
 from fgr2r import score as score_cli
 from fgr2r.errors import DataError
-from fgr2r.train.checkpoint import save_checkpoint
+from fgr2r.run.checkpoint import save_checkpoint
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -117,7 +117,7 @@ def test_eval_of_a_checkpoint_with_another_backbone_s_option_names_the_checkpoin
 
     from fgr2r.data.synthetic import synthetic_data_root
     from fgr2r.eval.run import load_experiment
-    from fgr2r.train.config import compose, derive
+    from fgr2r.run.config import compose, derive
 
     cfg = derive(compose(["agent=selfmonitor", f"data.root={synthetic_data_root(seed=0)}", "data.source=synthetic",
                           f"run_dir={tmp_path / 'run'}", "threads=1"]), log=lambda *a: None)

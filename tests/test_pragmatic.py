@@ -25,6 +25,7 @@ from fgr2r.agents.base import Agent
 from fgr2r.agents.batch import collate
 from fgr2r.agents.registry import build_backbone
 from fgr2r.data.graph import NavGraph, ScanData
+from fgr2r.data.views import nearest_view
 from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import evaluate
 from fgr2r.eval.pragmatic import (
@@ -49,7 +50,6 @@ from fgr2r.models.speaker import (
     path_inputs,
 )
 from fgr2r.models.subinstr import SubInstructionConfig
-from fgr2r.data.views import nearest_view
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab
 from fgr2r.train.speaker import save_speaker
@@ -451,7 +451,7 @@ def test_bad_settings_are_one_line_errors_naming_the_key():
 
 
 def test_physical_traversal_is_off_by_default_and_writes_to_its_own_folder():
-    from fgr2r.train.config import compose
+    from fgr2r.run.config import compose
 
     group = OmegaConf.to_container(compose(["ckpt=x.pt"], config_name="eval").pragmatic)
     assert group["physical_traversal"] is False
@@ -505,7 +505,7 @@ def test_speaker_checkpoints_that_do_not_fit_name_the_file_and_field(sf, tmp_pat
 def synthetic_runs(tmp_path_factory):
     """A follower and a speaker trained for a few updates on the synthetic world (same words,
     same 8-dim random features)."""
-    from fgr2r.train.config import compose
+    from fgr2r.run.config import compose
     from fgr2r.train.speaker import train_speaker
     from fgr2r.train.trainer import train
 

@@ -10,7 +10,7 @@ from worlds import write_connectivity
 from fgr2r import r4r as r4r_cli
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.r4r import r4r_settings
-from fgr2r.train.datasets import r4r_split
+from fgr2r.run.datasets import r4r_split
 
 
 @pytest.fixture()

@@ -9,8 +9,8 @@ from fgr2r.data.episodes import Episode, read_items
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.r4r import generate_r4r
 from fgr2r.data.synthetic import synthetic_data_root
-from fgr2r.train.config import compose, derive
-from fgr2r.train.datasets import eval_subset
+from fgr2r.run.config import compose, derive
+from fgr2r.run.datasets import eval_subset
 from fgr2r.train.trainer import train
 
 QUIET = lambda *a, **k: None  # noqa: E731

@@ -12,15 +12,15 @@ from agent_fixtures import tiny_overrides
 from omegaconf import OmegaConf
 
 from fgr2r.errors import DataError
-from fgr2r.train.checkpoint import load_checkpoint
-from fgr2r.train.config import compose
+from fgr2r.run.checkpoint import load_checkpoint
+from fgr2r.run.config import compose
 from fgr2r.train.trainer import train
 
 QUIET = lambda *a, **k: None  # noqa: E731
 
 
 def test_the_differences_are_every_changed_setting_less_what_places_a_run():
-    from fgr2r.train.checkpoint import check_same_config, config_differences
+    from fgr2r.run.checkpoint import check_same_config, config_differences
 
     saved = {"seed": 1, "device": "cuda", "threads": 8, "run_dir": "a", "data": {"root": "/x", "source": "real"},
              "subinstr_module": {"span": "current", "dropout": 0.5}, "eval_splits": ["val_seen"], "old_key": 3}
@@ -38,7 +38,7 @@ def test_the_differences_are_every_changed_setting_less_what_places_a_run():
 
 
 def test_envdrop_s_a2c_pointer_is_part_of_the_run(tmp_path):
-    from fgr2r.train.checkpoint import config_differences
+    from fgr2r.run.checkpoint import config_differences
 
     base = ["agent=envdrop", "subinstr=true", f"run_dir={tmp_path}"]
     saved = OmegaConf.to_container(compose(base))
@@ -141,7 +141,7 @@ def test_resume_with_other_placement_continues_and_init_from_starts_a_new_run_fr
 def test_resuming_a_checkpoint_without_its_sampler_state_names_the_file_and_field(real_root, run, tmp_path):
     import shutil
 
-    from fgr2r.train.checkpoint import save_checkpoint
+    from fgr2r.run.checkpoint import save_checkpoint
 
     copy = tmp_path / "copy"
     shutil.copytree(run, copy, ignore=shutil.ignore_patterns(".lock"))

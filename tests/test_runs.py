@@ -10,12 +10,17 @@ import sys
 from datetime import datetime
 
 import pytest
+from agent_fixtures import tiny_overrides
 from omegaconf import OmegaConf
 
-from agent_fixtures import tiny_overrides
 from fgr2r.errors import DataError
-from fgr2r.train.config import compose
-from fgr2r.train.runs import RunDirLock, choose_run_dir, claim_run_dir, truncate_history
+from fgr2r.run.config import compose
+from fgr2r.run.folders import (
+    RunDirLock,
+    choose_run_dir,
+    claim_run_dir,
+    truncate_history,
+)
 from fgr2r.train.trainer import train
 
 QUIET = lambda *a, **k: None  # noqa: E731
@@ -110,7 +115,7 @@ def test_a_second_writer_is_refused_while_the_first_holds_the_folder(tmp_path):
 
 
 def test_a_killed_writer_s_lock_does_not_block_the_next_run(tmp_path):
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from fgr2r.train.runs import RunDirLock; "
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from fgr2r.run.folders import RunDirLock; "
                                f"lock = RunDirLock({str(tmp_path / 'run')!r}); print('locked', flush=True); "
                                "time.sleep(60)"], stdout=subprocess.PIPE, text=True)
     try:
@@ -182,8 +187,8 @@ def test_a_training_start_resolves_the_data_root_once(tmp_path, monkeypatch):
     import fgr2r
     import fgr2r.paths
     from fgr2r.data.synthetic import synthetic_data_root
-    from fgr2r.train.config import derive
-    from fgr2r.train.experiment import build_experiment
+    from fgr2r.run.config import derive
+    from fgr2r.run.experiment import build_experiment
 
     defaulted = []
     original = fgr2r.paths.data_root

@@ -16,7 +16,7 @@ from fgr2r.conf import schema
 from fgr2r.errors import DataError
 from fgr2r.models.subinstr import SubInstructionConfig
 from fgr2r.options import FROM_YAML, show
-from fgr2r.train.config import (
+from fgr2r.run.config import (
     CONFIG_DIR,
     EVAL_RULES,
     TRAIN_RULES,

@@ -4,14 +4,14 @@ import math
 
 import numpy as np
 import pytest
+from worlds import write_connectivity
 
 from fgr2r.data.graph import NavGraph
+from fgr2r.data.views import nearest_view
 from fgr2r.eval.score import score
 from fgr2r.sim.actions import StopLayout, angle_features, panorama_angles
 from fgr2r.sim.lowlevel import DOWN, FORWARD, LEFT, RIGHT, STOP, UP, LowLevelEnv
-from fgr2r.data.views import nearest_view
 from fgr2r.sim.panoramic import PanoramicEnv
-from worlds import write_connectivity
 
 
 def _traj_dict(episodes, env):

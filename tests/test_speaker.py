@@ -20,6 +20,7 @@ from fgr2r.data.episodes import load_r2r
 from fgr2r.data.features import FeatureTable, RandomFeatureStore
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.sample_paths import PathShape, read_paths, sample_paths, write_paths
+from fgr2r.data.views import nearest_view
 from fgr2r.errors import DataError
 from fgr2r.models.speaker import (
     SPECIALS,
@@ -28,10 +29,8 @@ from fgr2r.models.speaker import (
     encode_instructions,
     path_inputs,
 )
-from fgr2r.data.views import nearest_view
 from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, Vocab, tokenize
 from fgr2r.train.speaker import corpus_bleu4, load_speaker
-
 
 TINY = SpeakerConfig(word_embedding=32, hidden=64, dropout=0.0, feature_dropout=0.0, angle_repeat=4)
 
@@ -206,7 +205,7 @@ def test_sampling_excludes_validation_pairs(real_root):
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    from fgr2r.train.config import compose
+    from fgr2r.run.config import compose
     from fgr2r.train.speaker import train_speaker
 
     run_dir = tmp_path_factory.mktemp("speaker_run")
@@ -230,7 +229,7 @@ def test_training_keeps_last_and_best_checkpoints(tiny_run):
 
 
 def test_an_exported_speaker_loads_with_the_same_weights_and_its_bleu(tiny_run, tmp_path):
-    from fgr2r.train.checkpoint import export_checkpoint, load_checkpoint
+    from fgr2r.run.checkpoint import export_checkpoint, load_checkpoint
 
     run_dir, summary = tiny_run
     src = run_dir / "checkpoints" / "best_val_unseen_bleu.pt"
@@ -270,8 +269,8 @@ def test_generated_file_round_trips_through_load_r2r(tiny_run, tmp_path, capsys)
 
 
 def test_corrupt_or_foreign_checkpoint_is_a_clear_error(tiny_run, tmp_path, capsys):
+    from fgr2r.run.checkpoint import save_checkpoint
     from fgr2r.speak import main
-    from fgr2r.train.checkpoint import save_checkpoint
 
     run_dir, _ = tiny_run
     good = (run_dir / "checkpoints" / "last.pt").read_bytes()
@@ -314,7 +313,7 @@ def test_real_data_gets_the_official_schedule_and_a_frozen_config(real_root, tmp
 
     from omegaconf.errors import ReadonlyConfigError
 
-    from fgr2r.train.config import compose
+    from fgr2r.run.config import compose
     from fgr2r.train.speaker import derive_speaker
 
     cfg = derive_speaker(compose([f"data.root={real_root}", f"run_dir={tmp_path}"], config_name="speaker"),

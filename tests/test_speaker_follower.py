@@ -13,6 +13,7 @@ from fgr2r.agents.batch import collate
 from fgr2r.agents.registry import build_backbone
 from fgr2r.errors import DataError
 
+
 def _experiment(root, subinstr, run_dir, episodes, extra=()):
     _, exp = tiny_experiment(root, "speaker_follower", subinstr, run_dir, episodes=episodes, extra=extra)
     return exp
@@ -132,9 +133,9 @@ def test_speaker_follower_speaker_trains_and_loads_back_as_its_own_network(tmp_p
     """``speaker.arch=speaker_follower``: training builds Speaker-Follower's speaker, and its
     checkpoint loads back as that network with the same weights."""
     from fgr2r.models.speaker_follower_speaker import SpeakerFollowerSpeaker
-    from fgr2r.train.config import compose
+    from fgr2r.run.config import compose
+    from fgr2r.run.speaker_io import load_speaker
     from fgr2r.train.speaker import train_speaker
-    from fgr2r.train.speaker_io import load_speaker
 
     overrides = ["data.source=synthetic", f"run_dir={tmp_path}", "iterations=2", "batch_size=8", "eval_every=2",
                  "progress=false", "tensorboard=false", "features=random", "features.dim=8", "max_eval_paths=4",

@@ -23,7 +23,7 @@ import pytest
 import torch
 from agent_fixtures import tiny_overrides
 
-from fgr2r.train.config import compose, derive
+from fgr2r.run.config import compose, derive
 from fgr2r.train.trainer import Trainer
 from fgr2r.transfers import EMULATED_DEVICE, TrafficCounter
 

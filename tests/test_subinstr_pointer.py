@@ -284,7 +284,7 @@ def test_the_paper_module_is_the_default_and_any_variant_is_not():
 
 def test_a_checkpoint_written_before_the_label_counts_existed_loads_with_none_recorded(tmp_path):
     from fgr2r.errors import DataError
-    from fgr2r.train.checkpoint import load_weights
+    from fgr2r.run.checkpoint import load_weights
 
     trained = _agent([1], [1.0])
     trained.subinstr.label_counts.copy_(torch.tensor([2.0, 9.0], dtype=torch.float64))

@@ -28,8 +28,8 @@ from fgr2r.data.synthetic import (
     synthetic_data_root,
 )
 from fgr2r.data.synthetic.catalog import ROOM_KINDS, all_names
-from fgr2r.eval.score import score
 from fgr2r.data.views import nearest_view
+from fgr2r.eval.score import score
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.synthetic import main
 

@@ -7,8 +7,8 @@ from fgr2r.data.episodes import load_r2r
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.synthetic import synthetic_data_root
 from fgr2r.eval.score import score
+from fgr2r.run.config import compose
 from fgr2r.sim.panoramic import PanoramicEnv
-from fgr2r.train.config import compose
 from fgr2r.train.trainer import train
 
 

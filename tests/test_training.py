@@ -6,12 +6,17 @@ import os
 
 import pytest
 import torch
-
 from agent_fixtures import tiny_overrides
+
 from fgr2r.errors import DataError
 from fgr2r.eval.run import evaluate_checkpoint
-from fgr2r.train.checkpoint import TRAINING_STATE, export_checkpoint, load_checkpoint, save_checkpoint
-from fgr2r.train.config import compose, derive
+from fgr2r.run.checkpoint import (
+    TRAINING_STATE,
+    export_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
+from fgr2r.run.config import compose, derive
 from fgr2r.train.trainer import Trainer, train
 
 QUIET = lambda *a, **k: None  # noqa: E731
@@ -211,7 +216,7 @@ def _fgr2r_subset(real_root, path, n_paths):
 
 @pytest.mark.realdata
 def test_training_sub_instructions_can_come_from_a_file_path(real_root, tmp_path):
-    from fgr2r.train.experiment import build_experiment
+    from fgr2r.run.experiment import build_experiment
 
     items = _fgr2r_subset(real_root, tmp_path / "mine.json", 4)
     # every instruction that has its chunks and sub-paths is one training episode
@@ -226,7 +231,7 @@ def test_training_sub_instructions_can_come_from_a_file_path(real_root, tmp_path
 
 @pytest.mark.realdata
 def test_a_training_sub_instruction_path_that_is_missing_names_the_field(real_root, tmp_path):
-    from fgr2r.train.experiment import build_experiment
+    from fgr2r.run.experiment import build_experiment
 
     cfg = derive(_cfg(real_root, tmp_path / "run", 1, [f"data.train_subinstr={tmp_path / 'nothing.json'}"]), log=QUIET)
     with pytest.raises(DataError, match="data.train_subinstr"):
@@ -311,7 +316,7 @@ def test_a_threshold_sweep_with_a_fixed_threshold_is_refused(tmp_path):
 def test_a_host_generator_beside_the_sampling_one_is_saved_and_restored():
     import numpy as np
 
-    from fgr2r.train.checkpoint import rng_state, set_rng_state
+    from fgr2r.run.checkpoint import rng_state, set_rng_state
 
     sample, host = torch.Generator().manual_seed(1), torch.Generator().manual_seed(2)
     state = rng_state(np.random.default_rng(0), sample, host)

@@ -6,8 +6,8 @@ import pytest
 from agent_fixtures import tiny_overrides
 
 from fgr2r.errors import DataError
-from fgr2r.train.config import compose, derive
-from fgr2r.train.runs import claim_run_dir
+from fgr2r.run.config import compose, derive
+from fgr2r.run.folders import claim_run_dir
 from fgr2r.train.trainer import Trainer
 
 QUIET = lambda *a, **k: None  # noqa: E731

@@ -1,7 +1,7 @@
 # python -m fgr2r.train agent=selfmonitor subinstr=true [dataset=r2r|r4r] [features=objects|resnet152|random] [seed=N] ...
 # This file chooses; the options themselves (default, type, range, help) are declared once in
 # fgr2r/conf/schema.py (`python -m fgr2r.train --help` lists them). The config is derived once
-# (fgr2r.train.config) and then frozen.
+# (fgr2r.run.config) and then frozen.
 defaults:
   - agent: selfmonitor
   - data: default

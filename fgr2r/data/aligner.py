@@ -65,9 +65,6 @@ from pathlib import Path
 import numpy as np
 
 from fgr2r.atomic import write_json
-from fgr2r.data.graph import NavGraph
-from fgr2r.errors import DataError
-from fgr2r.paths import cache_dir, data_root, file_sha256
 from fgr2r.data.aligner_decode import (
     SubPath,
     decode,
@@ -116,6 +113,9 @@ from fgr2r.data.aligner_weights import (
     default_weights,
     fit_weights,
 )
+from fgr2r.data.graph import NavGraph
+from fgr2r.errors import DataError
+from fgr2r.paths import cache_dir, data_root, file_sha256
 
 __all__ = [  # the aligner's names, wherever they are defined
     "ALIGNER_VERSION", "AROUND", "AROUND_WORDS", "AlignerWeights", "AlignmentProblem",

@@ -16,7 +16,7 @@ a rule gives them to one:
   sub-instruction describes stopping (:func:`describes_stopping`) and is not its only one, it is
   dropped, and the sub-instruction before it is extended to g; when the connector has at least
   one edge it gets its own sub-instruction on ``(g, s) = (n1 - 1, o)``, written by a speaker
-  (:func:`fgr2r.train.speaker_io.speaker_describer`) or, without one, from the connector's geometry
+  (:func:`fgr2r.run.speaker_io.speaker_describer`) or, without one, from the connector's geometry
   (:func:`geometry_description`). The instruction text is rewritten to match: the first's tokens
   before the dropped span, the connector's text, then the second's text.
 
@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fgr2r.data.aligner import AROUND, wrap_angle
 from fgr2r.data.episodes import (
     SubPath,
     attach_fine_grained,
@@ -49,7 +50,6 @@ from fgr2r.data.episodes import (
 from fgr2r.data.graph import NavGraph
 from fgr2r.data.r4r import FGR4R_VERSION, R4R_DISTANCE_THRESHOLD, generate_r4r
 from fgr2r.errors import DataError
-from fgr2r.data.aligner import AROUND, wrap_angle
 from fgr2r.text.spans import sub_instruction_spans
 from fgr2r.text.tokenizer import tokenize
 
@@ -348,7 +348,7 @@ def cached_r4r_file(source: str | Path, split: str, *, fine_grained: bool, rule:
     threshold and :data:`FGR4R_VERSION`. The data root is never written (it may be shared).
 
     With a ``speaker`` checkpoint, ``speaker_describer(speaker)`` builds the connector describer
-    (:func:`fgr2r.train.speaker_io.speaker_describer`, passed in by the caller: the data layer does
+    (:func:`fgr2r.run.speaker_io.speaker_describer`, passed in by the caller: the data layer does
     not load models), only when the file is generated."""
     if fine_grained and speaker and speaker_describer is None:
         raise ValueError("cached_r4r_file: a speaker checkpoint needs speaker_describer to write its descriptions")

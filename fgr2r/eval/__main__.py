@@ -14,16 +14,16 @@ from omegaconf import DictConfig
 
 from fgr2r.conf.help import wants_help
 from fgr2r.errors import DataError, run_command
-from fgr2r.train.config import EVAL_RULES, check_config, hydra_entry
+from fgr2r.run.config import EVAL_RULES, check_config, hydra_entry
 
 
 @hydra.main(config_path="pkg://fgr2r.conf", config_name="eval", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    from fgr2r.eval.metrics import format_metrics
     from fgr2r.eval.pragmatic import PragmaticOptions
     from fgr2r.eval.run import evaluate_checkpoint, evaluation_dir
     from fgr2r.eval.threshold import ThresholdSweepOptions
     from fgr2r.paths import shown_path
-    from fgr2r.train.trainer import format_metrics
 
     def run() -> None:
         check_config(cfg, EVAL_RULES)

@@ -39,8 +39,8 @@ from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError, read_json
 from fgr2r.eval.evaluate import ShiftStats
 from fgr2r.eval.metrics import ndtw
-from fgr2r.train.config import read_run_config
-from fgr2r.train.logger import read_metrics
+from fgr2r.run.config import read_run_config
+from fgr2r.run.logger import read_metrics
 
 BLEU_EPSILON = 0.1  # nltk SmoothingFunction().method1's default epsilon
 BLEU_ORDER = 4

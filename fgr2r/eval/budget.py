@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from fgr2r.errors import DataError
-from fgr2r.eval.compare import DELTAS, Difference, WELCH_NOTE, difference, family_note
+from fgr2r.eval.compare import DELTAS, WELCH_NOTE, Difference, difference, family_note
 from fgr2r.eval.results import best_evaluation, distinct_runs, grouped_rows
 
 

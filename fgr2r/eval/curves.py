@@ -5,7 +5,7 @@ curve flattened?).
 A run directory (written by training) holds ``config.yaml`` (agent, module, features, seed) and
 ``metrics.jsonl`` (one JSON object per log line; evaluation lines carry ``<split>/<metric>``
 keys). A resumed run drops what its killed process logged after the last checkpoint
-(fgr2r.train.runs); in a run resumed by an older version an iteration may appear twice, and the
+(fgr2r.run.folders); in a run resumed by an older version an iteration may appear twice, and the
 later line wins. A NaN or infinite value (a diverged evaluation) is no point of the curve: the
 table shows "–" there, and the gain and the picture leave it out.
 """
@@ -21,8 +21,8 @@ import numpy as np
 
 from fgr2r.errors import DataError
 from fgr2r.eval.results import RUN_KEYS, checked_settings, distinct_runs
-from fgr2r.train.config import read_run_config
-from fgr2r.train.logger import read_metrics
+from fgr2r.run.config import read_run_config
+from fgr2r.run.logger import read_metrics
 
 METRICS = ("pl", "ne", "osr", "sr", "spl", "ndtw", "sdtw", "cls")
 PERCENT = frozenset(METRICS) - {"pl", "ne"}  # rates, shown as percentages

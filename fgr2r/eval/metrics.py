@@ -137,3 +137,16 @@ def summarize(per_episode: Sequence[dict[str, float]]) -> dict[str, float]:
         {k: float("nan") for k in METRIC_KEYS}
     out["n"] = len(per_episode)
     return out
+
+
+def format_metrics(label, evals: dict[str, dict]) -> str:
+    """A table a person can read: one row per split, the shift confusion below it."""
+    head = f"{str(label)}\n{'':<14}" + "".join(f"{k.upper():>8}" for k in METRIC_KEYS)
+    rows = [head]
+    for split, m in evals.items():
+        rows.append(f"{split:<14}" + "".join(f"{m[k]:>8.3f}" for k in METRIC_KEYS))
+        if "shift" in m:
+            s = m["shift"]
+            rows.append(f"{'':<14}shift TP {s['tp']} TN {s['tn']} FP {s['fp']} FN {s['fn']}  "
+                        f"acc {s['accuracy']:.3f} P {s['precision']:.3f} R {s['recall']:.3f} F1 {s['f1']:.3f}")
+    return "\n".join(rows)

@@ -27,8 +27,8 @@ from omegaconf import OmegaConf
 
 from fgr2r.atomic import atomic_path
 from fgr2r.errors import DataError, os_error, read_json
-from fgr2r.train.config import compose, read_run_config
-from fgr2r.train.logger import read_metrics
+from fgr2r.run.config import compose, read_run_config
+from fgr2r.run.logger import read_metrics
 
 # Hong et al. 2020, Table 1, R2R val unseen SR (%), ResNet-152 features: (without, with) the module.
 PAPER_SR = {"seq2seq": (21.8, 22.9), "speaker_follower": (29.8, 34.7), "selfmonitor": (40.7, 42.4),

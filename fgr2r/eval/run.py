@@ -15,9 +15,9 @@ from fgr2r.eval.evaluate import EvalResult, evaluate
 from fgr2r.eval.pragmatic import PragmaticOptions
 from fgr2r.eval.score import write_submission
 from fgr2r.eval.threshold import ThresholdSweepOptions, sweep_threshold
+from fgr2r.run.checkpoint import load_checkpoint, load_weights
+from fgr2r.run.experiment import Experiment, build_experiment
 from fgr2r.text.tokenizer import Vocab
-from fgr2r.train.checkpoint import load_checkpoint, load_weights
-from fgr2r.train.experiment import Experiment, build_experiment
 
 
 def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str | None = None,
@@ -25,7 +25,7 @@ def load_experiment(ckpt_path: str | Path, splits: Sequence[str], data_root: str
                     eval_subinstr_dir: str | None = None, merge_single_viewpoint: bool = False) -> Experiment:
     """The experiment of a checkpoint, weights loaded, ready to evaluate ``splits`` (whole, or
     their first ``max_episodes``), with the sub-instructions of ``eval_subinstr_dir`` and the
-    training rule's merge when asked (see :func:`fgr2r.train.experiment.load_eval_episodes`)."""
+    training rule's merge when asked (see :func:`fgr2r.run.experiment.load_eval_episodes`)."""
     if max_episodes is not None and (not isinstance(max_episodes, int) or max_episodes < 1):
         raise DataError(f"got {max_episodes}; expected an integer >= 1, or None for all", field="max_episodes")
     ckpt = load_checkpoint(ckpt_path, "cpu")

@@ -37,7 +37,6 @@ item), and ends a capped instruction with ``<EOS>``.
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -45,7 +44,13 @@ from torch.nn import functional as F
 from fgr2r.data.views import VIEW_STEP
 from fgr2r.models.attention import SoftDotAttention
 from fgr2r.models.dropout import Dropout, drop_visual_channels
-from fgr2r.models.speaker import SPECIALS, PathInputs, Speaker, SpeakerConfig, greedy_tokens
+from fgr2r.models.speaker import (
+    SPECIALS,
+    PathInputs,
+    Speaker,
+    SpeakerConfig,
+    greedy_tokens,
+)
 from fgr2r.text.tokenizer import Vocab
 
 

@@ -202,7 +202,7 @@ def build_follower(layout: OfficialLayout, vocab: Sequence[str], feature_dim: in
     """The fgr2r Agent (no module) an official follower converts into, under ``layout.overrides``."""
     from fgr2r.agents.base import Agent
     from fgr2r.agents.registry import build_backbone
-    from fgr2r.train.config import compose
+    from fgr2r.run.config import compose
 
     cfg = compose([f"agent={layout.agent}", "subinstr=false", *layout.overrides])
     from omegaconf import OmegaConf
@@ -220,7 +220,7 @@ def convert(layout: OfficialLayout, files: Sequence[str | os.PathLike], vocab_fi
     ``data.root=...``). Nothing is written unless the whole conversion succeeds."""
     from omegaconf import OmegaConf
 
-    from fgr2r.train.checkpoint import load_weights, save_checkpoint
+    from fgr2r.run.checkpoint import load_weights, save_checkpoint
 
     output = Path(output)
     inputs = [Path(f) for f in files] + [Path(vocab_file)]
@@ -234,7 +234,7 @@ def convert(layout: OfficialLayout, files: Sequence[str | os.PathLike], vocab_fi
                   "overrides": list(layout.overrides) + list(overrides)}
     if layout.speaker:
         return _convert_speaker(layout, state, order, output, overrides, provenance)
-    from fgr2r.train.config import compose, derive
+    from fgr2r.run.config import compose, derive
 
     cfg = derive(compose([f"agent={layout.agent}", "subinstr=false", *layout.overrides, *overrides,
                           f"run_dir={output.resolve().parent}", "threads=1"]), log=lambda *a: None)
@@ -259,16 +259,17 @@ def _feature_dim(state: dict[str, torch.Tensor], layout: OfficialLayout) -> int:
 
 
 def _convert_speaker(layout, state, order, output, overrides, provenance) -> Path:
-    """A speaker checkpoint (:func:`fgr2r.train.speaker_io.save_speaker`) of the official speaker's
+    """A speaker checkpoint (:func:`fgr2r.run.speaker_io.save_speaker`) of the official speaker's
     weights, under ``layout.overrides`` (``speaker.*`` values) and the user's ``overrides``."""
+    from omegaconf import OmegaConf
+
     from fgr2r.data.episodes import load_r2r
     from fgr2r.models.speaker import SpeakerConfig
     from fgr2r.models.speakers import build_speaker
+    from fgr2r.run.config import compose
+    from fgr2r.run.speaker_io import save_speaker
     from fgr2r.text.tokenizer import Vocab
-    from fgr2r.train.config import compose
     from fgr2r.train.speaker import derive_speaker
-    from fgr2r.train.speaker_io import save_speaker
-    from omegaconf import OmegaConf
 
     cfg = derive_speaker(compose([*layout.overrides, *overrides, f"run_dir={output.resolve().parent}"],
                                  config_name="speaker"), log=lambda *a: None)

@@ -11,7 +11,7 @@ from omegaconf import DictConfig
 
 from fgr2r.conf.help import wants_help
 from fgr2r.errors import run_command
-from fgr2r.train.config import TRAIN_RULES, hydra_entry
+from fgr2r.run.config import TRAIN_RULES, hydra_entry
 
 
 @hydra.main(config_path="pkg://fgr2r.conf", config_name="train", version_base="1.3")

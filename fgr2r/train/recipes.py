@@ -113,8 +113,8 @@ class BackTranslation:
     def __init__(self, trainer: Trainer):
         from fgr2r.data.episodes import read_items
         from fgr2r.errors import DataError
-        from fgr2r.train.checkpoint import load_checkpoint, load_weights
-        from fgr2r.train.speaker_io import load_speaker
+        from fgr2r.run.checkpoint import load_checkpoint, load_weights
+        from fgr2r.run.speaker_io import load_speaker
 
         bt = trainer.cfg.agent.bt
         for key in ("speaker", "paths"):
@@ -154,7 +154,7 @@ class BackTranslation:
         """A batch of sampled paths with the speaker's instructions for them (seen through ``features``)."""
         from fgr2r.agents.batch import collate, encode_episodes
         from fgr2r.models.speaker import path_inputs
-        from fgr2r.train.augment import episodes_from_items
+        from fgr2r.run.augment import episodes_from_items
 
         exp = trainer.exp
         idx = self.sampler.next(trainer.cfg.batch_size)[trainer.rank::trainer.world]

@@ -27,15 +27,12 @@ from fgr2r.data.graph import NavGraph
 from fgr2r.devices import fused_adam
 from fgr2r.models.speaker import SPECIALS, SpeakerConfig, encode_instructions
 from fgr2r.models.speakers import build_speaker
-from fgr2r.sim.panoramic import PanoramicEnv
-from fgr2r.text.tokenizer import Vocab
-from fgr2r.train.config import SPEAKER_RULES, finish_derivation, start_derivation
-from fgr2r.train.features import load_features
-from fgr2r.train.logger import RunLogger
-from fgr2r.train.run_info import describe_run
-from fgr2r.train.runs import claim_run_dir, new_run_dir
-from fgr2r.train.sampler import EpisodeSampler
-from fgr2r.train.speaker_io import (  # noqa: F401 (the speaker's checkpoints and generation, re-exported)
+from fgr2r.run.config import SPEAKER_RULES, finish_derivation, start_derivation
+from fgr2r.run.features import load_features
+from fgr2r.run.folders import claim_run_dir, new_run_dir
+from fgr2r.run.info import describe_run
+from fgr2r.run.logger import RunLogger
+from fgr2r.run.speaker_io import (  # noqa: F401 (the speaker's checkpoints and generation, re-exported)
     CHECKPOINT_KIND,
     LoadedSpeaker,
     SpeakerPath,
@@ -48,11 +45,14 @@ from fgr2r.train.speaker_io import (  # noqa: F401 (the speaker's checkpoints an
     speaker_world,
     split_paths,
 )
+from fgr2r.sim.panoramic import PanoramicEnv
+from fgr2r.text.tokenizer import Vocab
+from fgr2r.train.sampler import EpisodeSampler
 
 
 # ---------------------------------------------------------------------------------- config
 def derive_speaker(cfg: DictConfig, log: Callable = print) -> DictConfig:
-    """The speaker's one derivation step (as :func:`fgr2r.train.config.derive` for followers):
+    """The speaker's one derivation step (as :func:`fgr2r.run.config.derive` for followers):
     device, data root and source, the real or synthetic schedule, run directory; read-only after."""
     cfg, fresh = start_derivation(cfg, log, SPEAKER_RULES)
     if not fresh:
@@ -67,7 +67,7 @@ def derive_speaker(cfg: DictConfig, log: Callable = print) -> DictConfig:
             cfg.optimizer.lr = float(schedule.lr)
         if cfg.eval_every is None:
             cfg.eval_every = int(schedule.eval_every) if schedule.eval_every is not None else max(1, cfg.iterations // 4)
-        if cfg.run_dir is None:  # a new folder per run, as the follower's (fgr2r.train.runs)
+        if cfg.run_dir is None:  # a new folder per run, as the follower's (fgr2r.run.folders)
             cfg.run_dir = str(new_run_dir(cfg, datetime.now(), prefix=f"speaker-seed{cfg.seed}"))
         cfg.run_dir = str(Path(cfg.run_dir).resolve())
         if cfg.select_split not in cfg.eval_splits:

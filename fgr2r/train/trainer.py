@@ -20,12 +20,10 @@ from fgr2r.atomic import remove_stale_temps, write_json, write_text
 from fgr2r.devices import fused_adam
 from fgr2r.errors import DataError
 from fgr2r.eval.evaluate import EvalResult, evaluate
-from fgr2r.eval.metrics import METRIC_KEYS
+from fgr2r.eval.metrics import METRIC_KEYS, format_metrics
 from fgr2r.paths import file_sha256, shown_path
 from fgr2r.perf import keep_freed_memory
-from fgr2r.train import distributed
-from fgr2r.train.callbacks_viz import tensorboard_pictures
-from fgr2r.train.checkpoint import (
+from fgr2r.run.checkpoint import (
     check_same_run,
     load_checkpoint,
     load_weights,
@@ -33,12 +31,14 @@ from fgr2r.train.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from fgr2r.train.config import derive
-from fgr2r.train.experiment import Experiment, build_experiment
-from fgr2r.train.logger import NullLogger, RunLogger
+from fgr2r.run.config import derive
+from fgr2r.run.experiment import Experiment, build_experiment
+from fgr2r.run.folders import LAST, claim_run_dir, truncate_history
+from fgr2r.run.info import describe_run
+from fgr2r.run.logger import NullLogger, RunLogger
+from fgr2r.train import distributed
+from fgr2r.train.callbacks_viz import tensorboard_pictures
 from fgr2r.train.recipes import get_recipe
-from fgr2r.train.run_info import describe_run
-from fgr2r.train.runs import LAST, claim_run_dir, truncate_history
 from fgr2r.train.sampler import EpisodeSampler
 from fgr2r.transfers import to_device
 
@@ -124,7 +124,7 @@ class Trainer:
     # ------------------------------------------------------------------------------ the run folder
     def _open_run_dir(self, overrides: list[str]) -> None:
         """In the locked folder (:func:`claim_run_dir`): a resumed run restores its last
-        checkpoint and drops the history logged after it (fgr2r.train.runs); then the run files
+        checkpoint and drops the history logged after it (fgr2r.run.folders); then the run files
         and the logger. The lock is held until :meth:`run` ends."""
         try:
             if self.cfg.resume:
@@ -141,8 +141,8 @@ class Trainer:
         """A resumed run's settings are the run's own (its ``config.yaml``, else those of its
         checkpoint ``ckpt`` read from ``path``): a changed seed or module option would continue
         the run under a record that misstates it."""
-        from fgr2r.train.checkpoint import check_same_config
-        from fgr2r.train.config import read_run_config
+        from fgr2r.run.checkpoint import check_same_config
+        from fgr2r.run.config import read_run_config
 
         saved_file = self.run_dir / "config.yaml"
         if saved_file.is_file():
@@ -165,7 +165,7 @@ class Trainer:
         remove_stale_temps(self.run_dir, recursive=True)  # what a killed run left
         write_text(self.run_dir / "config.yaml", OmegaConf.to_yaml(self.cfg))
         info = describe_run(self.cfg, overrides)
-        if self.exp.train_subinstr_file is not None:  # a resumed run is pinned to it (train.config)
+        if self.exp.train_subinstr_file is not None:  # a resumed run is pinned to it (fgr2r.run.config)
             info["train_subinstr_file"] = self.exp.train_subinstr_file
             info["train_subinstr_sha256"] = file_sha256(self.exp.train_subinstr_file)
         write_json(self.run_dir / "run.json", info, indent=2)
@@ -352,19 +352,6 @@ def full_evaluation(trainer: Trainer) -> dict:
     full = {split: {**r.metrics, **({"shift": r.shift} if r.shift else {})} for split, r in results.items()}
     trainer.log(format_metrics(f"{ckpt.name} on the whole splits", full))
     return {"full": full}
-
-
-def format_metrics(label, evals: dict[str, dict]) -> str:
-    """A table a person can read: one row per split, the shift confusion below it."""
-    head = f"{str(label)}\n{'':<14}" + "".join(f"{k.upper():>8}" for k in METRIC_KEYS)
-    rows = [head]
-    for split, m in evals.items():
-        rows.append(f"{split:<14}" + "".join(f"{m[k]:>8.3f}" for k in METRIC_KEYS))
-        if "shift" in m:
-            s = m["shift"]
-            rows.append(f"{'':<14}shift TP {s['tp']} TN {s['tn']} FP {s['fp']} FN {s['fn']}  "
-                        f"acc {s['accuracy']:.3f} P {s['precision']:.3f} R {s['recall']:.3f} F1 {s['f1']:.3f}")
-    return "\n".join(rows)
 
 
 def train(cfg: DictConfig, overrides: list[str] | None = None, log: Callable = print) -> dict:

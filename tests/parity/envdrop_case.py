@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from parity_io import load_fixture
 
 from fgr2r.agents.base import StepInput
 from fgr2r.official import build_follower, get_layout, to_fgr2r_state
 from fgr2r.official.envdrop import feature_dim
-from parity_io import load_fixture
 
 FEATURE = 2048
 ANGLES = 128
@@ -143,8 +143,8 @@ def speaker(**overrides) -> SpeakerCase:
     from omegaconf import OmegaConf
 
     from fgr2r.models.speaker import Speaker, SpeakerConfig
+    from fgr2r.run.config import compose
     from fgr2r.text.tokenizer import Vocab
-    from fgr2r.train.config import compose
 
     fx = load_fixture("envdrop_speaker")
     inp = fx["inputs"]

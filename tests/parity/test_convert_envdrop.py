@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from parity_io import load_fixture, seeded_state_dict
 
 pytestmark = [pytest.mark.parity, pytest.mark.realdata]
@@ -74,7 +73,7 @@ def official_snapshot(fixture: str, vocab_file, path, seed: int = 3):
 def test_an_official_listener_converts_and_evaluates_on_val_unseen(small_root, vocab_file, tmp_path):
     from fgr2r.convert import main
     from fgr2r.eval.run import evaluate_checkpoint
-    from fgr2r.train.checkpoint import load_checkpoint
+    from fgr2r.run.checkpoint import load_checkpoint
 
     state = official_snapshot("envdrop", vocab_file, tmp_path / "best_val_unseen")
     out = tmp_path / "envdrop.pt"
@@ -95,7 +94,7 @@ def test_an_official_listener_converts_and_evaluates_on_val_unseen(small_root, v
 
 def test_an_official_speaker_converts_and_loads(small_root, vocab_file, tmp_path):
     from fgr2r.convert import main
-    from fgr2r.train.speaker_io import load_speaker
+    from fgr2r.run.speaker_io import load_speaker
 
     state = official_snapshot("envdrop_speaker", vocab_file, tmp_path / "best_val_unseen_bleu")
     out = tmp_path / "speaker.pt"

@@ -24,8 +24,8 @@ from parity_io import load_fixture, seeded_tensor  # noqa: E402
 
 from fgr2r.convert import main as convert_main  # noqa: E402
 from fgr2r.data.episodes import load_r2r  # noqa: E402
+from fgr2r.run.checkpoint import load_checkpoint  # noqa: E402
 from fgr2r.text.tokenizer import Vocab  # noqa: E402
-from fgr2r.train.checkpoint import load_checkpoint  # noqa: E402
 
 pytestmark = [pytest.mark.parity, pytest.mark.realdata]
 

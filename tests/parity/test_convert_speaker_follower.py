@@ -24,8 +24,8 @@ from test_parity_speaker_follower_speaker import (
 from fgr2r.convert import main as convert_main
 from fgr2r.data.episodes import load_r2r
 from fgr2r.official import get_layout, to_fgr2r_state
+from fgr2r.run.speaker_io import load_speaker
 from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, Vocab
-from fgr2r.train.speaker_io import load_speaker
 
 pytestmark = pytest.mark.parity
 

@@ -289,7 +289,7 @@ def test_the_official_choices_are_the_defaults_of_both_the_config_class_and_the_
     from omegaconf import OmegaConf
 
     from fgr2r.agents.selfmonitor import SelfMonitorConfig
-    from fgr2r.train.config import compose
+    from fgr2r.run.config import compose
 
     official = {"candidate_views": "here", "angle_degrees": "truncated", "snap_heading": True,
                 "bn_statistics": "padded", "max_navigable": 16, "progress_mean": "batch",

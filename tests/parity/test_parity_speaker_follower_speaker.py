@@ -13,11 +13,11 @@ from parity_io import assert_close, load_fixture
 
 from fgr2r.data.features import FeatureTable, InMemoryFeatureStore
 from fgr2r.models.speaker import PathInputs, SpeakerConfig, encode_instructions
-from fgr2r.models.speakers import build_speaker
 from fgr2r.models.speaker_follower_speaker import SpeakerFollowerSpeaker
+from fgr2r.models.speakers import build_speaker
 from fgr2r.official import get_layout, to_fgr2r_state
+from fgr2r.run.config import compose
 from fgr2r.text.tokenizer import Vocab
-from fgr2r.train.config import compose
 
 pytestmark = pytest.mark.parity
 

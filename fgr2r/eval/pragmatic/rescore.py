@@ -47,7 +47,7 @@ def load_pragmatic_speaker(path: str | os.PathLike, vocab: Vocab, features, foll
     """A speaker checkpoint (``python -m fgr2r.speak train``) checked against the follower: its
     vocabulary (``vocab``), feature size (``features.dim``) and, when given, the kind of view
     features its run was trained on. Problems are one-line :class:`DataError` s naming the file."""
-    from fgr2r.train.speaker_io import load_speaker
+    from fgr2r.run.speaker_io import load_speaker
 
     file = str(path)
     if not Path(path).is_file():

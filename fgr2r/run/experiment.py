@@ -18,11 +18,11 @@ from fgr2r.data.features import FeatureTable
 from fgr2r.data.graph import NavGraph
 from fgr2r.errors import DataError
 from fgr2r.models.subinstr import SubInstructionConfig
+from fgr2r.run.datasets import dataset_name, eval_subset, load_r4r_episodes
+from fgr2r.run.features import load_features
 from fgr2r.sim.lowlevel import LowLevelEnv
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab
-from fgr2r.train.datasets import dataset_name, eval_subset, load_r4r_episodes
-from fgr2r.train.features import load_features
 
 
 @dataclass
@@ -70,13 +70,13 @@ def train_subinstr_file(cfg: DictConfig, log: Callable = print) -> Path | None:
         file = released
         log(f"train sub-instructions: released ({file})")
     else:
-        from fgr2r.data.episodes import read_items
         from fgr2r.data.aligner import (
             generated_settings,
             generated_train_path,
             recorded_settings,
             settings_differences,
         )
+        from fgr2r.data.episodes import read_items
 
         file = generated_train_path(root)
         # once per data root and chunker/aligner version, then cached; a file at that path that
@@ -100,9 +100,9 @@ def _check_given_generated(file: Path, source: Path) -> None:
     from (by sha256) must be the run's (``source``, the run's training split), else one
     :class:`DataError` naming the file and the setting. A released or hand-made file records
     none and is taken as it is."""
+    from fgr2r.data.aligner import ALIGNER_VERSION, SETTINGS_KEY, recorded_settings
     from fgr2r.data.episodes import read_items
     from fgr2r.paths import file_sha256
-    from fgr2r.data.aligner import ALIGNER_VERSION, SETTINGS_KEY, recorded_settings
 
     found = recorded_settings(read_items(file))
     if found is None:
@@ -205,7 +205,7 @@ def build_experiment(cfg: DictConfig, vocab: Vocab | None = None, log: Callable 
     augment_items = []
     augment_file = OmegaConf.select(cfg, "augment.file", default=None)
     if with_train and augment_file is not None:
-        from fgr2r.train.augment import load_augmented_episodes
+        from fgr2r.run.augment import load_augmented_episodes
 
         augmented = load_augmented_episodes(augment_file, cfg.data.root, graph, cfg.subinstr, log)
         log(f"augmentation: {len(augmented)} episodes from {augment_file}")

@@ -54,8 +54,12 @@ def episodes_from_items(items: list[dict], file: str, graph: NavGraph, subinstr:
     """R2R-format ``items`` in memory (e.g. instructions a speaker just generated) -> episodes,
     with chunked sub-instructions and aligned sub-paths (single-viewpoint ones merged) when
     ``subinstr``."""
-    from fgr2r.data.episodes import attach_fine_grained, merge_single_viewpoint_sub_paths, parse_items
     from fgr2r.data.aligner import chunk_and_align
+    from fgr2r.data.episodes import (
+        attach_fine_grained,
+        merge_single_viewpoint_sub_paths,
+        parse_items,
+    )
 
     if not subinstr:
         return parse_items(items, file, graph)

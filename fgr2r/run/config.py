@@ -21,8 +21,8 @@ from fgr2r.errors import DataError, os_error, read_json
 from fgr2r.options import Check, check_value
 from fgr2r.paths import data_root, file_sha256
 from fgr2r.perf import choose_threads
-from fgr2r.train.datasets import derive_dataset
-from fgr2r.train.runs import choose_run_dir
+from fgr2r.run.datasets import derive_dataset
+from fgr2r.run.folders import choose_run_dir
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "conf"
 
@@ -206,7 +206,7 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
             cfg.batch_size = int(cfg.agent.batch_size if source == "real" else cfg.data.synthetic_batch_size)
         if cfg.eval_every is None:
             cfg.eval_every = int(cfg.agent.eval_every) if source == "real" else max(1, cfg.iterations // 4)
-        cfg.run_dir, cfg.resume = choose_run_dir(cfg, log)  # fgr2r.train.runs: names, resume=true|auto
+        cfg.run_dir, cfg.resume = choose_run_dir(cfg, log)  # fgr2r.run.folders: names, resume=true|auto
         if cfg.threads is None:  # the free cores (fgr2r.perf), so that training does not collapse under load
             cfg.threads = choose_threads(log, int(os.environ.get("LOCAL_WORLD_SIZE", 1)))
         if cfg.resume and cfg.subinstr and cfg.data.train_subinstr == "auto":

@@ -16,7 +16,7 @@ from omegaconf import OmegaConf
 
 from fgr2r.atomic import atomic_path, check_not_input
 from fgr2r.errors import DataError, read_json
-from fgr2r.train.logger import read_metrics
+from fgr2r.run.logger import read_metrics
 
 FORMAT = 1
 
@@ -148,7 +148,7 @@ def check_same_run(ckpt: dict[str, Any], cfg, path: str | os.PathLike) -> None:
 
 # What only places or shows a run, never what it computes: these may differ on resume. iterations
 # may too (a run is continued for longer); data.train_subinstr is pinned by run.json's own file
-# and sha256 (fgr2r.train.config.pinned_train_subinstr), so "auto" and the pinned path are one.
+# and sha256 (fgr2r.run.config.pinned_train_subinstr), so "auto" and the pinned path are one.
 RESUME_FREE = ("run_dir", "resume", "device", "threads", "data.root", "progress", "tensorboard", "tb_pictures",
                "log_every", "keep_freed_memory", "deterministic", "iterations", "data.train_subinstr", "_derived",
                "hydra")

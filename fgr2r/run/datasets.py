@@ -70,7 +70,7 @@ def r4r_split(cfg: DictConfig, split: str, graph: NavGraph, fgr2r_source: str | 
         return present
 
     def describer_from_speaker(checkpoint: str):  # loads the speaker only when the file is generated
-        from fgr2r.train.speaker_io import speaker_describer
+        from fgr2r.run.speaker_io import speaker_describer
 
         return speaker_describer(checkpoint, str(root))
 

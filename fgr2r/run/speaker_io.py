@@ -22,10 +22,10 @@ from fgr2r.devices import resolve_device
 from fgr2r.errors import DataError
 from fgr2r.models.speaker import PathInputs, Speaker, SpeakerConfig, path_inputs
 from fgr2r.models.speakers import build_speaker
+from fgr2r.run.checkpoint import load_checkpoint, save_checkpoint
+from fgr2r.run.features import load_features
 from fgr2r.sim.panoramic import PanoramicEnv
 from fgr2r.text.tokenizer import Vocab, tokenize
-from fgr2r.train.checkpoint import load_checkpoint, save_checkpoint
-from fgr2r.train.features import load_features
 
 CHECKPOINT_KIND = "speaker"
 
