@@ -109,3 +109,14 @@ def test_the_notebook_snippet_evaluates_the_trained_agent(tmp_path, monkeypatch)
     assert result.metrics == pytest.approx(results["val_unseen"].metrics)
     assert {k: result.metrics[k] for k in logged if k in result.metrics} == pytest.approx(
         {k: v for k, v in logged.items() if k in result.metrics})
+
+
+def test_code_and_configs_cite_no_path_outside_the_repository():
+    import fgr2r
+
+    root = Path(fgr2r.__file__).resolve().parents[1]
+    files = [p for d in ("fgr2r", "scripts", "benchmarks") for p in (root / d).rglob("*")
+             if p.suffix in (".py", ".yaml", ".sh")]
+    assert len(files) > 50
+    citing = [str(p.relative_to(root)) for p in files if "shared/docs" in p.read_text()]
+    assert citing == []

@@ -8,7 +8,7 @@ returns the weighted losses it back-propagated, for logging. The trainer then cl
   imitation losses (action, shift, the backbone's auxiliary ones).
 - ``il_a2c`` (EnvDrop): a teacher-forced imitation pass on one batch, weighted by
   ``agent.imitation_weight``, and a sampled A2C pass on a second batch
-  (``shared/docs/agents.md`` §4.5). With the sub-instruction module, the shift loss comes from
+  (``r2r_src/agent.py::train``, ``rollout``). With the sub-instruction module, the shift loss comes from
   the teacher-forced pass only (the paper), on its own weight unless ``agent.shift_weight`` is
   ``imitation``, and the A2C pass follows the predicted shifts unless ``agent.a2c_pointer`` is
   ``teacher``.

@@ -1,4 +1,4 @@
-# Seq2Seq (Anderson et al. 2018), official hyperparameters (shared/docs/agents.md §1).
+# Seq2Seq (Anderson et al. 2018), official hyperparameters (Matterport3DSimulator tasks/R2R/train.py).
 name: seq2seq
 params:                   # fgr2r.agents.seq2seq.Seq2SeqConfig
   word_embedding: 256
