@@ -11,6 +11,7 @@ backbone is one new file, and the module is never copied into it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,12 +22,8 @@ from torch.nn import functional as F
 
 from fgr2r.agents.batch import Batch
 from fgr2r.data.features import FeatureTable
-from fgr2r.models.subinstr import (
-    SubInstructionConfig,
-    SubInstructionModule,
-    balanced_shift_loss,
-    shift_targets,
-)
+from fgr2r.models.pointer import SubInstructionPointer
+from fgr2r.models.subinstr import SubInstructionConfig, SubInstructionModule
 from fgr2r.transfers import to_device
 
 FEEDBACKS = ("teacher", "sample", "argmax")
@@ -155,6 +152,57 @@ def a2c_losses(log_probs, entropies, values, rewards, masks, last_value, cfg: A2
             "a2c_entropy": -cfg.entropy_weight * entropy / total}
 
 
+class A2CSteps:
+    """An A2C pass's per-step terms, gathered as the rollout goes (see :class:`A2CConfig`):
+    :meth:`act` once the action is chosen, :meth:`reward` once the environment has moved, and
+    :meth:`losses` at the end. ``b`` agents; ``device`` the model's."""
+
+    def __init__(self, cfg: A2CConfig, b: int, device: torch.device):
+        self.cfg, self.device = cfg, device
+        self.log_probs, self.entropies, self.values, self.rewards, self.masks = [], [], [], [], []
+        self.stopped = np.zeros(b, dtype=bool)  # agents that chose STOP
+        self.distance = None  # metres to the goal before the step's action
+
+    def act(self, logits: torch.Tensor, valid: torch.Tensor, action: torch.Tensor, active: torch.Tensor,
+            value: torch.Tensor, distance: np.ndarray) -> None:
+        """``logits`` (B, A) (-inf on invalid actions), ``valid`` (B, A) bool, the chosen ``action``
+        (B,), ``active`` (B,) bool, the critic's ``value`` (B,) and the host's ``distance`` (B,)
+        metres to the goal before the action."""
+        logp = torch.log_softmax(logits, -1)  # (B, A), -inf on invalid actions
+        self.log_probs.append(logp.gather(1, action[:, None]).squeeze(1))
+        # zeros, not -inf, on invalid actions: p log p there would make NaN gradients
+        safe = logp.masked_fill(~valid, 0.0)
+        self.entropies.append(-(safe.exp() * safe * valid).sum(1))
+        self.values.append(value)
+        self.masks.append(active.float())
+        self.distance = distance
+
+    def reward(self, stopped: np.ndarray, distance: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """The step's rewards (B,) float32 (kept, and returned for the records): ``stopped`` (B,)
+        bool the agents that chose STOP now, ``distance`` (B,) metres to the goal after the step,
+        ``active`` (B,) bool the agents that acted."""
+        self.stopped |= stopped
+        reward = a2c_rewards(self.distance, distance, stopped, active, self.cfg)
+        self.rewards.append(to_device(reward, self.device))
+        return reward
+
+    def losses(self, bootstrap: Callable[[], torch.Tensor], count_reducer=lambda n: n) -> dict[str, torch.Tensor]:
+        """:func:`a2c_losses`; agents still going after the last step are bootstrapped with
+        ``bootstrap()`` (B,), the critic of one more step (run without gradients)."""
+        last_value = torch.zeros(len(self.stopped), device=self.device)
+        if not self.stopped.all():
+            with torch.no_grad():
+                last_value = bootstrap() * to_device(~self.stopped, self.device)
+        return a2c_losses(self.log_probs, self.entropies, self.values, self.rewards, self.masks, last_value,
+                          self.cfg, count_reducer)
+
+
+def _add(losses: dict[str, torch.Tensor], step: dict[str, torch.Tensor]) -> None:
+    """Add one step's losses to the rollout's sums, in place."""
+    for name, value in step.items():
+        losses[name] = losses.get(name, 0.0) + value
+
+
 @dataclass
 class Rollout:
     """What one batch rollout produced. ``losses`` maps names (``action``, ``shift``,
@@ -214,53 +262,34 @@ class Agent(nn.Module):
         """Run one batch of episodes to the end.
 
         ``feedback`` picks the executed action: the teacher's, a sample from the policy, or its
-        argmax. ``teacher_forced_shift`` (default: when training without ``a2c``) advances the
-        sub-instruction pointer on the ground-truth shift signal; otherwise on the predicted one.
-
-        Losses: by default imitation (the teacher's action, whatever is executed), the
-        backbone's auxiliary losses and the shift loss. With ``a2c`` the rollout is a
-        reinforcement pass instead: only the A2C losses (``a2c_policy``, ``a2c_value``,
-        ``a2c_entropy``), no imitation and no shift loss (the paper trains shifting on the
-        teacher-forced branch only), and the pointer follows the predicted shifts.
-
-        ``generator`` (on the model's device) samples actions; ``host_generator`` (a CPU one) draws
-        what is drawn on the host: the balanced shift sample and scheduled sampling's episodes.
-        It defaults to ``generator`` when that is a CPU generator, else torch's default one.
+        argmax. Losses: imitation (the teacher's action, whatever is executed), the backbone's
+        auxiliary losses and the shift loss; with ``a2c`` a reinforcement pass instead, with the
+        A2C losses only (the paper trains shifting on the teacher-forced branch only). The
+        sub-instruction pointer (:class:`~fgr2r.models.pointer.SubInstructionPointer`) follows
+        the ground-truth shifts when ``teacher_forced_shift`` (default: training without
+        ``a2c``), else the predicted ones. ``generator`` (on the model's device) samples actions;
+        ``host_generator`` (CPU) draws what is drawn on the host (the balanced shift sample,
+        scheduled sampling's episodes), by default ``generator`` when that is a CPU one.
         """
         if feedback not in FEEDBACKS:
             raise ValueError(f"unknown feedback '{feedback}'; known: {', '.join(FEEDBACKS)}")
         if a2c is not None and feedback == "teacher":
             raise ValueError("A2C needs the policy's own actions: feedback=sample (or argmax)")
-        bb, mod = self.backbone, self.subinstr
+        bb, device = self.backbone, batch.ids.device
         if teacher_forced_shift is None:
             teacher_forced_shift = self.training and a2c is None
         imitation = a2c is None and (self.training or feedback == "teacher")
-        device = batch.ids.device
         if host_generator is None and generator is not None and generator.device.type == "cpu":
             host_generator = generator
-        obs = env.reset_arrays(batch.start, batch.goal, batch.heading)
-        first_obs = obs
+        obs = first_obs = env.reset_arrays(batch.start, batch.goal, batch.heading)
         text, state = bb.encode(batch)
-        b = len(batch)
+        pointer = None if self.subinstr is None else SubInstructionPointer(
+            self.subinstr, batch, env.graph.positions, teacher_forced_shift, self.training,
+            learn=self.training and a2c is None, generator=host_generator)
+        word_mask = (lambda: text.mask) if pointer is None else pointer.word_mask
+        reinforce = None if a2c is None else A2CSteps(a2c, len(batch), device)
         losses: dict[str, torch.Tensor] = {}
         records: list[dict[str, np.ndarray]] = []
-        if mod is not None:
-            if batch.spans is None:
-                raise ValueError("subinstr=true needs a batch with sub-instruction spans")
-            count = batch.sub_count
-            # the pointer lives on the host (its bookkeeping runs there) and is copied to the device
-            ptr_np, cnt_np = np.zeros(b, dtype=np.int64), count.cpu().numpy()
-            pointer = to_device(ptr_np, device)
-            positions = env.graph.positions
-            boundary_prev = np.full((b, batch.spans.shape[1]), -1, dtype=np.int64)  # for re-reading
-            steps_under = np.zeros(b, dtype=np.int64)  # actions taken under the current sub-instruction
-            # scheduled sampling: these episodes' pointers follow their own predictions in training
-            own_pointer = np.zeros(b, dtype=bool)
-            if teacher_forced_shift and self.training and mod.cfg.shift_sampling > 0:
-                own_pointer = (torch.rand(b, generator=host_generator) < mod.cfg.shift_sampling).numpy()
-        if a2c is not None:
-            log_probs, entropies, values, rewards, masks = [], [], [], [], []
-            stopped = np.zeros(b, dtype=bool)
         for t in range(bb.max_steps):
             active_np = ~obs.ended
             active = to_device(active_np, device)
@@ -269,91 +298,41 @@ class Agent(nn.Module):
             if not self.counts.anyone_going(active_np, denom):
                 break
             inp = bb.observe(obs, features)
-            word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer, count, batch.eos)
-            out = bb.step(text, word_mask, inp, state)
+            out = bb.step(text, word_mask(), inp, state)
             if imitation:
-                # rows of the active agents, from the host's mask: a boolean index would read back
-                rows = to_device(np.flatnonzero(active_np), device)
-                ce = F.cross_entropy(out.logits[rows], inp.teacher[rows], reduction="sum") / denom
-                losses["action"] = losses.get("action", 0.0) + ce
-                for name, value in bb.auxiliary_losses(out, obs, first_obs, rows, denom, t).items():
-                    losses[name] = losses.get(name, 0.0) + value
-            stop = bb.stop_action(inp)
-            action = self._choose(out.logits, inp.teacher, feedback, generator)
-            action = torch.where(active, action, stop)
-            before = obs.viewpoint
-            if a2c is not None:
-                logp = torch.log_softmax(out.logits, -1)  # (B, A), -inf on invalid actions
-                log_probs.append(logp.gather(1, action[:, None]).squeeze(1))
-                # zeros, not -inf, on invalid actions: p log p there would make NaN gradients
-                safe = logp.masked_fill(~inp.valid, 0.0)
-                entropies.append(-(safe.exp() * safe * inp.valid).sum(1))
-                values.append(bb.value(out))
-                masks.append(active.float())
-                distance_before = obs.distance_to_goal
-            if mod is not None:
-                shift_logit = mod(out.h, out.c, bb.chosen_visual(out, inp, action), out.attended, pointer, count)
-            env_action = bb.env_actions(action, inp, obs)
-            if a2c is not None:  # from the host's actions: no second read-back of the device's
-                now_stopped = env.is_stop(env_action) & active_np
+                _add(losses, self._imitation_losses(out, inp, obs, first_obs, active_np, denom, t))
+            action = torch.where(active, self._choose(out.logits, inp.teacher, feedback, generator),
+                                 bb.stop_action(inp))
+            if reinforce is not None:
+                reinforce.act(out.logits, inp.valid, action, active, bb.value(out), obs.distance_to_goal)
+            if pointer is not None:
+                shift_logit = pointer.shift_logit(out.h, out.c, bb.chosen_visual(out, inp, action), out.attended)
+            before, env_action = obs.viewpoint, bb.env_actions(action, inp, obs)
             state = bb.commit(out, inp, action)
             obs = env.step(env_action)
-            rec = {"viewpoint": before, "action": action.cpu().numpy(), "active": active_np} if record else None
-            if a2c is not None:
-                stopped |= now_stopped
-                reward = a2c_rewards(distance_before, obs.distance_to_goal, now_stopped, active_np, a2c)
-                rewards.append(to_device(reward, device))
-                if record:
-                    rec["reward"] = reward
-            if mod is not None:
-                gt = shift_targets(positions, before, obs.viewpoint, batch.sub_ends, ptr_np, cnt_np,
-                                   mod.cfg.radius, mod.cfg.max_shift_per_step)
-                # the pointer can move while a later sub-instruction remains; the ground truth
-                # (loss, teacher forcing, statistics) exists only where the sub-path end is known —
-                # predicted shifting must not depend on it (the test split has no sub-paths)
-                can_move = active_np & (ptr_np < cnt_np - 1)
-                can_shift = can_move & (batch.sub_ends[np.arange(b), ptr_np] >= 0)
-                if self.training and a2c is None:
-                    # labels and valid steps stay on the host: the balanced sample is drawn there
-                    gt_host, valid_host = torch.from_numpy((gt > 0).astype(np.float32)), torch.from_numpy(can_shift)
-                    mod.record_labels(gt_host, valid_host.float())
-                    bce = balanced_shift_loss(shift_logit, gt_host, valid_host, generator=host_generator)
-                    if bce is not None:
-                        losses["shift"] = losses.get("shift", 0.0) + mod.cfg.loss_weight * bce
-                shift_logit = shift_logit.detach()
-                prob = mod.shift_probability(shift_logit)
-                steps_under += active_np
-                predicted = mod.decide(prob, to_device(can_move, device),
-                                       to_device(steps_under, device)).cpu().numpy()
-                # the pointer's bookkeeping runs on the host (the one read-back a step is `predicted`)
-                step_shift = np.where(own_pointer, predicted, gt * can_shift) if teacher_forced_shift \
-                    else predicted.astype(np.int64)
-                new_pointer = np.minimum(ptr_np + step_shift, cnt_np - 1)
-                moved = new_pointer > ptr_np
-                steps_under[moved] = 0
-                boundary_prev[np.arange(b)[moved], new_pointer[moved]] = before[moved]
-                if mod.cfg.reread_on_backtrack and not teacher_forced_shift:
-                    back = (~moved) & (ptr_np > 0) & (obs.viewpoint == boundary_prev[np.arange(b), ptr_np]) & active_np
-                    new_pointer = new_pointer - back.astype(np.int64)
-                    steps_under[back] = 0
-                if record:
-                    rec.update(pointer=ptr_np, shift_prob=prob.cpu().numpy(), shift_pred=predicted,
-                               shift_gt=gt, shift_valid=can_shift)
-                ptr_np = new_pointer
-                pointer = to_device(ptr_np, device)
+            rec = {"viewpoint": before, "action": action.cpu().numpy(), "active": active_np} if record else {}
+            if reinforce is not None:  # STOP from the host's actions: no second read-back of the device's
+                rec["reward"] = reinforce.reward(env.is_stop(env_action) & active_np, obs.distance_to_goal, active_np)
+            if pointer is not None:
+                shift_loss, pointer_records = pointer.advance(shift_logit, before, obs.viewpoint, active_np, record)
+                _add(losses, {} if shift_loss is None else {"shift": shift_loss})
+                rec.update(pointer_records)
             if record:
                 rec["text_attention"] = out.text_attention.detach().cpu().numpy()
                 records.append(rec)
-        if a2c is not None and rewards:
-            last_value = torch.zeros(b, device=device)
-            if not stopped.all():  # ran out of steps: bootstrap from the critic of one more step
-                with torch.no_grad():
-                    word_mask = text.mask if mod is None else mod.word_mask(batch.spans, pointer, count, batch.eos)
-                    extra = bb.step(text, word_mask, bb.observe(obs, features), state)
-                    last_value = bb.value(extra) * to_device(~stopped, device)
-            losses.update(a2c_losses(log_probs, entropies, values, rewards, masks, last_value, a2c,
-                                     self.counts.reduce))
+        if reinforce is not None and reinforce.rewards:  # bootstrap: the critic of one more step
+            losses.update(reinforce.losses(lambda: bb.value(bb.step(text, word_mask(), bb.observe(obs, features), state)),
+                                           self.counts.reduce))
         return Rollout(losses, env.trajectories(), env.trajectory_indices(), records)
+
+    def _imitation_losses(self, out: StepOutput, inp: StepInput, obs, first_obs, active_np: np.ndarray,
+                          denom: torch.Tensor, t: int) -> dict[str, torch.Tensor]:
+        """Step ``t``'s imitation loss (the teacher's action, summed over the agents still going,
+        over ``denom``) and the backbone's auxiliary losses."""
+        # rows of the active agents, from the host's mask: a boolean index would read back
+        rows = to_device(np.flatnonzero(active_np), out.logits.device)
+        ce = F.cross_entropy(out.logits[rows], inp.teacher[rows], reduction="sum") / denom
+        return {"action": ce, **self.backbone.auxiliary_losses(out, obs, first_obs, rows, denom, t)}
 
     @staticmethod
     def _choose(logits: torch.Tensor, teacher: torch.Tensor, feedback: str,
