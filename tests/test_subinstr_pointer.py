@@ -166,6 +166,37 @@ def test_min_steps_holds_the_predicted_pointer_until_enough_actions_under_a_sub_
     assert _pointers(roll) == [0, 0, 1, 1, 2, 2]
 
 
+def test_reread_on_backtrack_returns_the_predicted_pointer_when_the_agent_goes_back(corridor):
+    # sub-paths end at 2, 4, 6; the walk goes 0 -> 1 -> 0 -> 1 -> 2 and the script shifts at steps 0 and 2
+    # step 0 (0 -> 1): shift        pointer -> 1, entered from viewpoint 0
+    # step 1 (1 -> 0): no shift, back at 0, where sub-instruction 1 was entered   pointer -> 0
+    # step 2 (0 -> 1): shift        pointer -> 1 again
+    # step 3 (1 -> 2): no shift, not back                                         pointer stays 1
+    route, script, batch = [1, 0, 1, 2], [3.0, -3.0, 3.0, -3.0, -3.0, -3.0], _batch([THREE_SUBS], [[2, 4, 6]], goal=6)
+    reread = _agent(route, script, reread_on_backtrack=True).eval()
+    roll = reread.rollout(PanoramicEnv(corridor), batch, None, feedback="argmax", record=True)
+    assert _pointers(roll) == [0, 1, 0, 1, 1]
+    plain = _agent(route, script).eval()  # without it the pointer only goes forward
+    assert _pointers(plain.rollout(PanoramicEnv(corridor), batch, None, feedback="argmax", record=True)) == \
+        [0, 1, 1, 2, 2]
+
+
+def test_a_new_shifting_rule_is_a_subclass_of_the_pointer(corridor):
+    # a rule that never leaves the first sub-instruction, whatever the module predicts
+    from fgr2r.models.pointer import SubInstructionPointer
+
+    class Anchored(SubInstructionPointer):
+        def step_shift(self, predicted, labels):
+            return np.zeros_like(labels.targets)
+
+    agent = _agent([1, 2, 3, 4], [3.0] * 6).eval()
+    agent.pointer_type = Anchored
+    roll = agent.rollout(PanoramicEnv(corridor), _batch([THREE_SUBS], [[2, 4, 6]], goal=6), None,
+                         feedback="argmax", record=True)
+    assert _pointers(roll) == [0] * 5
+    assert all(bool(r["shift_pred"][0]) for r in roll.steps)  # every shift predicted, none taken
+
+
 def test_prior_calibration_adds_the_log_odds_of_the_training_shift_rate(corridor):
     # 1 shift in 5 valid training steps: log(0.2 / 0.8) = -1.386; logit 1.0 -> -0.386 (no shift),
     # logit 2.0 -> 0.614 (shift)

@@ -232,7 +232,12 @@ class LocalCounts:
 
 
 class Agent(nn.Module):
-    """A backbone, with the sub-instruction module plugged in when ``subinstr`` is on."""
+    """A backbone, with the sub-instruction module plugged in when ``subinstr`` is on.
+
+    ``pointer_type`` is the rule that moves the sub-instruction pointer in a rollout: a subclass
+    of :class:`~fgr2r.models.pointer.SubInstructionPointer` changes it without touching the rollout."""
+
+    pointer_type: type[SubInstructionPointer] = SubInstructionPointer
 
     def __init__(self, backbone: Backbone, subinstr: SubInstructionConfig | None = None):
         super().__init__()
@@ -283,7 +288,7 @@ class Agent(nn.Module):
             host_generator = generator
         obs = first_obs = env.reset_arrays(batch.start, batch.goal, batch.heading)
         text, state = bb.encode(batch)
-        pointer = None if self.subinstr is None else SubInstructionPointer(
+        pointer = None if self.subinstr is None else self.pointer_type(
             self.subinstr, batch, env.graph.positions, teacher_forced_shift, self.training,
             learn=self.training and a2c is None, generator=host_generator)
         word_mask = (lambda: text.mask) if pointer is None else pointer.word_mask
