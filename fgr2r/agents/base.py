@@ -7,6 +7,10 @@ decoder step with a given word mask. The skeleton owns everything else: choosing
 sub-instruction module when there is one (the word mask comes from the current
 sub-instruction; the shifting module reads the backbone's state after each step). So a new
 backbone is one new file, and the module is never copied into it.
+
+The rollout is the official codes' loop (observe, step, loss, choose, move) with two helpers
+beside it: the sub-instruction pointer (:class:`~fgr2r.models.pointer.SubInstructionPointer`,
+one call before the environment's step and one after) and, in an A2C pass, :class:`A2CSteps`.
 """
 
 from __future__ import annotations
@@ -105,7 +109,7 @@ class Backbone(nn.Module):
 
 @dataclass(frozen=True)
 class A2CConfig:
-    """Advantage actor-critic on a sampled rollout (EnvDrop, ``shared/docs/agents.md`` §4.5).
+    """Advantage actor-critic on a sampled rollout (EnvDrop's stage 1, ``r2r_src/agent.py`` ``rollout``).
 
     Rewards: a move earns +1 when it brings the agent closer to the goal (graph distance), -1
     when farther (0 when neither); STOP earns +``success_reward`` within ``success_distance``

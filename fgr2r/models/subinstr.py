@@ -34,6 +34,9 @@ sampling of the shift in training (``shift_sampling``), prior calibration of the
 
 Loss (:func:`balanced_shift_loss`): at each step, binary cross-entropy over an equal number of
 randomly drawn shift and no-shift samples (the paper's guard against the all-zero minimum).
+
+Which sub-instruction each agent reads during a rollout, and how that moves (teacher forcing,
+prediction, scheduled sampling, ``min_steps``, re-reading), is :mod:`fgr2r.models.pointer`.
 """
 
 from __future__ import annotations
