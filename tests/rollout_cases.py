@@ -139,8 +139,8 @@ def _reproducible(graph):
 def _experiment(root, backbone: str, run_dir):
     from agent_fixtures import TINY, tiny_overrides
 
-    from fgr2r.train.config import compose, derive
-    from fgr2r.train.experiment import build_experiment
+    from fgr2r.run.config import compose, derive
+    from fgr2r.run.experiment import build_experiment
 
     assert backbone in TINY
     cfg = derive(compose(tiny_overrides(root, backbone, True, run_dir, episodes=EPISODES,
