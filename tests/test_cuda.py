@@ -148,10 +148,8 @@ def _dropped(device: str, seed: int, kind: str, p: float = 0.3, dim: int = 64, a
     """What EnvDrop's dropouts leave of ones: the feature dropout of a (256, 36, dim + angles)
     input (the angle channels must stay 1), or 4,096 environmental-dropout channel masks; drawn on
     ``device`` from a generator seeded with ``seed`` (the global one for feature dropout, as there)."""
-    from fgr2r.data.feature_dropout import (
-        drop_visual_channels,
-        environment_dropout_mask,
-    )
+    from fgr2r.data.feature_dropout import environment_dropout_mask
+    from fgr2r.models.dropout import drop_visual_channels
 
     if kind == "feature":
         torch.manual_seed(seed)
