@@ -20,3 +20,12 @@ sys.exit(c['iteration'] != yaml.safe_load(open(sys.argv[2]))['iterations'])" "$c
     progress=false > "$dir/eval_threshold-sweep.log" 2>&1
 done
 python -m fgr2r.results "$OUT"/*/ --keep-into "$KEEP" -o "$OUT/results.md"
+# and, of each swept run, the per-episode outcomes of the evaluation at the chosen threshold (the
+# rows of --module-evaluation threshold-sr-val_seen, paired by episode against the baselines)
+swept=()
+for dir in "$OUT"/*/; do
+  [ -f "$dir/eval/last_threshold-sr-val_seen/metrics_val_unseen.json" ] && swept+=("$dir")
+done
+if [ ${#swept[@]} -gt 0 ]; then
+  python -m fgr2r.results "${swept[@]}" --evaluation threshold-sr-val_seen --keep-into "$KEEP" -o "$OUT/results_threshold.md"
+fi

@@ -148,6 +148,21 @@ def _fake_chunks(texts):
     return out
 
 
+def test_a_root_without_objects_keys_its_generated_file_as_made_without_them(world):
+    root, vps, _ = world  # no objects/ folder
+    (root / "R2R").mkdir()
+    # path ids of this test's own: the cache is shared, and its key is the file's content
+    items = [{**{k: v for k, v in it.items() if k != "new_instructions"}, "path_id": 500 + k}
+             for k, it in enumerate(_items(vps))]
+    (root / "R2R" / "R2R_train.json").write_text(json.dumps(items))
+    path = make_generated_train(root, _fake_chunks)
+    assert path == al.generated_train_path(root)  # where training looks for it
+    assert json.loads(path.read_text())[0][al.SETTINGS_KEY]["aligner"].endswith("-no-objects")
+    (root / "objects").mkdir()  # objects now: another alignment, another file
+    assert al.generated_train_path(root) != path
+    assert SubPathAligner.from_data_root(root).fingerprint() == al.default_aligner_fingerprint(root)
+
+
 def test_generated_train_file_is_cached_and_resolved(world):
     root, vps, aligner = world
     (root / "R2R").mkdir()
@@ -351,7 +366,7 @@ def test_training_regenerates_a_cached_train_file_only_when_it_records_other_set
 
     root, vps, _ = world
     src = _train_source(root, vps)
-    settings = al.generated_settings(src)
+    settings = al.generated_settings(src, aligner_fingerprint=al.default_aligner_fingerprint(root))  # no objects
     cached = _generated_file(al.generated_train_path(root), vps, {
         "the run's": settings, "an older version": {**settings, "version": settings["version"] - 1},
         "none": None}[recorded])

@@ -214,6 +214,23 @@ def test_calibration_without_recorded_labels_is_a_clear_error(corridor):
         agent.rollout(PanoramicEnv(corridor), _batch([THREE_SUBS], [[2, 4, 6]], goal=6), None, feedback="argmax")
 
 
+def test_calibration_in_training_starts_uncalibrated_and_uses_the_prior_counted_so_far(corridor):
+    # a fresh module has counted no labels: training starts with the logits as they are (no error),
+    # and evaluation then adds the log-odds of what training counted
+    batch = _batch([THREE_SUBS], [[2, 4, 6]], goal=6)
+    plain = _agent([1, 2, 3, 4], [1.0, 2.0, 1.0, 2.0, 0.0]).train()
+    fresh = _agent([1, 2, 3, 4], [1.0, 2.0, 1.0, 2.0, 0.0], calibration="prior").train()
+    rolls = [a.rollout(PanoramicEnv(corridor), batch, None, feedback="sample", record=True) for a in (plain, fresh)]
+    assert float(rolls[1].steps[0]["shift_prob"][0]) == float(rolls[0].steps[0]["shift_prob"][0])
+    positive, total = fresh.subinstr.label_counts.tolist()
+    assert 0 < positive < total
+    scored = _agent([1, 2, 3, 4], [1.0, 2.0, 1.0, 2.0, 0.0], calibration="prior").eval()  # a fresh script
+    scored.subinstr.label_counts.copy_(fresh.subinstr.label_counts)  # as a checkpoint carries them
+    roll = scored.rollout(PanoramicEnv(corridor), batch, None, feedback="argmax", record=True)
+    expected = 1 / (1 + np.exp(-(1.0 + np.log(positive / (total - positive)))))
+    assert float(roll.steps[0]["shift_prob"][0]) == pytest.approx(expected, abs=1e-6)
+
+
 def test_teacher_forced_labels_under_a_route_off_the_reference(corridor):
     # sub-paths end at 2, 2 (a one-viewpoint "turn" there) and 6; the walk goes 0 -> 1 -> 2 -> 3 -> 2 -> 1
     # step 0 (0 -> 1): end 2 not reached                      label 0, pointer stays 0

@@ -158,7 +158,8 @@ class SubPathAligner:
                        **kwargs) -> SubPathAligner:
         root = data_root(root)
         graph = graph if graph is not None else NavGraph.load(root)
-        return cls(graph, ObjectIndex(root / "objects"), **kwargs)
+        objects = root / "objects"  # without the folder: no object cues, and a fingerprint that says so
+        return cls(graph, ObjectIndex(objects if objects.is_dir() else None), **kwargs)
 
     def fingerprint(self) -> str:
         """Identifies what this aligner computes (version, weights, decoding, objects or not)."""
@@ -270,22 +271,24 @@ def text_pipeline_fingerprint(parser: str = DEFAULT_PARSER, directory: str | os.
     return h.hexdigest()[:12]
 
 
-def default_aligner_fingerprint() -> str:
-    """The fingerprint of the shipped aligner with objects (:meth:`SubPathAligner.fingerprint`)."""
-    return f"v{ALIGNER_VERSION}-{default_weights().fingerprint()}-marginal-objects"
+def default_aligner_fingerprint(root: str | os.PathLike | None = None) -> str:
+    """The fingerprint of the shipped aligner (:meth:`SubPathAligner.fingerprint`) over the data
+    root ``root``: with objects where ``<root>/objects`` is a folder (no root: with objects)."""
+    objects = "objects" if root is None or (data_root(root) / "objects").is_dir() else "no-objects"
+    return f"v{ALIGNER_VERSION}-{default_weights().fingerprint()}-marginal-{objects}"
 
 
 def generated_train_path(root: str | os.PathLike | None = None, parser: str = DEFAULT_PARSER,
                          aligner_fingerprint: str | None = None) -> Path:
     """Where the generated train file lives in the cache: keyed by the sha256 of
-    ``R2R/R2R_train.json``, the parser, the aligner's fingerprint (default: the shipped one,
-    with objects) and :func:`text_pipeline_fingerprint` (so a changed chunker, adapter or
+    ``R2R/R2R_train.json``, the parser, the aligner's fingerprint (default: the shipped one over
+    this root, with objects where it has them) and :func:`text_pipeline_fingerprint` (so a changed chunker, adapter or
     aligner never reuses a stale file)."""
     src = data_root(root) / "R2R" / "R2R_train.json"
     if not src.exists():
         raise DataError("no such file (run `python -m fgr2r.download`)", file=str(src))
     if aligner_fingerprint is None:
-        aligner_fingerprint = default_aligner_fingerprint()
+        aligner_fingerprint = default_aligner_fingerprint(root)
     code = text_pipeline_fingerprint(parser)
     key = hashlib.sha1(f"{file_sha256(src)}|{parser}|{aligner_fingerprint}|{code}".encode()).hexdigest()[:16]
     return cache_dir() / "generated" / f"FGR2R_train_{parser}_{key}.json"

@@ -90,7 +90,8 @@ class SubInstructionConfig:
     shift_sampling: float = option(0.0, "share of training episodes whose pointer follows its own predicted shifts "
                                    "(scheduled sampling; the label follows the pointer)", FRACTION)
     calibration: str = option("none", "prior: add the training shift rate's log-odds to the shift logit (the "
-                              "balanced loss trains p_shift for a 50 % prior)", one_of(*CALIBRATIONS))
+                              "balanced loss trains p_shift for a 50 % prior; in training, the rate counted so far)",
+                              one_of(*CALIBRATIONS))
     min_steps: int = option(1, "the predicted pointer leaves a sub-instruction after at least this many actions "
                             "under it (1: the paper)", COUNT)
 
@@ -152,11 +153,14 @@ class SubInstructionModule(nn.Module):
         self.label_counts += to_device(counts, self.label_counts.device)
 
     def calibrated(self, logits: torch.Tensor) -> torch.Tensor:
-        """The shift logits with ``calibration`` applied (B,)."""
+        """The shift logits with ``calibration`` applied (B,). In training the prior is the one
+        counted so far: none (the logits as they are) until both labels have been seen."""
         if self.cfg.calibration == "none":
             return logits
         positive, total = (float(x) for x in self.label_counts)
         if positive <= 0 or positive >= total:
+            if self.training:
+                return logits
             raise ValueError("subinstr_module.calibration=prior: this module has no recorded training shift "
                              "labels (train it with this version, or use calibration=none)")
         return logits + float(np.log(positive / (total - positive)))

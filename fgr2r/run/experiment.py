@@ -71,6 +71,7 @@ def train_subinstr_file(cfg: DictConfig, log: Callable = print) -> Path | None:
         log(f"train sub-instructions: released ({file})")
     else:
         from fgr2r.data.aligner import (
+            default_aligner_fingerprint,
             generated_settings,
             generated_train_path,
             recorded_settings,
@@ -84,7 +85,8 @@ def train_subinstr_file(cfg: DictConfig, log: Callable = print) -> Path | None:
         # path's key holds its settings)
         found = recorded_settings(read_items(file)) if file.exists() else None
         differ = ["missing"] if not file.exists() else [] if found is None else settings_differences(
-            found, generated_settings(root / "R2R" / "R2R_train.json"))
+            found, generated_settings(root / "R2R" / "R2R_train.json",
+                                      aligner_fingerprint=default_aligner_fingerprint(root)))
         if differ:
             log(f"train sub-instructions: generating them with the chunker and aligner into {file} "
                 f"({'missing' if differ == ['missing'] else ', '.join(differ) + ' recorded there'}; about a "
