@@ -131,9 +131,10 @@ def measure(root, agent, subinstr, iterations, warmup, batch, threads, work, dev
     return figures
 
 
-def matmul_peak_flops(device: str = "cpu", repeats: int = 10) -> float:
-    """Best FLOP/s of an (n, n) @ (n, n) float32 product on ``device`` (n = 2048 on CPU, 8192 on CUDA)."""
-    n = 8192 if torch.device(device).type == "cuda" else 2048
+def matmul_peak_flops(device: str = "cpu", repeats: int = 10, n: int | None = None) -> float:
+    """Best FLOP/s of an (n, n) @ (n, n) float32 product on ``device`` (default n = 2048 on CPU,
+    8192 on CUDA)."""
+    n = n or (8192 if torch.device(device).type == "cuda" else 2048)
     a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
     a @ b
     synchronize(device)
@@ -163,6 +164,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--agents", nargs="+", default=["selfmonitor", "seq2seq", "speaker_follower", "envdrop"])
     parser.add_argument("--subinstr", choices=("both", "true", "false"), default="both")
     parser.add_argument("--check", action="store_true", help="validate arguments, data and device, then exit")
+    parser.add_argument("--matmul-size", type=int, default=None,
+                        help="n of the (n, n) product that measures the peak (default 2048 CPU, 8192 CUDA; "
+                             "smaller only for a quick trial)")
     args = parser.parse_args(argv)
     if args.threads is None and torch.device(args.device).type == "cpu":
         args.threads = 2
@@ -183,6 +187,8 @@ def check(args, root: Path) -> list[str]:
         problems.append(f"--device {args.device}: no CUDA device here (accepted; the run needs one)")
     if min(args.iterations, args.batch) < 1 or args.warmup < 0:
         problems.append("--iterations and --batch must be >= 1, --warmup >= 0")
+    if args.matmul_size is not None and args.matmul_size < 1:
+        problems.append("--matmul-size must be >= 1")
     return problems
 
 
@@ -202,7 +208,7 @@ def main(argv=None) -> int:
         return 2 if fatal else 0
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    peak = matmul_peak_flops(args.device)
+    peak = matmul_peak_flops(args.device, n=args.matmul_size)
     print(f"matrix-product peak: {peak / 1e9:.0f} GFLOP/s ({args.device}, {torch.get_num_threads()} CPU threads)")
     figures: dict = {"matmul_peak_gflop_per_s": round(peak / 1e9, 1)}
     for agent in args.agents:
@@ -224,7 +230,7 @@ def main(argv=None) -> int:
                   f"model {m['model_share']:.0%}; {m['flops'] / 1e9:6.1f} GFLOP per update, at most "
                   f"{peak / m['flops']:5.2f} it/s at the peak{memory}", flush=True)
     # the peak again at the end, and the better of the two: a busy host can slow one measurement
-    peak = max(peak, matmul_peak_flops(args.device))
+    peak = max(peak, matmul_peak_flops(args.device, n=args.matmul_size))
     figures["matmul_peak_gflop_per_s"] = round(peak / 1e9, 1)
     for key in [k for k in figures if k.endswith("_gflop_per_update")]:
         figures[key.replace("_gflop_per_update", "_it_per_s_at_matmul_peak")] = round(peak / (figures[key] * 1e9), 2)

@@ -26,7 +26,8 @@ and recorded as ``timeout``; the whole stays under 8 minutes): environment and i
 without the module (4 x 32), and a short real training run of Self-Monitoring with the module
 beside the step benchmark (``benchmarks/train_loop.py``, 100). ``--dry-run`` takes the same
 steps on CPU: it checks the files and the data, collects the CUDA tests, validates every
-benchmark invocation (``--check``) and runs each with a tiny size.
+benchmark invocation (``--check``) and runs each with a tiny size (the step benchmark with the
+module only).
 """
 
 from __future__ import annotations
@@ -200,8 +201,10 @@ class Check:
                 check = self.command(f"train_step:{agent}:check", cmd + ["--check"], "train_step.log", 90)
                 if check.status != "ok":
                     continue
-                cmd = [c if c != "cuda" else "cpu" for c in cmd] + ["--batch", "2", "--iterations", "1", "--warmup",
-                                                                    "0", "--max-train-episodes", "8"]
+                # tiny, and with the module only (the GPU run measures both)
+                cmd = [c if c != "cuda" else "cpu" for c in cmd] + [
+                    "--batch", "2", "--iterations", "1", "--warmup", "0", "--max-train-episodes", "8",
+                    "--matmul-size", "256", "--subinstr", "true"]
                 self.command(f"train_step:{agent}", cmd, "train_step.log", 240)
             else:
                 self.command(f"train_step:{agent}", cmd, "train_step.log")

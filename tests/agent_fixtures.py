@@ -32,8 +32,12 @@ def tiny_experiment(root, agent, subinstr, run_dir, episodes=16, extra=(), seed=
     return cfg, build_experiment(cfg, log=lambda *a: None)
 
 
-def train_agent(exp, iterations, lr=3e-3, feedback="teacher", seed=0):
-    """Full-batch updates on the experiment's training episodes; the losses of each update."""
+def train_agent(exp, iterations, lr=3e-3, feedback="teacher", seed=0, until=None, every=10):
+    """Full-batch updates on the experiment's training episodes; the losses of each update.
+
+    With ``until`` (a function of the experiment, called in eval mode every ``every`` updates),
+    training stops at the first check that returns true: a test of what training reaches then
+    costs the updates it takes, with ``iterations`` as the limit past which it fails."""
     import torch
 
     from fgr2r.agents.batch import collate
@@ -44,10 +48,31 @@ def train_agent(exp, iterations, lr=3e-3, feedback="teacher", seed=0):
     batch = collate(exp.train_items, exp.device)
     losses = []
     exp.agent.train()
-    for _ in range(iterations):
+    for i in range(1, iterations + 1):
         roll = exp.agent.rollout(env, batch, exp.features, feedback=feedback)
         opt.zero_grad()
         roll.loss.backward()
         opt.step()
         losses.append({k: float(v.detach()) for k, v in roll.losses.items()})
+        if until is not None and i % every == 0:
+            exp.agent.eval()
+            with torch.no_grad():
+                reached = until(exp)
+            exp.agent.train()
+            if reached:
+                break
     return losses
+
+
+def every_goal_reached_under_argmax(exp) -> bool:
+    """Whether the argmax policy ends each training episode at its goal (with the module, the
+    pointer follows the human sub-paths: this is the policy's test, not the shifting module's)."""
+    import torch
+
+    from fgr2r.agents.batch import collate
+
+    exp.agent.eval()
+    with torch.no_grad():
+        roll = exp.agent.rollout(exp.make_env(), collate(exp.train_items, exp.device), exp.features,
+                                 feedback="argmax", teacher_forced_shift=True)
+    return all(t[-1][0] == it.episode.goal for t, it in zip(roll.trajectories, exp.train_items))

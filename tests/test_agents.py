@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from agent_fixtures import tiny_experiment
+from agent_fixtures import every_goal_reached_under_argmax
 from agent_fixtures import train_agent as _train
 from fgr2r.agents.batch import collate
 from fgr2r.eval.evaluate import evaluate
@@ -24,10 +25,6 @@ def test_loss_falls_in_a_few_iterations(real_root, tmp_path, agent, subinstr):
     assert last < 0.7 * first
 
 
-def _goal_reached(exp, roll):
-    return [t[-1][0] == it.episode.goal for t, it in zip(roll.trajectories, exp.train_items)]
-
-
 @pytest.mark.realdata
 @pytest.mark.parametrize("agent,subinstr", [("selfmonitor", True), ("selfmonitor", False), ("seq2seq", False),
                                             ("seq2seq", True)])
@@ -40,13 +37,9 @@ def test_overfits_a_handful_of_episodes_to_success_under_argmax(real_root, tmp_p
     own = ["agent.params.candidate_views=neighbour", "agent.params.bn_statistics=real"] if agent == "selfmonitor" else []
     _, exp = tiny_experiment(real_root, agent, subinstr, tmp_path / "run", episodes=6,
                              extra=["agent.params.dropout=0.0", "subinstr_module.dropout=0.0", *own])
-    _train(exp, 300)
-    exp.agent.eval()
-    # with the module, the pointer follows the human sub-paths here: this is the policy's test
-    # (the shifting module's own is the next one)
-    roll = exp.agent.rollout(exp.make_env(), collate(exp.train_items), exp.features, feedback="argmax",
-                             teacher_forced_shift=True)
-    assert all(_goal_reached(exp, roll))
+    # every goal is reached after 20 (Self-Monitoring) and 80-90 (Seq2Seq) updates at seed 0
+    _train(exp, 300, until=every_goal_reached_under_argmax)  # stops at the first check that passes
+    assert every_goal_reached_under_argmax(exp)
 
 
 @pytest.mark.realdata
@@ -56,7 +49,7 @@ def test_shifting_module_learns_the_sub_path_ends_of_its_training_episodes(real_
                              extra=["agent.params.dropout=0.0", "subinstr_module.dropout=0.0",
                                     "agent.params.candidate_views=neighbour", "agent.params.bn_statistics=real"])
     before = _shift_f1(exp)
-    _train(exp, 200)
+    _train(exp, 200, until=lambda e: _shift_f1(e) > 0.85, every=20)  # stops at the first check that passes
     after = _shift_f1(exp)
     assert after > 0.85 and after > before
 

@@ -275,7 +275,8 @@ def _connectivity(root: Path, **change) -> Path:
 @pytest.mark.parametrize("change, field", [
     ({"pose": "abc"}, "pose"), ({"pose": 5}, "pose"), ({"pose": ["1"] * 16}, "pose"), ({"pose": [0] * 15}, "pose"),
     ({"included": "yes"}, "included"), ({"unobstructed": 3}, "unobstructed"), ({"visible": [1, 0]}, "visible"),
-    ({"height": "tall"}, "height"), ({"image_id": 7}, "image_id"),
+    ({"height": "tall"}, "height"), ({"image_id": 7}, "image_id"), ({"unobstructed": [False, None]}, "unobstructed"),
+    ({"pose": [True] + [0] * 15}, "pose"), ({"pose": [[0, 1]] + [0] * 15}, "pose"),
 ])
 def test_a_malformed_connectivity_item_names_its_field(change, field, tmp_path):
     from fgr2r.data.graph import NavGraph

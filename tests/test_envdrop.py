@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from agent_fixtures import tiny_experiment, tiny_overrides
+from agent_fixtures import every_goal_reached_under_argmax
 from agent_fixtures import train_agent as _train
 
 from fgr2r.agents.base import A2CConfig, a2c_losses, a2c_rewards
@@ -42,11 +43,8 @@ def test_overfits_a_handful_of_episodes_to_success_under_argmax(real_root, tmp_p
     exp = _experiment(real_root, subinstr, tmp_path / "run", episodes=6,
                       extra=["agent.params.dropout=0.0", "agent.params.feature_dropout=0.0",
                              "subinstr_module.dropout=0.0"])
-    _train(exp, 200)  # at 150 full-batch Adam steps a loss spike can still be in flight
-    exp.agent.eval()
-    roll = exp.agent.rollout(exp.make_env(), collate(exp.train_items), exp.features, feedback="argmax",
-                             teacher_forced_shift=True)
-    assert all(t[-1][0] == it.episode.goal for t, it in zip(roll.trajectories, exp.train_items))
+    _train(exp, 200, until=every_goal_reached_under_argmax)  # stops at the first check that passes
+    assert every_goal_reached_under_argmax(exp)
 
 
 @pytest.mark.realdata

@@ -46,7 +46,7 @@ def test_the_dry_run_takes_every_step_with_tiny_sizes_and_summarises_them(real_r
     assert steps["train_step:seq2seq:check"]["figures"]["device"] == "cuda"  # the GPU's own arguments
     bench = steps["train_step:seq2seq"]["figures"]
     assert bench["batch"] == 2 and bench["device"] == "cpu"
-    assert {"seq2seq_subinstr_false_it_per_s", "seq2seq_subinstr_true_gather_share"} <= set(bench)
+    assert {"seq2seq_subinstr_true_it_per_s", "seq2seq_subinstr_true_gather_share"} <= set(bench)
     assert steps["train_loop"]["figures"]["loop_updates"] == 2
     assert len(Path(out / "loop_metrics.jsonl").read_text().splitlines()) >= 2
     files = {p.name for p in out.iterdir()}

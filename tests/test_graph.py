@@ -121,3 +121,21 @@ def test_asymmetric_unobstructed_is_refused(tmp_path):
     path.write_text(json.dumps(items))
     with pytest.raises(DataError, match=f"item {names[0]}: field 'unobstructed': not symmetric"):
         NavGraph.load(tmp_path, ["s"])
+
+
+def test_a_file_parsed_before_in_this_process_is_parsed_again_only_once_it_is_written(tmp_path, monkeypatch):
+    import fgr2r.data.graph as graph_module
+
+    grid_world(tmp_path, rows=1, cols=2)
+    file = tmp_path / "connectivity" / "grid_connectivity.json"
+    parsed = []
+    real = graph_module.read_json
+    monkeypatch.setattr(graph_module, "read_json", lambda path, **k: parsed.append(path) or real(path, **k))
+    first = graph_module.read_connectivity(file, "grid")
+    again = graph_module.read_connectivity(file, "grid")
+    assert len(parsed) == 1 and again.viewpoints == first.viewpoints and again.viewpoints is not first.viewpoints
+    with pytest.raises(ValueError, match="read-only"):
+        again.adjacency[0, 1] = False  # shared arrays: nobody changes another's graph
+    file.write_text(file.read_text())  # the same content, written again
+    graph_module.read_connectivity(file, "grid")
+    assert len(parsed) == 2

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 from agent_fixtures import tiny_experiment
+from agent_fixtures import every_goal_reached_under_argmax
 from agent_fixtures import train_agent as _train
 
 from fgr2r.agents.batch import collate
@@ -37,12 +38,8 @@ def test_loss_falls_in_a_few_iterations(real_root, tmp_path, subinstr):
 def test_overfits_a_handful_of_episodes_to_success_under_argmax(real_root, tmp_path, subinstr):
     exp = _experiment(real_root, subinstr, tmp_path / "run", episodes=6,
                       extra=["agent.params.dropout=0.0", "subinstr_module.dropout=0.0"])
-    _train(exp, 100)
-    exp.agent.eval()
-    roll = exp.agent.rollout(exp.make_env(), collate(exp.train_items), exp.features, feedback="argmax",
-                             teacher_forced_shift=True)
-    reached = [t[-1][0] == it.episode.goal for t, it in zip(roll.trajectories, exp.train_items)]
-    assert all(reached)
+    _train(exp, 100, until=every_goal_reached_under_argmax)  # stops at the first check that passes
+    assert every_goal_reached_under_argmax(exp)
 
 
 def _blocks(h, e, repeat=32):

@@ -20,6 +20,7 @@ node, so the 8 included viewpoints without edges still exist (with infinite dist
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import os
@@ -66,9 +67,35 @@ def list_scans(root: str | os.PathLike | None = None) -> list[str]:
     return sorted(p.name[: -len("_connectivity.json")] for p in conn.glob("*_connectivity.json"))
 
 
+# Files parsed in this process, by what any write to them changes: the status-change time cannot
+# be set back as the modification time can, so an edit that keeps size and mtime is parsed anew.
+# Loading the 90 scans again (a notebook, a test suite, evaluation after training) parses nothing.
+_PARSED: dict[tuple, ScanData] = {}
+_PARSED_MAX = 1024
+
+
 def read_connectivity(path: str | os.PathLike, scan: str) -> ScanData:
-    """Parse and check one ``<scan>_connectivity.json``; every error names the file and item."""
+    """Parse and check one ``<scan>_connectivity.json``; every error names the file and item.
+    The arrays are read-only (a file parsed before in this process shares them)."""
     path = Path(path)
+    try:
+        st = path.stat()
+        key = (str(path.resolve()), scan, st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+    except OSError:
+        key = None  # read_json names the problem
+    data = _PARSED.get(key)
+    if data is None:
+        data = _parse_connectivity(path, scan)
+        for a in (data.positions, data.heights, data.adjacency, data.visible):
+            a.setflags(write=False)
+        if key is not None:
+            if len(_PARSED) >= _PARSED_MAX:
+                _PARSED.pop(next(iter(_PARSED)))
+            _PARSED[key] = data
+    return dataclasses.replace(data, viewpoints=list(data.viewpoints))  # the list is the caller's own
+
+
+def _parse_connectivity(path: Path, scan: str) -> ScanData:
     items = read_json(path, missing=f"unknown scan '{scan}': no connectivity file")
     if not isinstance(items, list) or not items:
         raise DataError("expected a non-empty list of viewpoints", file=str(path))
@@ -81,8 +108,7 @@ def read_connectivity(path: str | os.PathLike, scan: str) -> ScanData:
             raise DataError(f"expected a viewpoint id (a string), got {item['image_id']!r}"[:200], file=str(path),
                             item=str(k), field="image_id")
         where = {"file": str(path), "item": item["image_id"]}
-        pose = item["pose"]
-        if not isinstance(pose, list) or len(pose) != 16 or not all(_is_number(x) for x in pose):
+        if not isinstance(item["pose"], list) or len(item["pose"]) != 16:
             raise DataError("pose must be a list of 16 finite numbers (a 4x4 matrix)", **where, field="pose")
         if not isinstance(item["included"], bool):
             raise DataError(f"expected true or false, got {item['included']!r}"[:200], **where, field="included")
@@ -95,18 +121,37 @@ def read_connectivity(path: str | os.PathLike, scan: str) -> ScanData:
             if not isinstance(flags, list) or len(flags) != n_all:
                 got = len(flags) if isinstance(flags, list) else type(flags).__name__
                 raise DataError(f"expected {n_all} flags, got {got}", **where, field=field)
-            if not all(isinstance(x, bool) for x in flags):
-                raise DataError("expected a list of true/false flags", **where, field=field)
+    # The element checks run on whole arrays (a Python test per element costs seconds over the 90
+    # scans); only a failing file is searched for the item to name.
+    poses = _array([item["pose"] for item in items])
+    kinds = {type(x) for item in items for x in item["pose"]}  # a JSON true would read as 1.0
+    if poses is None or poses.dtype.kind not in "iuf" or bool in kinds or not np.isfinite(poses).all():
+        bad = next(item for item in items if not all(_is_number(x) for x in item["pose"]))
+        raise DataError("pose must be a list of 16 finite numbers (a 4x4 matrix)", file=str(path),
+                        item=bad["image_id"], field="pose")
+    flags = {}
+    for field in ("unobstructed", "visible"):
+        if all(field in item for item in items):
+            flags[field] = _array([item[field] for item in items])
+        if field in flags and flags[field] is not None and flags[field].dtype == np.bool_:
+            continue
+        bad = next((item for item in items if field in item and not all(isinstance(x, bool) for x in item[field])),
+                   None)
+        if bad is not None:
+            raise DataError("expected a list of true/false flags", file=str(path), item=bad["image_id"], field=field)
+        flags.pop(field, None)  # some items lack the field, the others' flags are fine
     keep = [k for k, item in enumerate(items) if item["included"]]
-    pose = np.asarray([items[k]["pose"] for k in keep], dtype=np.float64)
-    unob = np.asarray([items[k]["unobstructed"] for k in keep], dtype=bool)[:, keep]
+    pose = poses[keep].astype(np.float64)
+    unob = flags["unobstructed"][np.ix_(keep, keep)]
     asym = np.argwhere(unob & ~unob.T)  # i lists j, j does not list i
     if len(asym):
         i, j = asym[0]
         raise DataError(f"not symmetric: {items[keep[j]]['image_id']} does not list it back",
                         file=str(path), item=items[keep[i]]["image_id"], field="unobstructed")
     np.fill_diagonal(unob, False)
-    if all("visible" in items[k] for k in keep):
+    if "visible" in flags:
+        visible = flags["visible"][np.ix_(keep, keep)]
+    elif all("visible" in items[k] for k in keep):
         visible = np.asarray([items[k]["visible"] for k in keep], dtype=bool)[:, keep]
     else:
         visible = unob.copy()
@@ -119,6 +164,14 @@ def read_connectivity(path: str | os.PathLike, scan: str) -> ScanData:
         visible=visible,
         source=str(path),
     )
+
+
+def _array(rows: list) -> np.ndarray | None:
+    """``rows`` as one array, or None where they do not make one (a nested or ragged element)."""
+    try:
+        return np.asarray(rows)
+    except ValueError:
+        return None
 
 
 def _is_number(x) -> bool:
