@@ -430,13 +430,13 @@ def test_a_constant_score_drops_out_and_ties_keep_the_followers_order():
 
 # ---------------------------------------------------------------------------------- errors
 def test_bad_settings_are_one_line_errors_naming_the_key():
-    cases = [({"beam": 0}, "pragmatic.beam must be an integer >= 1, got 0"),
-             ({"beam": 2.5}, "pragmatic.beam must be an integer >= 1"),
-             ({"weight": 1.5}, r"pragmatic.weight must be in \[0, 1\], got 1.5"),
-             ({"weight": -0.1}, r"pragmatic.weight must be in \[0, 1\]"),
-             ({"search": "astar"}, "pragmatic.search='astar'; known: state_factored, beam"),
-             ({"batch_size": 0}, "pragmatic.batch_size must be an integer >= 1"),
-             ({"physical_traversal": "yes"}, "pragmatic.physical_traversal must be true or false, got 'yes'")]
+    cases = [({"beam": 0}, "field 'pragmatic.beam': got 0; expected an integer >= 1"),
+             ({"beam": 2.5}, "field 'pragmatic.beam': got 2.5; expected an integer >= 1"),
+             ({"weight": 1.5}, r"field 'pragmatic.weight': got 1.5; expected a number in \[0, 1\]"),
+             ({"weight": -0.1}, r"field 'pragmatic.weight': got -0.1; expected a number in \[0, 1\]"),
+             ({"search": "astar"}, "field 'pragmatic.search': got astar; expected one of state_factored, beam"),
+             ({"batch_size": 0}, "field 'pragmatic.batch_size': got 0; expected an integer >= 1"),
+             ({"physical_traversal": "yes"}, "field 'pragmatic.physical_traversal': got yes; expected true or false")]
     for kwargs, message in cases:
         with pytest.raises(ValueError, match=message) as err:
             PragmaticConfig(**kwargs)
@@ -564,14 +564,24 @@ def test_the_eval_command_writes_the_physical_traversal_into_its_own_folder(synt
         assert entry["expanded"] >= 1
 
 
-def test_the_eval_command_refuses_bad_pragmatic_settings_in_one_line(synthetic_runs, tmp_path):
+def test_the_eval_command_refuses_bad_pragmatic_settings_in_one_line(synthetic_runs, tmp_path, capsys):
+    from fgr2r.eval.__main__ import main
+    from fgr2r.run.config import compose
+
     follower, speaker = synthetic_runs
-    for overrides, message in [(["pragmatic.beam=0", f"pragmatic.speaker={speaker}"],
-                                "error: field 'pragmatic.beam': got 0; expected an integer >= 1"),
-                               (["pragmatic.enabled=true"], "error: pragmatic.weight=0.95 needs pragmatic.speaker"),
+    common = [f"ckpt={follower}", "split=val_unseen", f"out_dir={tmp_path / 'out'}"]
+    # as a command once (the process's exit status and last line) ...
+    done = _eval_command(*common, "pragmatic.beam=0", f"pragmatic.speaker={speaker}")
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines()[-1].startswith(
+        "error: field 'pragmatic.beam': got 0; expected an integer >= 1"), done.stderr
+    # ... and the other refusals through the same entry, in this process
+    for overrides, message in [(["pragmatic.enabled=true"], "error: pragmatic.weight=0.95 needs pragmatic.speaker"),
                                ([f"pragmatic.speaker={tmp_path / 'nope.pt'}"],
                                 f"error: {tmp_path / 'nope.pt'}: no such speaker checkpoint")]:
-        done = _eval_command(f"ckpt={follower}", "split=val_unseen", f"out_dir={tmp_path / 'out'}", *overrides)
-        assert done.returncode == 2
-        assert done.stderr.strip().splitlines()[-1].startswith(message), done.stderr
+        with pytest.raises(SystemExit) as exit_:
+            main.__wrapped__(compose([*common, *overrides, "progress=false", "device=cpu"], config_name="eval"))
+        assert exit_.value.code == 2
+        err = capsys.readouterr().err
+        assert err.strip().splitlines()[-1].startswith(message), err
     assert not (tmp_path / "out").exists()

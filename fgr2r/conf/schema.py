@@ -43,6 +43,7 @@ from fgr2r.options import (
     TEXT,
     Check,
     Option,
+    check_fields,
     defaults_of,
     nullable,
     one_of,
@@ -141,6 +142,9 @@ class DataOptions:
     synthetic_lr: float | None = option(1.0e-3, "on the synthetic world this replaces agent.optimizer.lr (300 "
                                            "updates at the official 1e-4 learn little); null keeps the agent's",
                                            nullable(POSITIVE))
+    synthetic_sizes: str = option("small", "on the synthetic world: small (the agent's synthetic_params replace "
+                                  "those of its sizes left at the official value: minutes on 2 cores) | official",
+                                  one_of("small", "official"))
 
 
 DATASETS = one_of("r2r", "r4r")
@@ -210,6 +214,49 @@ class BackboneParams:
                                     "the paper)", BOOL)
 
 
+RECIPES = ("imitation", "il_a2c", "bt_envdrop")  # fgr2r.train.recipes.RECIPES (a test keeps the two equal)
+PARSERS = ("spacy", "stanza", "conllu")  # fgr2r.text.parsers.BACKENDS (likewise)
+
+
+@dataclass(frozen=True)
+class A2COptions:
+    """``agent.a2c.*``: EnvDrop's A2C pass (``fgr2r.agents.base.A2CConfig``; values in its file)."""
+
+    gamma: float = option(FROM_YAML, "discount per step", FRACTION)
+    entropy_weight: float = option(FROM_YAML, "entropy bonus weight", NONNEG)
+    value_weight: float = option(FROM_YAML, "the critic's squared-error weight", NONNEG)
+    success_reward: float = option(FROM_YAML, "+reward on STOP within success_distance, -reward beyond", NONNEG)
+    success_distance: float = option(FROM_YAML, "[m] the reward's success radius", POSITIVE)
+
+
+@dataclass(frozen=True)
+class BackTranslationOptions:
+    """``agent.bt.*``: EnvDrop's stage 2 (``agent.recipe=bt_envdrop``; values in its file)."""
+
+    speaker: str | None = option(FROM_YAML, "speaker checkpoint (needed by agent.recipe=bt_envdrop)", nullable(TEXT))
+    paths: str | None = option(FROM_YAML, "sampled paths, R2R format without instructions (needed likewise)",
+                               nullable(TEXT))
+    listener: str | None = option(FROM_YAML, "the stage-1 checkpoint to start from; null: from scratch",
+                                  nullable(TEXT))
+    augmented_weight: float = option(FROM_YAML, "imitation weight on the augmented batches", NONNEG)
+    env_dropout: float = option(FROM_YAML, "p of the batch's visual-channel mask", DROPOUT)
+    parser: str = option(FROM_YAML, "chunker backend for the generated instructions", one_of(*PARSERS))
+
+
+@dataclass(frozen=True)
+class FeatureOptions:
+    """``features.*`` (``features=objects|store|random``; values in ``conf/features/*.yaml``)."""
+
+    kind: str = option(FROM_YAML, "objects | store (a converted feature file) | random (no vision)",
+                       one_of("objects", "store", "random"))
+    path: str | None = option(FROM_YAML, "the store (relative to the data root); objects: null builds one into "
+                              "the cache", nullable(TEXT))
+    min_count: int = option(FROM_YAML, "objects: an object name's fewest occurrences to get a channel", COUNT)
+    num_buckets: int = option(FROM_YAML, "objects: distance buckets per name", COUNT)
+    dim: int = option(FROM_YAML, "random: the feature size", COUNT)
+    seed: int = option(FROM_YAML, "random: the features' seed", COUNT0)
+
+
 @dataclass(frozen=True)
 class AgentOptions:
     """``agent.*`` that every agent has; their values are in the agent's file (``agent=NAME``)."""
@@ -221,8 +268,12 @@ class AgentOptions:
     feedback: str = option(FROM_YAML, "training actions: teacher | sample (student forcing) | argmax",
                            one_of(*FEEDBACK))
     eval_feedback: str = option(FROM_YAML, "evaluation actions: argmax | sample", one_of("argmax", "sample"))
+    recipe: str = option(FROM_YAML, "what an update does: imitation | il_a2c (EnvDrop stage 1) | bt_envdrop "
+                         "(stage 2)", one_of(*RECIPES))
     params: BackboneParams = section(BackboneParams)  # noqa: RUF009 (a frozen dataclass)
     optimizer: OptimizerOptions = section(OptimizerOptions)  # noqa: RUF009 (a frozen dataclass)
+    a2c: A2COptions = section(A2COptions)  # noqa: RUF009 (a frozen dataclass)
+    bt: BackTranslationOptions = section(BackTranslationOptions)  # noqa: RUF009 (a frozen dataclass)
 
 
 SHIFT_WEIGHTS = ("separate", "imitation")
@@ -242,22 +293,42 @@ class EnvDropModuleOptions:
 
 
 # ------------------------------------------------------------------------- python -m fgr2r.eval
+SEARCHES = ("state_factored", "beam")  # the searches of pragmatic inference (fgr2r.eval.pragmatic)
+
+
 @dataclass(frozen=True)
-class PragmaticSchema:
-    enabled: bool = option(False, "true: search + rescoring instead of the greedy rollout (setting speaker also "
-                           "turns it on)", BOOL)
-    speaker: str | None = option(None, "a speaker checkpoint (python -m fgr2r.speak train); needed unless weight "
-                                    "is 0", nullable(TEXT))
+class PragmaticConfig:
+    """Options of pragmatic inference (``pragmatic.*`` of ``python -m fgr2r.eval``; the search and
+    rescoring in :mod:`fgr2r.eval.pragmatic`). Built in code, its values are checked as on the
+    command line."""
+
     beam: int = option(40, "routes kept per instruction: the search's width and the most candidates (official 40)",
                        COUNT)
     weight: float = option(0.95, "lambda in lambda S/sigma_S + (1 - lambda) F/sigma_F; 0: the follower's search "
                            "alone", FRACTION)
     search: str = option("state_factored", "state_factored (official) | beam (plain beam search; beam 1 = the greedy "
-                         "rollout)", one_of("state_factored", "beam"))
+                         "rollout)", one_of(*SEARCHES))
     batch_size: int = option(16, "instructions searched at once (official 15)", COUNT)
     speaker_batch_size: int = option(256, "candidate routes the speaker rescores at once", COUNT)
     physical_traversal: bool = option(False, "true: the trajectory is the walk through every expanded state to the "
                                       "chosen end (official --physical_traversal; PL grows, NE/SR do not)", BOOL)
+
+    def __post_init__(self):
+        check_fields(self, "pragmatic.")
+
+    @property
+    def needs_speaker(self) -> bool:
+        return self.weight > 0
+
+
+@dataclass(frozen=True)
+class PragmaticSchema(PragmaticConfig):
+    """``pragmatic.*``: the search's settings, and whether and how the mode runs."""
+
+    enabled: bool = option(False, "true: search + rescoring instead of the greedy rollout (setting speaker also "
+                           "turns it on)", BOOL)
+    speaker: str | None = option(None, "a speaker checkpoint (python -m fgr2r.speak train); needed unless weight "
+                                    "is 0", nullable(TEXT))
     save_candidates: bool = option(True, "write every candidate and its scores into pragmatic_<split>.json", BOOL)
 
 
@@ -392,7 +463,8 @@ class Node(NamedTuple):
 
 TRAIN_NODES = (Node(TrainOptions, "", "train"), Node(DataOptions, "data.", "data"),
                Node(R2ROptions, "dataset.", "dataset_r2r"), Node(R4ROptions, "dataset.", "dataset_r4r"),
-               Node(AgentOptions, "agent.", None), Node(EnvDropModuleOptions, "agent.", "envdrop_module"))
+               Node(AgentOptions, "agent.", None), Node(EnvDropModuleOptions, "agent.", "envdrop_module"),
+               Node(FeatureOptions, "features.", None))
 EVAL_NODES = (Node(EvalOptions, "", "eval"),)
 SPEAKER_NODES = (Node(SpeakerRunOptions, "", "speaker"), Node(DataOptions, "data.", "data"),
                  Node(SpeakerNetwork, "speaker.", None))
