@@ -6,7 +6,8 @@ synthetic world is generated first), the run folder in a temporary directory. ``
 first runs ``pip install -e .`` of this checkout (a quick reinstall) immediately before, so that
 the install's own CPU load is just behind the command, as it is for a new user. Figures: the
 wall time, the command's CPU time (user + system, children included) over the wall time (cores
-used on average), and the ``threads`` the command chose (its run's ``config.yaml``).
+used on average), the ``threads`` the command chose (its run's ``config.yaml``), and its last
+evaluation's val_unseen SR and nDTW.
 
     python benchmarks/first_run.py [--install] [--extra key=value ...]
 """
@@ -14,6 +15,7 @@ used on average), and the ``threads`` the command chose (its run's ``config.yaml
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import resource
@@ -49,6 +51,8 @@ def main() -> None:
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         config = tmp / "run" / "config.yaml"
         chosen = re.search(r"^threads: (\d+)", config.read_text(), re.M) if config.is_file() else None
+        evals = sorted((tmp / "run" / "eval").glob("iter*/metrics_val_unseen.json"))
+        last = json.loads(evals[-1].read_text()) if evals else {}
     output = done.stdout + done.stderr
     if done.returncode != 0:
         sys.stderr.write(output[-4000:])
@@ -57,7 +61,8 @@ def main() -> None:
     emit({"benchmark": "first_run", "command": " ".join(COMMAND[1:] + args.extra), "after_install": args.install,
           "wall_s": round(wall, 1), "cpu_s": round(cpu, 1), "cores_used": round(cpu / wall, 2),
           "threads_warning": "machine is busy" in output, "threads": int(chosen.group(1)) if chosen else None,
-          "load_average_1min_before": round(load, 2), "usable_cores": len(os.sched_getaffinity(0))})
+          "load_average_1min_before": round(load, 2), "usable_cores": len(os.sched_getaffinity(0)),
+          "val_unseen_sr": last.get("sr"), "val_unseen_ndtw": last.get("ndtw"), "evaluated_at": evals[-1].parent.name if evals else None})
 
 
 if __name__ == "__main__":

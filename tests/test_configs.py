@@ -85,12 +85,56 @@ def test_config_keys_match_the_component_dataclasses():
     assert set(envdrop.a2c) == {f.name for f in fields(A2CConfig)}
 
 
+def test_each_agent_file_s_values_are_its_dataclass_s_defaults():
+    # the backbone's dataclass and its file state the official values twice: this keeps them one
+    from dataclasses import asdict
+
+    from fgr2r.agents.base import A2CConfig
+    from fgr2r.agents.envdrop import EnvDropConfig
+    from fgr2r.agents.selfmonitor import SelfMonitorConfig
+    from fgr2r.agents.seq2seq import Seq2SeqConfig
+    from fgr2r.agents.speaker_follower import SpeakerFollowerConfig
+
+    for agent, cls in [("selfmonitor", SelfMonitorConfig), ("seq2seq", Seq2SeqConfig),
+                       ("speaker_follower", SpeakerFollowerConfig), ("envdrop", EnvDropConfig)]:
+        assert OmegaConf.to_container(compose([f"agent={agent}"]).agent.params) == asdict(cls()), agent
+    assert OmegaConf.to_container(compose(["agent=envdrop"]).agent.a2c) == asdict(A2CConfig())
+
+
 def test_the_synthetic_world_replaces_the_learning_rate_and_the_real_data_keeps_the_official_one(real_root, tmp_path):
     quiet = lambda *a: None  # noqa: E731
     real = derive(compose([f"data.root={real_root}", f"run_dir={tmp_path}"]), log=quiet)
     synthetic = derive(compose(["data.source=synthetic", f"run_dir={tmp_path}"]), log=quiet)
     kept = derive(compose(["data.source=synthetic", "data.synthetic_lr=null", f"run_dir={tmp_path}"]), log=quiet)
     assert (real.agent.optimizer.lr, synthetic.agent.optimizer.lr, kept.agent.optimizer.lr) == (1e-4, 1e-3, 1e-4)
+
+
+@pytest.mark.parametrize("agent", ["selfmonitor", "seq2seq", "speaker_follower", "envdrop"])
+def test_the_synthetic_world_trains_the_agent_s_small_sizes_and_the_real_data_the_official_ones(real_root, tmp_path,
+                                                                                               agent):
+    official = OmegaConf.load(CONFIG_DIR / "agent" / f"{agent}.yaml")
+    lines = []
+    real = derive(compose([f"agent={agent}", f"data.root={real_root}", f"run_dir={tmp_path}"]), log=lambda *a: None)
+    synthetic = derive(compose([f"agent={agent}", "data.source=synthetic", f"run_dir={tmp_path}"]), log=lines.append)
+    kept = derive(compose([f"agent={agent}", "data.source=synthetic", "data.synthetic_sizes=official",
+                           f"run_dir={tmp_path}"]), log=lambda *a: None)
+    assert real.agent.params == official.params == kept.agent.params
+    assert official.synthetic_params and {**official.params, **official.synthetic_params} == synthetic.agent.params
+    assert all(value < official.params[key] for key, value in official.synthetic_params.items())
+    told = next(line for line in lines if "data.synthetic_sizes=small" in line)
+    assert all(f"agent.params.{k}={v}" in told for k, v in official.synthetic_params.items())
+
+
+def test_a_size_given_for_the_synthetic_world_stays_as_given(tmp_path):
+    cfg = derive(compose(["agent=selfmonitor", "data.source=synthetic", "agent.params.hidden=32",
+                          f"run_dir={tmp_path}"]), log=lambda *a: None)
+    assert (cfg.agent.params.hidden, cfg.agent.params.projection) == (32, 256)  # the other sizes still small
+
+
+def test_synthetic_params_naming_a_key_the_agent_lacks_is_one_error(tmp_path):
+    with pytest.raises(DataError, match=r"field 'agent.synthetic_params.depth': names 'depth', which agent.params"):
+        derive(compose(["agent=selfmonitor", "data.source=synthetic", "+agent.synthetic_params.depth=2",
+                        f"run_dir={tmp_path}"]), log=lambda *a: None)
 
 
 def test_augmentation_adds_its_pre_training_updates_to_the_agents_schedule(real_root, tmp_path):

@@ -180,6 +180,27 @@ def finish_derivation(cfg: DictConfig) -> DictConfig:
     return cfg
 
 
+def synthetic_sizes(agent: DictConfig, log=print) -> None:
+    """On the synthetic world (``data.synthetic_sizes=small``), each of ``agent.synthetic_params``
+    replaces the same key of ``agent.params`` where that is still the agent file's official value
+    (``conf/agent/<name>.yaml``): the official sizes on a 64-dimensional toy world cost 2 s an
+    update on 2 cores, and a size given on the command line stays as given."""
+    small = OmegaConf.select(agent, "synthetic_params", default=None)
+    if not small:
+        return
+    file = CONFIG_DIR / "agent" / f"{agent.name}.yaml"
+    official = OmegaConf.load(file).get("params", {}) if file.is_file() else {}
+    replaced = []
+    for key, value in small.items():
+        if key not in agent.params:
+            raise DataError(f"names '{key}', which agent.params does not have", field=f"agent.synthetic_params.{key}")
+        if key not in official or agent.params[key] == official[key]:
+            replaced.append(f"agent.params.{key}={value}")
+            agent.params[key] = value
+    if replaced:
+        log(f"synthetic world: {', '.join(replaced)} (data.synthetic_sizes=small; official keeps the agent's sizes)")
+
+
 def derive(cfg: DictConfig, log=print) -> DictConfig:
     """Fill the run-time values and freeze. ``log`` receives one line per decision worth knowing."""
     cfg, fresh = start_derivation(cfg, log)
@@ -202,6 +223,8 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
             log(f"synthetic world: agent.optimizer.lr={synthetic_lr} (data.synthetic_lr; null keeps the agent's "
                 f"{cfg.agent.optimizer.lr})")
             cfg.agent.optimizer.lr = float(synthetic_lr)
+        if source == "synthetic" and OmegaConf.select(cfg, "data.synthetic_sizes", default="official") == "small":
+            synthetic_sizes(cfg.agent, log)
         if cfg.batch_size is None:
             cfg.batch_size = int(cfg.agent.batch_size if source == "real" else cfg.data.synthetic_batch_size)
         if cfg.eval_every is None:

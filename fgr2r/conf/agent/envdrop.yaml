@@ -16,6 +16,10 @@ params:                   # fgr2r.agents.envdrop.EnvDropConfig
   angle_repeat: 32         # 4 x 32 angle features, interleaved [sin h, cos h, sin e, cos e]
   subout_pool: padded      # h~_0 = tanh(W max ctx): padded (official: max over the positions up to the batch's
                            # longest instruction, a shorter one's padding as zeros) | real (its own positions only)
+synthetic_params:        # on the synthetic world (data.synthetic_sizes=small): a quarter of the sizes
+  word_embedding: 64
+  hidden: 128
+  action_embedding: 16
 batch_size: 64             # per pass: each update draws one batch for imitation and one for A2C
 iterations: 80000          # the official stage-1 schedule
 eval_every: 1000           # the official code evaluates every 100; 1000 keeps CPU runs affordable

@@ -22,6 +22,10 @@ params:                   # fgr2r.agents.selfmonitor.SelfMonitorConfig
   bn_statistics: padded    # training BatchNorm batches: padded (official 16-slot grid, then the previous
                            # action alone) | real (real candidates and the previous action together)
   max_navigable: 16        # candidate slots of the official grid (STOP + 15 neighbours)
+synthetic_params:        # on the synthetic world (data.synthetic_sizes=small): a quarter of the sizes
+  word_embedding: 64
+  hidden: 128
+  projection: 256
 batch_size: 64
 iterations: 60000          # 300 epochs x 200 iterations (the official schedule without augmentation)
 eval_every: 1000           # every 5 epochs of 200 iterations

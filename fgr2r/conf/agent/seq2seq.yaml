@@ -8,6 +8,9 @@ params:                   # fgr2r.agents.seq2seq.Seq2SeqConfig
   max_steps: 20            # low-level actions
   dropout: 0.5
   bidirectional: false
+synthetic_params:        # on the synthetic world (data.synthetic_sizes=small): a quarter of the sizes
+  word_embedding: 64
+  hidden: 128
 batch_size: 100
 iterations: 20000          # student forcing schedule
 eval_every: 1000

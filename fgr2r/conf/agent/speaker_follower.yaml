@@ -11,6 +11,10 @@ params:                   # fgr2r.agents.speaker_follower.SpeakerFollowerConfig
   angle_repeat: 32         # 4 x 32 angle features (sin h, cos h, sin e, cos e blocks)
   glove_path: null         # GloVe text file (word v_1 .. v_300 a line): loads the vocabulary's rows, frozen; null = learned
   heading: view            # angles relative to the heading of the view the agent faces (official: discretised views) | exact (the environment's exact heading)
+synthetic_params:        # on the synthetic world (data.synthetic_sizes=small): a quarter of the sizes
+  hidden: 128
+  attention: 64
+  scoring: 64
 batch_size: 100
 iterations: 20000          # the official schedule without augmentation
 eval_every: 100            # the official evaluation interval (iterations)
