@@ -2,7 +2,8 @@
 # The module's effect against budget (README "Results", python -m fgr2r.curves --budget): the
 # baseline, the paper's module and the best span variant of each backbone, three seeds each, at
 # each budget of ED_BUDGETS (EnvDrop stage 1) and SM_BUDGETS (Self-Monitoring), one run per budget
-# (a run's schedule is its own: no run is a prefix of another). Each run goes in the background
+# (a run's schedule is its own: no run is a prefix of another); a run whose records are under KEEP
+# is skipped. Each run goes in the background
 # (log in its folder; resume=auto continues it when the script is started again); the runs with
 # the module then get their shift threshold chosen on val_seen (scripts/threshold_sweeps.sh), and
 # the small records are kept under results/r2r-budget.
@@ -27,6 +28,8 @@ queue() {  # queue AGENT BUDGET VARIANT...
     overrides=${entry#*|}
     for seed in ${SEEDS:-1 2 3}; do
       if [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]]; then continue; fi
+      # a run whose records are kept is done (its folder may be gone with the machine)
+      if [ -f "$KEEP/$name-it$budget-seed$seed/run.json" ]; then continue; fi
       # shellcheck disable=SC2086
       launch "$OUT/$name-it$budget-seed$seed" agent="$agent" iterations="$budget" eval_every="$budget" $overrides seed="$seed"
     done

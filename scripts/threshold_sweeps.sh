@@ -3,27 +3,33 @@
 # scripts/module_variants.sh): each run's last checkpoint is evaluated on val_seen at every
 # threshold of GRID, the one with the best SR is kept, and val_seen and val_unseen are evaluated
 # with it (eval/last_threshold-sr-val_seen/, with threshold_sweep.json). Runs that have it are
-# skipped; then the records are kept under KEEP and the tables are regenerated with
+# skipped; then the records of the finished runs are kept under KEEP and the tables are regenerated with
 #   python -m fgr2r.results results/r2r/<variant>-seed* --evaluation threshold-sr-val_seen
 set -euo pipefail
 OUT=${OUT:-runs/module_variants}
 KEEP=${KEEP:-results/r2r}
 GRID=${GRID:-[0.1,0.15,0.2,0.25,0.3,0.35,0.4,0.45,0.5,0.55,0.6,0.65,0.7,0.75,0.8,0.85,0.9]}
-for dir in "$OUT"/*/; do
-  ckpt="$dir/checkpoints/last.pt"
-  [ -f "$ckpt" ] && grep -q "^subinstr: true" "$dir/config.yaml" || continue
-  # only finished runs: the last checkpoint at the run's iterations
+finished() {  # finished DIR: its last checkpoint is at the run's iterations
+  [ -f "$1/checkpoints/last.pt" ] && [ -f "$1/config.yaml" ] || return 1
   python -c "import sys, torch, yaml; c = torch.load(sys.argv[1], map_location='cpu', weights_only=True); \
-sys.exit(c['iteration'] != yaml.safe_load(open(sys.argv[2]))['iterations'])" "$ckpt" "$dir/config.yaml" || continue
+sys.exit(c['iteration'] != yaml.safe_load(open(sys.argv[2]))['iterations'])" "$1/checkpoints/last.pt" "$1/config.yaml"
+}
+done_runs=()
+for dir in "$OUT"/*/; do
+  finished "$dir" || continue
+  done_runs+=("$dir")
+  grep -q "^subinstr: true" "$dir/config.yaml" || continue
   [ -f "$dir/eval/last_threshold-sr-val_seen/metrics_val_unseen.json" ] && continue
-  OMP_NUM_THREADS=${THREADS:-1} nice -n "${NICE:-10}" python -m fgr2r.eval ckpt="$ckpt" threshold_sweep="$GRID" \
-    progress=false > "$dir/eval_threshold-sweep.log" 2>&1
+  OMP_NUM_THREADS=${THREADS:-1} nice -n "${NICE:-10}" python -m fgr2r.eval ckpt="$dir/checkpoints/last.pt" \
+    threshold_sweep="$GRID" progress=false > "$dir/eval_threshold-sweep.log" 2>&1
 done
-python -m fgr2r.results "$OUT"/*/ --keep-into "$KEEP" -o "$OUT/results.md"
+# the records of the finished runs only (a run still training is kept when it ends)
+[ ${#done_runs[@]} -gt 0 ] || exit 0
+python -m fgr2r.results "${done_runs[@]}" --keep-into "$KEEP" -o "$OUT/results.md"
 # and, of each swept run, the per-episode outcomes of the evaluation at the chosen threshold (the
 # rows of --module-evaluation threshold-sr-val_seen, paired by episode against the baselines)
 swept=()
-for dir in "$OUT"/*/; do
+for dir in "${done_runs[@]}"; do
   [ -f "$dir/eval/last_threshold-sr-val_seen/metrics_val_unseen.json" ] && swept+=("$dir")
 done
 if [ ${#swept[@]} -gt 0 ]; then
