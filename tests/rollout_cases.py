@@ -25,7 +25,6 @@ import dataclasses
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -169,7 +168,7 @@ def run_case(case: Case, cfg, exp) -> dict:
     from fgr2r.agents.registry import build_backbone
     from fgr2r.eval.evaluate import evaluate
     from fgr2r.models.subinstr import SubInstructionConfig
-    from fgr2r.train.recipes import RECIPES
+    from fgr2r.train.recipes import RECIPES, UpdateInputs
 
     torch.manual_seed(0)  # the initial weights
     backbone = build_backbone(case.backbone, OmegaConf.to_container(cfg.agent.params), len(exp.vocab),
@@ -190,13 +189,13 @@ def run_case(case: Case, cfg, exp) -> dict:
     agent_cfg = OmegaConf.merge(cfg.agent, case.agent)
     recipe = str(agent_cfg.get("recipe", "imitation"))
     served = iter(batches * (2 * UPDATES))
-    trainer = SimpleNamespace(cfg=SimpleNamespace(agent=agent_cfg), model=agent, env=env, next_batch=lambda: next(served),
-                              exp=SimpleNamespace(features=exp.features), sample_gen=gen, host_gen=gen)
+    step = UpdateInputs(model=agent, env=env, features=exp.features, agent=agent_cfg, next_batch=lambda: next(served),
+                        sample_gen=gen, host_gen=gen)
     updates = []
     for _ in range(UPDATES):
         agent.train()
         opt.zero_grad(set_to_none=True)
-        updates.append(_floats(RECIPES[recipe](trainer)))
+        updates.append(_floats(RECIPES[recipe](step)))
         opt.step()
     row: dict = {"updates": updates}
     if case.eval_module:

@@ -49,7 +49,7 @@ def _first_update(root, run_dir, extra):
 
     trainer.model = recorded
     try:
-        losses = trainer.recipe(trainer)
+        losses = trainer.recipe(trainer.update_inputs())
     finally:
         trainer.close()
     return losses, calls
@@ -81,8 +81,8 @@ def test_a_nan_loss_stops_the_run_before_the_update_and_releases_the_folder(real
     before = {k: v.detach().clone() for k, v in trainer.exp.agent.named_parameters()}
     recipe = trainer.recipe
 
-    def poisoned(trainer):  # NaN features or weights would give this
-        return {**recipe(trainer), "action": float("nan")}
+    def poisoned(step):  # NaN features or weights would give this
+        return {**recipe(step), "action": float("nan")}
 
     trainer.recipe = poisoned
     with pytest.raises(DataError, match="^item iteration 1: field 'train/loss/action': the loss is nan"):

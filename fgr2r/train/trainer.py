@@ -38,7 +38,7 @@ from fgr2r.run.info import describe_run
 from fgr2r.run.logger import NullLogger, RunLogger
 from fgr2r.train import distributed
 from fgr2r.train.callbacks_viz import tensorboard_pictures
-from fgr2r.train.recipes import get_recipe
+from fgr2r.train.recipes import UpdateInputs, get_recipe
 from fgr2r.train.sampler import EpisodeSampler
 from fgr2r.transfers import to_device
 
@@ -104,7 +104,9 @@ class Trainer:
         # pre-training on train + augmented episodes (augment.file), then train alone
         self.pretrain_pool = self.exp.train_items + self.exp.augment_items if self.exp.augment_items else None
         self.pretrain_sampler = EpisodeSampler(len(self.pretrain_pool), self.np_rng) if self.pretrain_pool else None
-        self.recipe = get_recipe(str(cfg.agent.get("recipe", "imitation")), self)
+        resuming = bool(cfg.resume) and (self.run_dir / LAST).exists()
+        self.recipe = get_recipe(str(cfg.agent.get("recipe", "imitation")), cfg, self.exp, resuming=resuming,
+                                 log=self.log, shard=(self.rank, self.world))
         self.state = TrainState()
         self.logger = NullLogger()  # the main rank's RunLogger opens with the run folder
         # pictures read the evaluation files evaluate_and_select has just written
@@ -235,12 +237,18 @@ class Trainer:
         idx = idx[self.rank::self.world]
         return batch_to_device(collate([pool[i] for i in idx]), self.cfg.device)
 
+    def update_inputs(self) -> UpdateInputs:
+        """What the recipe reads of this run for one update (built per update: a notebook or a
+        test may replace ``next_batch`` on the trainer)."""
+        return UpdateInputs(model=self.model, env=self.env, features=self.exp.features, agent=self.cfg.agent,
+                            next_batch=self.next_batch, sample_gen=self.sample_gen, host_gen=self.host_gen)
+
     def train_step(self) -> dict[str, float]:
         """One update: the agent's recipe runs its rollouts and backward passes, then one step."""
         cfg = self.cfg
         self.exp.agent.train()
         self.optimizer.zero_grad(set_to_none=True)
-        losses = self.recipe(self)
+        losses = self.recipe(self.update_inputs())
         check_losses(losses, self.state.iteration + 1)  # before the step: the weights stay finite
         if cfg.agent.optimizer.grad_clip:
             torch.nn.utils.clip_grad_norm_(self.exp.agent.parameters(), cfg.agent.optimizer.grad_clip)
