@@ -54,6 +54,7 @@ from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import PositionalEncoding, SoftDotAttention, masked_softmax
 from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import InstructionEncoder
+from fgr2r.models.padded_grid import zero_padded_grid_forward
 from fgr2r.sim.actions import StopLayout
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
 from fgr2r.transfers import to_device
@@ -150,7 +151,7 @@ class SelfMonitor(Backbone):
         h0, c0, prev = state
         u = inp.extra["u"]
         if self.training and self.cfg.bn_statistics == "padded":
-            g_u, g_prev = self._g_on_official_grid(u, inp.valid, prev)
+            g_u, g_prev = self._g_on_official_grid(u, inp.valid, prev, inp.extra["flat"])
         else:
             # g over the real candidates only (a third of the padded grid), and the previous action
             # in the same pass: per element the same as the official grid in eval mode
@@ -188,15 +189,27 @@ class SelfMonitor(Backbone):
     def env_actions(self, action: torch.Tensor, inp: StepInput, obs) -> np.ndarray:
         return self.layout.to_env(action.cpu().numpy(), obs.candidate.shape[1])
 
-    def _g_on_official_grid(self, u: torch.Tensor, valid: torch.Tensor, prev: torch.Tensor):
+    def _g_on_official_grid(self, u: torch.Tensor, valid: torch.Tensor, prev: torch.Tensor,
+                            flat: torch.Tensor | None = None):
         """g as the official model runs it in training: over the (B * 16, D) grid of candidate
         slots, padding zero (so BatchNorm's batch statistics and running averages include the
         zero rows), masked afterwards; then over the previous action's features (B, D) alone.
+        ``flat``: the real candidates' rows of the (B * A) grid (``observe``'s); given, on the CPU,
+        the grid is computed on its real rows and one counted zero row
+        (:func:`fgr2r.models.padded_grid.zero_padded_grid_forward`: a third of the matrix
+        products, the same values up to the order of float sums), which needs the padded
+        entries of ``u`` to be zero (``FeatureTable.views_with_angles`` writes them so).
         -> g(u) (B, A, P) zero on invalid columns, g(u_{t-1}) (B, P)."""
         b, a, d = u.shape
         slots = self.cfg.max_navigable
         if a > slots:
             raise ValueError(f"{a} candidate columns, more than max_navigable = {slots} slots")
+        if flat is not None and u.device.type == "cpu":
+            positions = flat // a * slots + flat % a  # the real rows' places in the (B * slots) grid
+            g_real = zero_padded_grid_forward(self.g, u.reshape(b * a, d)[flat], positions, b * slots)
+            g_u = g_real.new_zeros(b * a, g_real.shape[1])
+            g_u[flat] = g_real
+            return g_u.view(b, a, -1), self.g(prev)
         grid = u.new_zeros(b, slots, d)
         grid[:, :a] = u
         g_grid = self.g(grid.view(b * slots, d)).view(b, slots, -1)
