@@ -36,6 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--evaluation", default=None, metavar="NAME",
                         help="each run's evaluation folder eval/*_NAME (e.g. min_steps-2, oracle_shift) "
                              "instead of its best training evaluation")
+    parser.add_argument("--module-evaluation", default=None, metavar="NAME",
+                        help="as --evaluation, for the runs with the module only (threshold-sr-val_seen: their "
+                             "shift threshold chosen on val_seen, the baselines as trained)")
     parser.add_argument("--against", nargs="+", default=None, metavar="RUN_DIR",
                         help="compare each row of the runs with these runs (one setting, its seeds): differences "
                              "with bootstrap intervals")
@@ -52,12 +55,13 @@ def main(argv: list[str] | None = None) -> int:
         # every run checked and read before anything is kept, and the table made: a refusal
         # anywhere keeps nothing, so what is kept always regenerates the table printed beside it
         runs = [*args.runs, *(args.against or [])]
-        plan = plan_keeping(runs, args.keep_into, None, args.max_iteration, args.evaluation) if args.keep_into else []
+        plan = plan_keeping(runs, args.keep_into, None, args.max_iteration, args.evaluation,
+                            args.module_evaluation) if args.keep_into else []
         if args.against:
             table = comparison_table(args.runs, args.against, args.split, args.max_iteration, args.evaluation,
-                                     args.resamples, args.bootstrap_seed, args.level)
+                                     args.resamples, args.bootstrap_seed, args.level, args.module_evaluation)
         else:
-            table = results_table(args.runs, args.split, args.max_iteration, args.evaluation)
+            table = results_table(args.runs, args.split, args.max_iteration, args.evaluation, args.module_evaluation)
         for run_dir, dest, records in plan:
             files = write_records(dest, records)
             print(f"kept {len(files)} records of {run_dir} in {dest}")

@@ -138,6 +138,19 @@ def test_an_evaluation_name_takes_each_runs_folder_of_that_name(tmp_path):
     assert "| 30.0 ± 4.0 |" in row and "1000 (1000), 1000 (1000)" in row  # last: the last logged iteration
 
 
+def test_a_module_evaluation_name_takes_that_folder_for_the_module_s_runs_only(tmp_path):
+    module = _run(tmp_path, 1, True, {1000: _m(0.30, 0.40)})
+    baseline = _run(tmp_path, 1, False, {500: _m(0.22, 0.40), 1000: _m(0.20, 0.30)})
+    folder = module / "eval" / "last_threshold-sr-val_seen"  # the threshold chosen on val_seen
+    folder.mkdir()
+    (folder / "metrics_val_unseen.json").write_text(json.dumps(_m(0.34, 0.5)))
+    lines = results_table([module, baseline], module_evaluation="threshold-sr-val_seen").splitlines()
+    assert "| 34.0 |" in next(line for line in lines if "| yes |" in line)
+    assert "| 22.0 |" in next(line for line in lines if "| no |" in line)  # its best, as trained
+    with pytest.raises(DataError, match="threshold-sr-val_seen"):  # --evaluation asks it of both
+        results_table([module, baseline], evaluation="threshold-sr-val_seen")
+
+
 def _set(run, overrides, config=""):
     """The run's command-line overrides (run.json) and the config lines they resolved to."""
     (run / "run.json").write_text(json.dumps({"overrides": ["agent=selfmonitor", *overrides, "seed=1"]}))

@@ -131,17 +131,18 @@ def aligned(sides: Sequence[Side]) -> tuple[list[list[np.ndarray]], str]:
 
 def comparison_table(runs: Sequence[str | Path], against: Sequence[str | Path], split: str = "val_unseen",
                      max_iteration: int | None = None, evaluation: str | None = None, resamples: int = 10000,
-                     seed: int = 0, level: float = 0.95) -> str:
+                     seed: int = 0, level: float = 0.95, module_evaluation: str | None = None) -> str:
     """Markdown: one row per setting of ``runs`` (grouped as in the results table), its ΔSR,
     ΔnDTW and ΔSPL against the one setting of ``against`` (points, A − B) with ``level``
     percentile intervals of :func:`bootstrap_differences` (``resamples``, numpy's
     ``default_rng(seed)``), how each row was compared, and how many comparisons the table holds.
-    A run given on both sides, or twice, is refused; so are ``against`` runs of several settings."""
+    A run given on both sides, or twice, is refused; so are ``against`` runs of several settings.
+    ``evaluation`` and ``module_evaluation`` choose each run's evaluation (:func:`best_evaluation`)."""
     if not 0 < level < 1:
         raise ValueError(f"level {level} is not between 0 and 1")
     if resamples < 1:
         raise ValueError(f"resamples {resamples} is not a positive count")
-    evaluated = evaluated_runs([*runs, *against], split, max_iteration, evaluation)  # each run once, both sides
+    evaluated = evaluated_runs([*runs, *against], split, max_iteration, evaluation, module_evaluation)  # each run once, both sides
     groups, varying = grouped_rows(evaluated)
     in_b = {id(r) for r in evaluated[len(runs):]}
     baseline = [(key, rs) for key, rs in groups.items() if any(id(r) in in_b for r in rs)]

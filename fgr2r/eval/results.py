@@ -151,10 +151,13 @@ def overridden_keys(run: Path) -> list[str]:
     return sorted(keys - NOT_SETTINGS)
 
 
-def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str | None = None) -> dict:
+def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str | None = None,
+                    module_evaluation: str | None = None) -> dict:
     """The run's config and its metrics per split at the best iteration (≤ ``max_iteration``);
     with ``evaluation``, those of the run's one evaluation folder ``eval/*_<evaluation>`` instead
-    (a checkpoint evaluated with other settings, e.g. ``min_steps-2``, ``oracle_shift``)."""
+    (a checkpoint evaluated with other settings, e.g. ``min_steps-2``, ``oracle_shift``); with
+    ``module_evaluation``, that folder for a run with the module only (``threshold-sr-val_seen``:
+    the module's runs at the shift threshold chosen on val_seen, the baselines as trained)."""
     for name in ("config.yaml", "metrics.jsonl"):
         if not (run / name).is_file():
             raise DataError("not a training run directory (missing file)", file=str(run / name))
@@ -173,6 +176,8 @@ def best_evaluation(run: Path, max_iteration: int | None = None, evaluation: str
     best = (min if lower else max)(rows, key=lambda r: r[key])
     last = max(r["iteration"] for r in rows)
     folder, iteration = run / "eval" / f"iter{best['iteration']:06d}", best["iteration"]
+    if module_evaluation is not None and cfg.subinstr:
+        evaluation = module_evaluation
     if evaluation is not None:
         found = sorted(p for p in (run / "eval").glob(f"*_{evaluation}") if p.is_dir())
         if len(found) != 1:
@@ -245,12 +250,12 @@ def default_value(r: dict, key: str) -> str:
 
 
 def evaluated_runs(runs: Sequence[str | Path], split: str, max_iteration: int | None = None,
-                   evaluation: str | None = None) -> list[dict]:
+                   evaluation: str | None = None, module_evaluation: str | None = None) -> list[dict]:
     """:func:`best_evaluation` of each run (each run once: :func:`distinct_runs`), refusing one
     whose evaluation has no metrics of ``split``. Each carries its ``run`` path too."""
     evaluated = []
     for run in distinct_runs(runs):
-        r = best_evaluation(Path(run), max_iteration, evaluation)
+        r = best_evaluation(Path(run), max_iteration, evaluation, module_evaluation)
         if split not in r["splits"]:  # an evaluation still running, or one of other splits: not a row of dashes
             raise DataError(f"no metrics_{split}.json in the evaluation {r['evaluation']} (found: "
                             f"{', '.join(sorted(r['splits'])) or 'none'})", file=str(Path(run) / "eval"))
@@ -277,13 +282,14 @@ def grouped_rows(evaluated: Sequence[dict]) -> tuple[dict[tuple, list[dict]], li
 
 
 def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
-                  max_iteration: int | None = None, evaluation: str | None = None) -> str:
+                  max_iteration: int | None = None, evaluation: str | None = None,
+                  module_evaluation: str | None = None) -> str:
     """Markdown: one row per (dataset, FGR4R rule, agent, subinstr, features), mean ± std over
     seeds (population std), and the paper's val unseen SR (Table 1 for R2R, its appendix for R4R;
     the paper reports no val seen column). With ``evaluation``, each run's evaluation folder of that
-    name (:func:`best_evaluation`). The dataset and rule columns, SDTW, CLS and the paper's R4R
+    name (:func:`best_evaluation`; ``module_evaluation``: for the runs with the module only). The dataset and rule columns, SDTW, CLS and the paper's R4R
     nDTW appear when an R4R run is in the table."""
-    groups, varying = grouped_rows(evaluated_runs(runs, split, max_iteration, evaluation))
+    groups, varying = grouped_rows(evaluated_runs(runs, split, max_iteration, evaluation, module_evaluation))
     r4r = any(key[0] == "r4r" for key in groups)
     columns = COLUMNS + (R4R_COLUMNS if r4r else ())
     head = (["dataset", "rule"] if r4r else []) + ["agent", "module", "features"] + (["settings"] if varying else []) + \
@@ -320,12 +326,13 @@ RECORD_GLOBS = ("eval/*/metrics_*.json", "eval/*/shifts_*.json", "eval/*/pointer
 # evaluation the table reports, for paired comparisons: not those of every training evaluation
 
 
-def run_records(run: str | Path, max_iteration: int | None = None, evaluation: str | None = None) -> dict[str, bytes]:
+def run_records(run: str | Path, max_iteration: int | None = None, evaluation: str | None = None,
+                module_evaluation: str | None = None) -> dict[str, bytes]:
     """A run's records (``RECORD_FILES``, ``RECORD_GLOBS``, and the per-episode files of the
     evaluation that :func:`best_evaluation` reports with ``max_iteration`` and ``evaluation``) by
     their path relative to the run, read into memory; refuses what is not an evaluated training run."""
     run = Path(run)
-    reported = best_evaluation(run, max_iteration, evaluation)["evaluation"]
+    reported = best_evaluation(run, max_iteration, evaluation, module_evaluation)["evaluation"]
     names = [n for n in RECORD_FILES if (run / n).is_file()] + \
         sorted(str(p.relative_to(run)) for g in RECORD_GLOBS for p in run.glob(g)) + \
         sorted(str(p.relative_to(run)) for p in (run / "eval" / reported).glob("episodes_*.csv"))
@@ -355,8 +362,8 @@ def keep_run_records(run: str | Path, dest: str | Path, max_iteration: int | Non
 
 
 def plan_keeping(runs: Sequence[str | Path], into: str | Path, names: Sequence[str] | None = None,
-                 max_iteration: int | None = None,
-                 evaluation: str | None = None) -> list[tuple[Path, Path, dict[str, bytes]]]:
+                 max_iteration: int | None = None, evaluation: str | None = None,
+                 module_evaluation: str | None = None) -> list[tuple[Path, Path, dict[str, bytes]]]:
     """What ``--keep-into`` writes, checked and read before anything is: (run, destination
     ``into/<name>``, its records: :func:`run_records`) per run, ``name`` the run folder's name (or
     ``names``). Refused
@@ -375,7 +382,7 @@ def plan_keeping(runs: Sequence[str | Path], into: str | Path, names: Sequence[s
                                 "the run folders (say, after its experiment), or keep them in two places",
                                 file=str(run))
             by_name[name] = run
-            records = run_records(run, max_iteration, evaluation)
+            records = run_records(run, max_iteration, evaluation, module_evaluation)
             if dest.resolve() == run.resolve():
                 raise DataError("the records' destination is the run itself", file=str(dest))
             if (dest / "config.yaml").is_file() and (dest / "metrics.jsonl").is_file() \
