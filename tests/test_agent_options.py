@@ -55,3 +55,39 @@ def test_the_names_the_schema_accepts_are_those_the_library_has():
     from fgr2r.train.recipes import RECIPES
 
     assert set(schema.RECIPES) == set(RECIPES) and set(schema.PARSERS) == set(BACKENDS)
+
+
+# a value each kind of check refuses, by what the check accepts in words
+REFUSED = {"an integer >= 1": "0", "a number in [0, 1)": "1", "true or false": "yes", "a finite number >= 0": "-1",
+           "a finite number below 1 (the progress target's top), or null": "1.5", "a non-empty path, or null": "''",
+           "an even integer >= 2 (a bidirectional encoder: hidden / 2 a direction)": "511"}
+
+
+def _params_cases():
+    for agent, node in schema.BACKBONE_NODES.items():
+        for o in schema.options([node]).values():
+            bad = "bogus" if o.check.expected.startswith("one of ") else REFUSED[o.check.expected]
+            yield agent, o.key, bad, o.check.expected
+
+
+@pytest.mark.parametrize("agent, key, bad, expected", list(_params_cases()))
+def test_a_bad_value_of_each_backbone_s_params_is_one_line(agent, key, bad, expected, capsys):
+    # the backbone's dataclass is the schema of agent.params: its checks, for its agent only
+    assert check_overrides([f"agent={agent}", f"{key}={bad}"], "train", TRAIN_RULES) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"error: field '{key}': got ") and err[0].endswith(f"expected {expected}")
+
+
+def test_a_params_check_is_the_agent_s_own():
+    # 511 is a fine LSTM size for Self-Monitoring, not for EnvDrop's bidirectional encoder
+    check_config(compose(["agent=selfmonitor", "agent.params.hidden=511"]), TRAIN_RULES)
+    with pytest.raises(Exception, match="field 'agent.params.hidden': got 511; expected an even integer"):
+        check_config(compose(["agent=envdrop", "agent.params.hidden=511"]), TRAIN_RULES)
+
+
+def test_a_backbone_config_built_in_code_checks_its_values():
+    from fgr2r.agents.selfmonitor import SelfMonitorConfig
+    from fgr2r.errors import DataError
+
+    with pytest.raises(DataError, match="field 'agent.params.bn_statistics': got grid; expected one of padded, real"):
+        SelfMonitorConfig(bn_statistics="grid")

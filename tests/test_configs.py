@@ -85,8 +85,9 @@ def test_config_keys_match_the_component_dataclasses():
     assert set(envdrop.a2c) == {f.name for f in fields(A2CConfig)}
 
 
-def test_each_agent_file_s_values_are_its_dataclass_s_defaults():
-    # the backbone's dataclass and its file state the official values twice: this keeps them one
+def test_each_agent_s_composed_params_are_its_dataclass_s_defaults_and_its_file_states_none():
+    # the backbone's dataclass is the one place of the official values: the agent's file names its
+    # schema node and repeats none of them (A2C's values, in the file, equal A2CConfig's)
     from dataclasses import asdict
 
     from fgr2r.agents.base import A2CConfig
@@ -98,6 +99,7 @@ def test_each_agent_file_s_values_are_its_dataclass_s_defaults():
     for agent, cls in [("selfmonitor", SelfMonitorConfig), ("seq2seq", Seq2SeqConfig),
                        ("speaker_follower", SpeakerFollowerConfig), ("envdrop", EnvDropConfig)]:
         assert OmegaConf.to_container(compose([f"agent={agent}"]).agent.params) == asdict(cls()), agent
+        assert "params" not in OmegaConf.load(CONFIG_DIR / "agent" / f"{agent}.yaml"), agent
     assert OmegaConf.to_container(compose(["agent=envdrop"]).agent.a2c) == asdict(A2CConfig())
 
 
@@ -112,7 +114,12 @@ def test_the_synthetic_world_replaces_the_learning_rate_and_the_real_data_keeps_
 @pytest.mark.parametrize("agent", ["selfmonitor", "seq2seq", "speaker_follower", "envdrop"])
 def test_the_synthetic_world_trains_the_agent_s_small_sizes_and_the_real_data_the_official_ones(real_root, tmp_path,
                                                                                                agent):
-    official = OmegaConf.load(CONFIG_DIR / "agent" / f"{agent}.yaml")
+    from dataclasses import asdict
+
+    from fgr2r.conf.schema import BACKBONE_NODES
+
+    official = OmegaConf.create({"params": asdict(BACKBONE_NODES[agent].cls()),
+                                 "synthetic_params": OmegaConf.load(CONFIG_DIR / "agent" / f"{agent}.yaml").synthetic_params})
     lines = []
     real = derive(compose([f"agent={agent}", f"data.root={real_root}", f"run_dir={tmp_path}"]), log=lambda *a: None)
     synthetic = derive(compose([f"agent={agent}", "data.source=synthetic", f"run_dir={tmp_path}"]), log=lines.append)

@@ -62,28 +62,40 @@ from fgr2r.models.attention import SoftDotAttention
 from fgr2r.models.dropout import Dropout, drop_visual_channels
 from fgr2r.models.encoder import EncodedInstruction
 from fgr2r.models.recurrent import run_lstm
+from fgr2r.options import COUNT, DROPOUT, Check, check_fields, one_of, option
 from fgr2r.sim.actions import StopLayout, angle_features
 from fgr2r.text.tokenizer import BOS, EOS, PAD, UNK, EncodingScheme
 from fgr2r.transfers import to_device
 
 SPECIALS = (PAD, UNK, EOS, BOS)
 SUBOUT_POOLS = ("padded", "real")
+# the bidirectional encoder gives hidden / 2 a direction
+EVEN_COUNT = Check(lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 2 and v % 2 == 0,
+                   "an even integer >= 2 (a bidirectional encoder: hidden / 2 a direction)")
 
 
 @dataclass(frozen=True)
 class EnvDropConfig:
-    """Hyperparameters (official values)."""
+    """``agent.params`` of ``agent=envdrop``: the official stage-1 values (airsplay/R2R-EnvDrop
+    run/agent.bash, r2r_src/param.py), each with its help and accepted values (the schema of
+    ``fgr2r.conf.schema``)."""
 
-    word_embedding: int = 256  # word embedding size
-    hidden: int = 512  # decoder LSTM size = the bidirectional encoder's 2 x 256
-    action_embedding: int = 64  # a_emb, from the 128 angle features of the agent's heading
-    max_length: int = 80  # instruction positions (<BOS> + words + <EOS>)
-    max_steps: int = 35  # decoding steps (panoramic moves)
-    dropout: float = 0.5  # embeddings, context, a_emb, h_t, h_tilde and the critic
-    feature_dropout: float = 0.3  # on the visual channels of the views and candidates
-    angle_repeat: int = 32  # 4 x 32 = 128 angle features, interleaved
-    subout_pool: str = "padded"  # h_tilde_0 = tanh(W max ctx): padded (official: over the positions up to the
-    #                              batch's longest instruction, padding as zeros) | real (each one's own positions)
+    word_embedding: int = option(256, "word embedding size", COUNT)
+    hidden: int = option(512, "decoder LSTM size = the bidirectional encoder's 2 x 256", EVEN_COUNT)
+    action_embedding: int = option(64, "a_emb from the 128 angle features of the agent's heading", COUNT)
+    max_length: int = option(80, "[instruction positions] <BOS> + words + <EOS>, not reversed", COUNT)
+    max_steps: int = option(35, "[decoding steps] panoramic moves", COUNT)
+    dropout: float = option(0.5, "embeddings, context, a_emb, h_t, h_tilde, critic", DROPOUT)
+    feature_dropout: float = option(0.3, "on the visual channels of the views and candidates (not the angles)",
+                                    DROPOUT)
+    angle_repeat: int = option(32, "repeats of the 4 angle features, interleaved [sin h, cos h, sin e, cos e]",
+                               COUNT)
+    subout_pool: str = option("padded", "h~_0 = tanh(W max ctx): padded (official: max over the positions up to "
+                              "the batch's longest instruction, a shorter one's padding as zeros) | real (its own "
+                              "positions only)", one_of(*SUBOUT_POOLS))
+
+    def __post_init__(self):
+        check_fields(self, "agent.params.")
 
 
 class EnvDrop(Backbone):
@@ -91,10 +103,6 @@ class EnvDrop(Backbone):
 
     def __init__(self, cfg: EnvDropConfig, vocab_size: int, feature_dim: int):
         super().__init__()
-        if cfg.hidden % 2:
-            raise ValueError("agent.params.hidden must be even (a bidirectional encoder: hidden / 2 per direction)")
-        if cfg.subout_pool not in SUBOUT_POOLS:
-            raise ValueError(f"unknown agent.params.subout_pool '{cfg.subout_pool}'; known: {', '.join(SUBOUT_POOLS)}")
         self.cfg = cfg
         self.scheme = EncodingScheme(reverse=False, start=BOS, eos=EOS, max_length=cfg.max_length)
         self.specials = SPECIALS

@@ -55,6 +55,17 @@ from fgr2r.models.attention import PositionalEncoding, SoftDotAttention, masked_
 from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import InstructionEncoder
 from fgr2r.models.padded_grid import zero_padded_grid_forward
+from fgr2r.options import (
+    BELOW_ONE,
+    BOOL,
+    COUNT,
+    DROPOUT,
+    NONNEG,
+    check_fields,
+    nullable,
+    one_of,
+    option,
+)
 from fgr2r.sim.actions import StopLayout
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
 from fgr2r.transfers import to_device
@@ -64,29 +75,42 @@ SPECIALS = (PAD, "<START>", EOS, UNK)
 
 @dataclass(frozen=True)
 class SelfMonitorConfig:
-    """Hyperparameters (official values)."""
+    """``agent.params`` of ``agent=selfmonitor``: the official values (chihyaoma/selfmonitoring-agent,
+    tasks/R2R-pano), each with its help and accepted values (the schema of ``fgr2r.conf.schema``)."""
 
-    word_embedding: int = 256
-    hidden: int = 512  # LSTM size
-    projection: int = 1024  # width of g(.)
-    max_length: int = 80  # instruction positions
-    max_steps: int = 10
-    dropout: float = 0.5  # rnn and image dropout
-    positional_dropout: float = 0.1
-    angle_repeat: int = 32  # 4 x 32 = 128 angle features
-    progress_monitor: bool = True  # removed automatically with subinstr=true
-    progress_weight: float = 1.0
-    success_distance: float = 3.0  # metres: progress target is 1 within it
-    progress_floor: float | None = None  # lowest target; None: unbounded, as the official code
-    progress_mean: str = "batch"  # the MSE's divisor: "batch" (official: every agent, ended ones add 0) | "active"
-    first_step_action_weight: float = 2.0  # the CE of step 0 against later steps': 1 / (1 - l), l = 0.5
-    candidate_views: str = "here"  # a candidate's feature: the view at the agent's viewpoint ("here",
-    # official) or the same view index at the neighbour's viewpoint ("neighbour")
-    angle_degrees: str = "truncated"  # angles in whole degrees toward zero ("truncated", official) | "exact"
-    snap_heading: bool = True  # angles from the heading snapped to 30 degrees, as MatterSim keeps it
-    bn_statistics: str = "padded"  # training BatchNorm batches: "padded" (official: the 16-slot grid, then
-    # the previous action alone) | "real" (the real candidates and the previous action in one batch)
-    max_navigable: int = 16  # candidate slots of the official grid (STOP + 15 neighbours)
+    word_embedding: int = option(256, "word embedding size", COUNT)
+    hidden: int = option(512, "LSTM size (encoder and decoder)", COUNT)
+    projection: int = option(1024, "width of the candidate MLP g(.)", COUNT)
+    max_length: int = option(80, "[instruction positions]", COUNT)
+    max_steps: int = option(10, "[decoding steps] panoramic moves", COUNT)
+    dropout: float = option(0.5, "rnn and image dropout", DROPOUT)
+    positional_dropout: float = option(0.1, "dropout of the positional encoding", DROPOUT)
+    angle_repeat: int = option(32, "repeats of the 4 angle features (4 x 32 = 128)", COUNT)
+    progress_monitor: bool = option(True, "the progress monitor (removed automatically with subinstr=true, as in "
+                                    "the paper)", BOOL)
+    progress_weight: float = option(1.0, "the progress loss's weight: l / (1 - l) for the official l = 0.5", NONNEG)
+    success_distance: float = option(3.0, "[m] the progress target is 1 within it", NONNEG)
+    progress_floor: float | None = option(None, "the lowest progress target; null: unbounded, as the official "
+                                          "(d_0 - d_t) / d_0 (dataset=r4r sets dataset.progress_floor)",
+                                          nullable(BELOW_ONE))
+    progress_mean: str = option("batch", "the MSE's divisor: batch (official nn.MSELoss mean; an ended agent adds "
+                                "0) | active", one_of("batch", "active"))
+    first_step_action_weight: float = option(2.0, "step 0's CE against later steps': official CE_0 + sum (1-l) CE_t "
+                                             "+ l MSE_t, l = 0.5", NONNEG)
+    candidate_views: str = option("here", "a candidate's feature: the agent's own view towards it (official) | "
+                                  "neighbour (the same view index at the neighbour's viewpoint)",
+                                  one_of("here", "neighbour"))
+    angle_degrees: str = option("truncated", "angle features in whole degrees, toward zero (official) | exact",
+                                one_of("truncated", "exact"))
+    snap_heading: bool = option(True, "angles from the heading snapped to 30 degrees, as the simulator keeps it "
+                                "(official)", BOOL)
+    bn_statistics: str = option("padded", "training BatchNorm batches: padded (official 16-slot grid, then the "
+                                "previous action alone) | real (real candidates and the previous action together)",
+                                one_of("padded", "real"))
+    max_navigable: int = option(16, "candidate slots of the official grid (STOP + 15 neighbours)", COUNT)
+
+    def __post_init__(self):
+        check_fields(self, "agent.params.")
 
 
 class SelfMonitor(Backbone):
@@ -112,12 +136,6 @@ class SelfMonitor(Backbone):
         self.action_query = nn.Linear(h + h, p)
         self.dropout = Dropout(cfg.dropout)
         self.use_progress = use_progress and cfg.progress_monitor
-        for name, value, known in (("progress_mean", cfg.progress_mean, ("batch", "active")),
-                                   ("candidate_views", cfg.candidate_views, ("here", "neighbour")),
-                                   ("angle_degrees", cfg.angle_degrees, ("truncated", "exact")),
-                                   ("bn_statistics", cfg.bn_statistics, ("padded", "real"))):
-            if value not in known:
-                raise ValueError(f"agent.params.{name}: unknown value '{value}'; known: {', '.join(known)}")
         if self.use_progress:
             self.progress_gate = nn.Linear(h + p, h)
             self.progress_out = nn.Linear(cfg.max_length + h, 1)

@@ -37,6 +37,7 @@ from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import SoftDotAttention
 from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import InstructionEncoder
+from fgr2r.options import BOOL, COUNT, DROPOUT, check_fields, option
 from fgr2r.sim.lowlevel import FORWARD, STOP
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
 from fgr2r.transfers import to_device
@@ -48,13 +49,19 @@ SPECIALS = (PAD, UNK, EOS)
 
 @dataclass(frozen=True)
 class Seq2SeqConfig:
-    word_embedding: int = 256
-    action_embedding: int = 32
-    hidden: int = 512
-    max_length: int = 80
-    max_steps: int = 20
-    dropout: float = 0.5
-    bidirectional: bool = False
+    """``agent.params`` of ``agent=seq2seq``: the official values (Matterport3DSimulator tasks/R2R/train.py),
+    each with its help and accepted values (the schema of ``fgr2r.conf.schema``)."""
+
+    word_embedding: int = option(256, "word embedding size", COUNT)
+    action_embedding: int = option(32, "action embedding size", COUNT)
+    hidden: int = option(512, "LSTM size", COUNT)
+    max_length: int = option(80, "[instruction positions]", COUNT)
+    max_steps: int = option(20, "[decoding steps] low-level actions", COUNT)
+    dropout: float = option(0.5, "dropout of the embeddings and the LSTM outputs", DROPOUT)
+    bidirectional: bool = option(False, "a bidirectional instruction encoder (official: false)", BOOL)
+
+    def __post_init__(self):
+        check_fields(self, "agent.params.")
 
 
 def _backward_first(x: torch.Tensor) -> torch.Tensor:

@@ -67,6 +67,7 @@ from fgr2r.models.attention import SoftDotAttention
 from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import EncodedInstruction, InstructionEncoder
 from fgr2r.models.recurrent import run_lstm
+from fgr2r.options import COUNT, DROPOUT, TEXT, check_fields, nullable, one_of, option
 from fgr2r.sim.actions import StopLayout
 from fgr2r.text.tokenizer import EOS, PAD, UNK, EncodingScheme
 from fgr2r.transfers import to_device
@@ -86,22 +87,26 @@ def facing_view_heading(obs):
 
 @dataclass(frozen=True)
 class SpeakerFollowerConfig:
-    """Hyperparameters (official values)."""
+    """``agent.params`` of ``agent=speaker_follower``: the official follower's values
+    (ronghanghu/speaker_follower tasks/R2R train.py, model.py), each with its help and accepted values
+    (the schema of ``fgr2r.conf.schema``)."""
 
-    word_embedding: int = 300  # word embedding size (the GloVe size)
-    hidden: int = 512  # LSTM size (encoder and decoder)
-    attention: int = 256  # common size of the visual attention's query and keys
-    scoring: int = 256  # common size of h_tilde and the candidates in the element-wise scoring
-    max_length: int = 80  # instruction positions
-    max_steps: int = 10  # decoding steps (panoramic moves)
-    dropout: float = 0.5  # on the context, the LSTM input and h_t (and learned embeddings)
-    angle_repeat: int = 32  # 4 x 32 = 128 angle features
-    glove_path: str | None = None  # GloVe text file: load the vocabulary's rows and freeze them
-    heading: str = "view"  # angles relative to the faced view's heading (official) | exact
+    word_embedding: int = option(300, "word embedding size (the GloVe size)", COUNT)
+    hidden: int = option(512, "LSTM size (encoder and decoder)", COUNT)
+    attention: int = option(256, "common size of the visual attention's query (h_{t-1}) and keys (36 views)", COUNT)
+    scoring: int = option(256, "common size of h_tilde and the candidates in the element-wise-product scoring",
+                          COUNT)
+    max_length: int = option(80, "[instruction positions] reversed words + <EOS>", COUNT)
+    max_steps: int = option(10, "[decoding steps] panoramic moves", COUNT)
+    dropout: float = option(0.5, "on the context, the LSTM input and h_t (and learned word embeddings)", DROPOUT)
+    angle_repeat: int = option(32, "repeats of the 4 angle features (sin h, cos h, sin e, cos e blocks)", COUNT)
+    glove_path: str | None = option(None, "GloVe text file (word v_1 .. v_300 a line): loads the vocabulary's "
+                                    "rows, frozen; null: learned", nullable(TEXT))
+    heading: str = option("view", "angles relative to the heading of the view the agent faces (official: "
+                          "discretised views) | exact (the environment's exact heading)", one_of(*HEADINGS))
 
     def __post_init__(self):
-        if self.heading not in HEADINGS:
-            raise ValueError(f"unknown agent.params.heading '{self.heading}'; known: {', '.join(HEADINGS)}")
+        check_fields(self, "agent.params.")
 
 
 def load_glove(path: str | Path, words: Sequence[str], dim: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -113,12 +113,15 @@ def _schema_lines(node: schema.Node) -> str:
 
 
 def _node(store: str) -> schema.Node:
-    return next(n for n in (*schema.TRAIN_NODES, *schema.EVAL_NODES) if n.store == store)
+    return next(n for n in (*schema.TRAIN_NODES, *schema.EVAL_NODES, *schema.BACKBONE_NODES.values())
+                if n.store == store)
 
 
 def _agent_nodes(agent_file: Path) -> list[schema.Node]:
-    """The schema nodes an agent's file names in its defaults list (``/schema/NAME@_here_``)."""
-    return [_node(m) for m in re.findall(r"^\s*- /schema/(\w+)@_here_", agent_file.read_text(), flags=re.MULTILINE)]
+    """The schema nodes an agent's file names in its defaults list (``/schema/NAME@_here_``, and
+    its backbone's ``/schema/params_NAME@params``)."""
+    return [_node(m) for m in re.findall(r"^\s*- /schema/(\w+)@(?:_here_|params)\b", agent_file.read_text(),
+                                         flags=re.MULTILINE)]
 
 
 def train_help(argv: Sequence[str] = ()) -> str:

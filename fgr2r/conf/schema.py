@@ -24,6 +24,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
+from fgr2r.agents.envdrop import EnvDropConfig
+from fgr2r.agents.selfmonitor import SelfMonitorConfig
+from fgr2r.agents.seq2seq import Seq2SeqConfig
+from fgr2r.agents.speaker_follower import SpeakerFollowerConfig
 from fgr2r.devices import DEVICE_NAMES, valid_device
 from fgr2r.models.subinstr import SubInstructionConfig
 from fgr2r.options import (
@@ -191,29 +195,6 @@ class OptimizerOptions:
     grad_clip: float | None = option(FROM_YAML, "gradient-norm clip; null: none", nullable(NONNEG))
 
 
-@dataclass(frozen=True)
-class BackboneParams:
-    """The sizes and rates the backbones share (each backbone's dataclass holds the rest)."""
-
-    word_embedding: int = option(FROM_YAML, "word embedding size", COUNT)
-    hidden: int = option(FROM_YAML, "LSTM size", COUNT)
-    projection: int = option(FROM_YAML, "width of the candidate MLP (Self-Monitoring)", COUNT)
-    action_embedding: int = option(FROM_YAML, "action embedding size (Seq2Seq, EnvDrop)", COUNT)
-    max_length: int = option(FROM_YAML, "[instruction positions]", COUNT)
-    max_steps: int = option(FROM_YAML, "[decoding steps]", COUNT)
-    angle_repeat: int = option(FROM_YAML, "repeats of the 4 angle features", COUNT)
-    dropout: float = option(FROM_YAML, "the backbone's dropout", DROPOUT)
-    positional_dropout: float = option(FROM_YAML, "dropout of the positional encoding (Self-Monitoring)", DROPOUT)
-    feature_dropout: float = option(FROM_YAML, "dropout of the visual channels (EnvDrop)", DROPOUT)
-    success_distance: float = option(FROM_YAML, "[m] the progress target is 1 within it (Self-Monitoring)", NONNEG)
-    progress_weight: float = option(FROM_YAML, "the progress monitor's loss weight (Self-Monitoring)", NONNEG)
-    progress_floor: float | None = option(FROM_YAML, "the lowest progress target; null: unbounded "
-                                             "(Self-Monitoring; dataset=r4r sets dataset.progress_floor)",
-                                             nullable(BELOW_ONE))
-    progress_monitor: bool = option(FROM_YAML, "Self-Monitoring's progress monitor (off with subinstr=true, as in "
-                                    "the paper)", BOOL)
-
-
 RECIPES = ("imitation", "il_a2c", "bt_envdrop")  # fgr2r.train.recipes.RECIPES (a test keeps the two equal)
 PARSERS = ("spacy", "stanza", "conllu")  # fgr2r.text.parsers.BACKENDS (likewise)
 
@@ -270,7 +251,6 @@ class AgentOptions:
     eval_feedback: str = option(FROM_YAML, "evaluation actions: argmax | sample", one_of("argmax", "sample"))
     recipe: str = option(FROM_YAML, "what an update does: imitation | il_a2c (EnvDrop stage 1) | bt_envdrop "
                          "(stage 2)", one_of(*RECIPES))
-    params: BackboneParams = section(BackboneParams)  # noqa: RUF009 (a frozen dataclass)
     optimizer: OptimizerOptions = section(OptimizerOptions)  # noqa: RUF009 (a frozen dataclass)
     a2c: A2COptions = section(A2COptions)  # noqa: RUF009 (a frozen dataclass)
     bt: BackTranslationOptions = section(BackTranslationOptions)  # noqa: RUF009 (a frozen dataclass)
@@ -466,6 +446,12 @@ TRAIN_NODES = (Node(TrainOptions, "", "train"), Node(DataOptions, "data.", "data
                Node(AgentOptions, "agent.", None), Node(EnvDropModuleOptions, "agent.", "envdrop_module"),
                Node(FeatureOptions, "features.", None))
 EVAL_NODES = (Node(EvalOptions, "", "eval"),)
+# each backbone's agent.params: its dataclass is the schema (defaults, help, checks); the agent's file
+# names its node (``/schema/params_<agent>@params``) and holds only what it changes
+BACKBONE_NODES = {"seq2seq": Node(Seq2SeqConfig, "agent.params.", "params_seq2seq"),
+                  "selfmonitor": Node(SelfMonitorConfig, "agent.params.", "params_selfmonitor"),
+                  "speaker_follower": Node(SpeakerFollowerConfig, "agent.params.", "params_speaker_follower"),
+                  "envdrop": Node(EnvDropConfig, "agent.params.", "params_envdrop")}
 SPEAKER_NODES = (Node(SpeakerRunOptions, "", "speaker"), Node(DataOptions, "data.", "data"),
                  Node(SpeakerNetwork, "speaker.", None))
 
@@ -487,13 +473,20 @@ def rules(nodes: Sequence[Node] = TRAIN_NODES) -> dict[str, Check]:
     return {key: o.check for key, o in options(nodes).items()}
 
 
+def backbone_rules(agent: str) -> dict[str, Check]:
+    """``agent.params.KEY`` -> check of backbone ``agent`` (none for a backbone the schema does not
+    know: one registered in a notebook checks its own dataclass)."""
+    node = BACKBONE_NODES.get(agent)
+    return rules([node]) if node is not None else {}
+
+
 def register() -> None:
     """Store each node's defaults as ``schema/<store>`` in Hydra's ConfigStore (plain trees: Hydra
     overrides them as it does YAML, and the schema's rules do the checking). Idempotent."""
     from hydra.core.config_store import ConfigStore
 
     store = ConfigStore.instance()
-    for node in dict.fromkeys((*TRAIN_NODES, *EVAL_NODES, *SPEAKER_NODES)):
+    for node in dict.fromkeys((*TRAIN_NODES, *EVAL_NODES, *SPEAKER_NODES, *BACKBONE_NODES.values())):
         if node.store is not None:
             store.store(group="schema", name=node.store, node=defaults_of(node.cls))
 

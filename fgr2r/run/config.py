@@ -73,7 +73,9 @@ def check_config(cfg: DictConfig, rules: dict[str, Rule]) -> None:
     """Refuse a setting of the wrong type or range (``subinstr=flase``, ``iterations=-5``,
     ``batch_size=0``, ``seed=abc``, ``device=tpu``) and any NaN or infinite number anywhere, as
     one :class:`DataError` naming the key; the commands' derivations all call this first."""
-    for key, check in rules.items():
+    agent = OmegaConf.select(cfg, "agent.name", default=None)
+    params = schema.backbone_rules(agent) if isinstance(agent, str) else {}  # each backbone's own
+    for key, check in {**rules, **params}.items():
         value = OmegaConf.select(cfg, key, default=_ABSENT, throw_on_missing=False)  # absent or ???: skipped
         if value is not _ABSENT:
             check_value(key, value, check)
@@ -182,14 +184,14 @@ def finish_derivation(cfg: DictConfig) -> DictConfig:
 
 def synthetic_sizes(agent: DictConfig, log=print) -> None:
     """On the synthetic world (``data.synthetic_sizes=small``), each of ``agent.synthetic_params``
-    replaces the same key of ``agent.params`` where that is still the agent file's official value
-    (``conf/agent/<name>.yaml``): the official sizes on a 64-dimensional toy world cost 2 s an
+    replaces the same key of ``agent.params`` where that is still the official value (the default of
+    the backbone's dataclass, ``fgr2r.conf.schema.BACKBONE_NODES``): the official sizes on a 64-dimensional toy world cost 2 s an
     update on 2 cores, and a size given on the command line stays as given."""
     small = OmegaConf.select(agent, "synthetic_params", default=None)
     if not small:
         return
-    file = CONFIG_DIR / "agent" / f"{agent.name}.yaml"
-    official = OmegaConf.load(file).get("params", {}) if file.is_file() else {}
+    node = schema.BACKBONE_NODES.get(str(agent.name))
+    official = schema.defaults_of(node.cls) if node is not None else {}
     replaced = []
     for key, value in small.items():
         if key not in agent.params:

@@ -1,21 +1,11 @@
 # Back-Translation / EnvDrop listener (Tan et al. 2019), official stage-1 hyperparameters
 # (airsplay/R2R-EnvDrop run/agent.bash): imitation + A2C on two batches per update.
 defaults:
+  - /schema/params_envdrop@params  # agent.params: fgr2r.conf.schema.BACKBONE_NODES, the backbone's dataclass
   - /schema/envdrop_module@_here_  # agent.shift_weight, agent.a2c_pointer (fgr2r.conf.schema.EnvDropModuleOptions)
   - _self_
 
 name: envdrop
-params:                   # fgr2r.agents.envdrop.EnvDropConfig
-  word_embedding: 256      # word embedding size
-  hidden: 512              # decoder LSTM size = the bidirectional encoder's 2 x 256
-  action_embedding: 64     # a_emb from the 128 angle features of the agent's heading
-  max_length: 80           # instruction positions (<BOS> + words + <EOS>, not reversed)
-  max_steps: 35            # decoding steps (panoramic moves)
-  dropout: 0.5             # embeddings, context, a_emb, h_t, h_tilde, critic
-  feature_dropout: 0.3     # on the visual channels of the views and candidates (not the angles)
-  angle_repeat: 32         # 4 x 32 angle features, interleaved [sin h, cos h, sin e, cos e]
-  subout_pool: padded      # h~_0 = tanh(W max ctx): padded (official: max over the positions up to the batch's
-                           # longest instruction, a shorter one's padding as zeros) | real (its own positions only)
 synthetic_params:        # on the synthetic world (data.synthetic_sizes=small): a quarter of the sizes
   word_embedding: 64
   hidden: 128

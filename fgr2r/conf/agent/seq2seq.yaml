@@ -1,13 +1,9 @@
 # Seq2Seq (Anderson et al. 2018), official hyperparameters (Matterport3DSimulator tasks/R2R/train.py).
+defaults:
+  - /schema/params_seq2seq@params  # agent.params: fgr2r.conf.schema.BACKBONE_NODES, the backbone's dataclass
+  - _self_
+
 name: seq2seq
-params:                   # fgr2r.agents.seq2seq.Seq2SeqConfig
-  word_embedding: 256
-  action_embedding: 32
-  hidden: 512              # LSTM size
-  max_length: 80           # instruction positions
-  max_steps: 20            # low-level actions
-  dropout: 0.5
-  bidirectional: false
 synthetic_params:        # on the synthetic world (data.synthetic_sizes=small): a quarter of the sizes
   word_embedding: 64
   hidden: 128
