@@ -418,29 +418,54 @@ def test_keep_into_keeps_the_per_episode_records_of_the_evaluation_the_table_rep
     assert sorted(p.parent.name for p in kept.rglob("episodes_*.csv")) == ["iter000500"]  # at that budget, 500
 
 
-@pytest.mark.parametrize("backbone,variants,budget", [
-    ("ed", ("paper", "span-next", "span-adjacent"), "300"),
-    ("sm", ("paper", "span-adjacent"), "1000"),
+@pytest.mark.parametrize("document,records,backbone,variants,extra", [
+    ("README.md", "r2r-budget", "ed", ("paper-it300", "span-next-it300"),
+     ["--module-evaluation", "threshold-sr-val_seen"]),
+    ("docs/findings.md", "r2r", "ed", ("paper", "span-next", "span-adjacent"), ["--max-iteration", "300"]),
+    ("docs/findings.md", "r2r", "sm", ("paper", "span-adjacent"), ["--max-iteration", "1000"]),
 ])
-def test_the_readme_s_intervals_regenerate_from_the_committed_records(backbone, variants, budget, capsys):
-    """README "Results": each row's ΔSR, ΔnDTW, ΔSPL and Welch cells are what ``--against`` prints."""
+def test_the_documents_intervals_regenerate_from_the_committed_records(document, records, backbone, variants, extra,
+                                                                      capsys):
+    """README "Results" (and the earlier runs' table in docs/findings.md): each row's ΔSR, ΔnDTW, ΔSPL
+    and Welch cells are what ``--against`` prints from the committed records."""
     from fgr2r.results import main
 
-    runs = [str(p) for v in variants for p in sorted((REPO / "results" / "r2r").glob(f"{backbone}-{v}-seed*"))]
-    against = [str(p) for p in sorted((REPO / "results" / "r2r").glob(f"{backbone}-baseline-seed*"))]
-    assert main([*runs, "--against", *against, "--max-iteration", budget]) == 0
+    root = REPO / "results" / records
+    baseline = "baseline-it300" if records == "r2r-budget" else "baseline"
+    runs = [str(p) for v in variants for p in sorted(root.glob(f"{backbone}-{v}-seed*"))]
+    against = [str(p) for p in sorted(root.glob(f"{backbone}-{baseline}-seed*"))]
+    assert main([*runs, "--against", *against, *extra]) == 0
     printed = {}
     for line in capsys.readouterr().out.splitlines():
         cells = [c.strip() for c in line.strip("|").split("|")]
         if line.startswith("| ") and len(cells) == 11 and cells[0] != "agent" and "---" not in line:
             setting = cells[3].strip("`").removeprefix("subinstr_module.")
             printed[(cells[0], "paper's module" if setting == "–" else setting)] = cells[7:]
-    readme = (REPO / "README.md").read_text()
+    text = (REPO / document).read_text()
     shown = {}
-    for line in readme.splitlines():
+    for line in text.splitlines():
         cells = [c.strip() for c in line.strip("|").split("|")]
         if len(cells) == 6 and cells[0] in ("envdrop", "selfmonitor") and "[" in cells[2]:
             shown[(cells[0], cells[1].strip("`"))] = cells[2:]
     agent = {"ed": "envdrop", "sm": "selfmonitor"}[backbone]
     mine = {k: v for k, v in shown.items() if k[0] == agent}
     assert mine and mine == printed
+
+
+def test_the_readme_s_results_table_regenerates_from_the_committed_records(capsys):
+    """README "Results": each row's PL … nDTW cells are what the results command prints."""
+    from fgr2r.results import main
+
+    runs = [str(p) for p in sorted((REPO / "results" / "r2r-budget").glob("ed-*-it300-seed*"))]
+    assert main([*runs, "--module-evaluation", "threshold-sr-val_seen"]) == 0
+    printed = {}
+    for line in capsys.readouterr().out.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if line.startswith("| envdrop"):  # agent, module, features, settings, seeds, best iter, PL .. NDTW, paper
+            printed[(cells[1], cells[3].strip("`").removeprefix("subinstr_module."))] = cells[6:12]
+    shown = {}
+    for line in (REPO / "README.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if line.startswith("| envdrop") and len(cells) == 12:
+            shown[(cells[1], cells[3].strip("`"))] = cells[5:11]
+    assert len(shown) == 3 and shown == printed
