@@ -280,7 +280,7 @@ def test_with_a_progress_bar_the_chunker_runs_in_batches_and_gives_the_same_item
 
 
 def test_generating_train_sub_instructions_without_the_parser_is_one_line_with_both_ways_out(world, monkeypatch):
-    from fgr2r.run.experiment import generate_train_subinstr
+    from fgr2r.run.prepare import generate_train_subinstr
     from fgr2r.text import parsers
 
     root, vps, _ = world
@@ -362,7 +362,7 @@ def _generated_file(path, vps, settings):
 @pytest.mark.parametrize("recorded, stale", [("the run's", False), ("an older version", True), ("none", False)])
 def test_training_regenerates_a_cached_train_file_only_when_it_records_other_settings(world, monkeypatch, recorded,
                                                                                       stale):
-    from fgr2r.run import experiment
+    from fgr2r.run import prepare
 
     root, vps, _ = world
     src = _train_source(root, vps)
@@ -371,15 +371,15 @@ def test_training_regenerates_a_cached_train_file_only_when_it_records_other_set
         "the run's": settings, "an older version": {**settings, "version": settings["version"] - 1},
         "none": None}[recorded])
     made = []
-    monkeypatch.setattr(experiment, "generate_train_subinstr", lambda *a, **k: made.append(a) or cached)
-    assert experiment.train_subinstr_file(_run_config(root, "auto"), log=lambda *a: None) == cached
+    monkeypatch.setattr(prepare, "generate_train_subinstr", lambda *a, **k: made.append(a) or cached)
+    assert prepare.train_subinstr_file(_run_config(root, "auto"), log=lambda *a: None) == cached
     assert len(made) == int(stale)
 
 
 @pytest.mark.parametrize("change, field", [({"version": al.ALIGNER_VERSION + 1}, "version"),
                                            ({"source_sha256": "0" * 64}, "source_sha256")])
 def test_a_given_generated_train_file_of_other_settings_is_refused_naming_the_setting(world, tmp_path, change, field):
-    from fgr2r.run.experiment import train_subinstr_file
+    from fgr2r.run.prepare import train_subinstr_file
 
     root, vps, _ = world
     src = _train_source(root, vps)
@@ -391,7 +391,7 @@ def test_a_given_generated_train_file_of_other_settings_is_refused_naming_the_se
 
 
 def test_a_given_train_file_generated_from_the_run_s_split_or_recording_nothing_is_taken(world, tmp_path):
-    from fgr2r.run.experiment import train_subinstr_file
+    from fgr2r.run.prepare import train_subinstr_file
 
     root, vps, _ = world
     src = _train_source(root, vps)

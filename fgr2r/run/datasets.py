@@ -102,10 +102,10 @@ def _present_fits(file: Path, cfg: DictConfig, log: Callable) -> bool:
 
 
 def load_r4r_episodes(cfg: DictConfig, split: str, graph: NavGraph, fgr2r_source: str | Path | None = None,
-                      train: bool = False, log: Callable = print) -> list[Episode]:
-    """R4R (FGR4R) episodes of ``split``; training merges single-viewpoint sub-paths (the
-    paper's rule, as on R2R)."""
-    file = r4r_split(cfg, split, graph, fgr2r_source, log)
+                      train: bool = False, log: Callable = print, file: Path | None = None) -> list[Episode]:
+    """R4R (FGR4R) episodes of ``split`` from ``file`` (default: the step :func:`r4r_split`);
+    training merges single-viewpoint sub-paths (the paper's rule, as on R2R)."""
+    file = r4r_split(cfg, split, graph, fgr2r_source, log) if file is None else file
     if not cfg.subinstr:
         return load_r2r(split, cfg.data.root, graph, file=file)
     return load_fgr2r(split, cfg.data.root, graph, file=file, merge_single_viewpoint=train, require_fine_grained=True)

@@ -14,11 +14,13 @@ from fgr2r.errors import DataError
 from fgr2r.paths import cache_dir, file_sha256
 
 
-def load_features(cfg: DictConfig, graph: NavGraph, train_scans: list[str], log: Callable = print) -> FeatureTable:
+def load_features(cfg: DictConfig, graph: NavGraph, train_scans: list[str], log: Callable = print,
+                  object_store: Path | None = None) -> FeatureTable:
     """The view features ``cfg.features`` names, gathered on ``cfg.device``: ``random`` (seeded),
     ``store`` (a memmap store at ``features.path``, relative to the data root) or ``objects``
-    (built on first use into the cache from the per-view object annotations, the vocabulary
-    from ``train_scans``)."""
+    (``object_store``, the step :func:`object_store_path` gives; without it, that step runs here:
+    built on first use into the cache from the per-view object annotations, the vocabulary from
+    ``train_scans``)."""
     fc = cfg.features
     root = Path(cfg.data.root)
     if fc.kind == "random":
@@ -27,7 +29,8 @@ def load_features(cfg: DictConfig, graph: NavGraph, train_scans: list[str], log:
         path = Path(fc.path) if Path(fc.path).is_absolute() else root / fc.path
         store = MemmapFeatureStore(path)
     elif fc.kind == "objects":
-        store = _object_store(cfg, graph, train_scans, log)
+        store = MemmapFeatureStore(object_store if object_store is not None
+                                   else object_store_path(cfg, graph, train_scans, log))
     else:
         raise ValueError(f"features.kind={fc.kind}; known: objects, store, random")
     return FeatureTable(store, graph.keys, cfg.device)
@@ -53,8 +56,9 @@ def store_differences(meta: dict, wanted: dict, keys) -> list[str]:
             if found.get(k) != wanted[k] and not (k in found and found[k] is None and k != "version")]
 
 
-def _object_store(cfg: DictConfig, graph: NavGraph, train_scans: list[str], log: Callable) -> MemmapFeatureStore:
-    """The object-feature store of the run. ``features.path`` (a store the user built): its
+def object_store_path(cfg: DictConfig, graph: NavGraph, train_scans: list[str], log: Callable = print) -> Path:
+    """The folder of the run's object-feature store (a step of :func:`fgr2r.run.prepare.prepare`).
+    ``features.path`` (a store the user built): its
     recorded version, ``min_count`` and ``num_buckets`` must be the run's, else one
     :class:`DataError` naming its ``vocabulary.json`` and each setting. Otherwise the cache's,
     keyed on the graph, the object files, the training scans and the settings, and rebuilt when
@@ -78,7 +82,7 @@ def _object_store(cfg: DictConfig, graph: NavGraph, train_scans: list[str], log:
             raise DataError(f"the store was built with {', '.join(differ)}: set features.min_count and "
                             "features.num_buckets to the store's, or build one with the run's",
                             file=str(meta_file), field="features." + differ[0].split("=")[0])
-        return MemmapFeatureStore(fc.path)
+        return Path(fc.path)
     # keyed on content: the graph's and the object files' (an edit in place gets its own store)
     objects = sorted((root / "objects").glob("*_objects.json"))
     key = hashlib.sha1(f"{graph.fingerprint}|{sorted(train_scans)}|{fc.min_count}|{fc.num_buckets}|".encode())
@@ -103,4 +107,4 @@ def _object_store(cfg: DictConfig, graph: NavGraph, train_scans: list[str], log:
             # another process (another DDP rank on a fresh machine) built it first.
             if not path.exists():
                 raise
-    return MemmapFeatureStore(path)
+    return path
