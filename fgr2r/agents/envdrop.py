@@ -59,6 +59,7 @@ from fgr2r.agents.batch import Batch
 from fgr2r.agents.inputs import candidate_and_panorama_inputs
 from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import SoftDotAttention
+from fgr2r.models.deferred import StepLSTMCell
 from fgr2r.models.dropout import Dropout, drop_visual_channels
 from fgr2r.models.encoder import EncodedInstruction
 from fgr2r.models.recurrent import run_lstm
@@ -117,7 +118,7 @@ class EnvDrop(Backbone):
         self.init_h = nn.Linear(h, h)
         self.action_embedding = nn.Linear(4 * cfg.angle_repeat, cfg.action_embedding)
         self.visual_query = nn.Linear(h, self.input_dim, bias=False)
-        self.lstm = nn.LSTMCell(cfg.action_embedding + self.input_dim, h)
+        self.lstm = StepLSTMCell(cfg.action_embedding + self.input_dim, h)
         self.text_attention = SoftDotAttention(h, h)
         self.attention_out = nn.Linear(2 * h, h, bias=False)
         self.candidate_query = nn.Linear(h, self.input_dim, bias=False)

@@ -52,6 +52,7 @@ from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
 from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import PositionalEncoding, SoftDotAttention, masked_softmax
+from fgr2r.models.deferred import StepLSTMCell
 from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import InstructionEncoder
 from fgr2r.models.padded_grid import zero_padded_grid_forward
@@ -132,7 +133,7 @@ class SelfMonitor(Backbone):
         self.positional = PositionalEncoding(h, cfg.max_length, cfg.positional_dropout)
         self.text_attention = SoftDotAttention(h, h, bias=True)
         self.visual_query = nn.Linear(h, p)
-        self.lstm = nn.LSTMCell(p + p + h, h)
+        self.lstm = StepLSTMCell(p + p + h, h)
         self.action_query = nn.Linear(h + h, p)
         self.dropout = Dropout(cfg.dropout)
         self.use_progress = use_progress and cfg.progress_monitor

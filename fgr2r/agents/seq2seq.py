@@ -35,6 +35,7 @@ from fgr2r.agents.base import Backbone, StepInput, StepOutput
 from fgr2r.agents.batch import Batch
 from fgr2r.data.features import FeatureTable
 from fgr2r.models.attention import SoftDotAttention
+from fgr2r.models.deferred import StepLSTMCell
 from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import InstructionEncoder
 from fgr2r.options import BOOL, COUNT, DROPOUT, check_fields, option
@@ -85,7 +86,7 @@ class Seq2Seq(Backbone):
         self.init_h = nn.Linear(h, h)
         self.action_embedding = nn.Embedding(NUM_ACTIONS + 1, cfg.action_embedding)
         self.dropout = Dropout(cfg.dropout)
-        self.lstm = nn.LSTMCell(cfg.action_embedding + feature_dim, h)
+        self.lstm = StepLSTMCell(cfg.action_embedding + feature_dim, h)
         self.attention = SoftDotAttention(h, h)
         self.attention_out = nn.Linear(2 * h, h, bias=False)
         self.decoder = nn.Linear(h, NUM_ACTIONS)

@@ -64,6 +64,7 @@ from fgr2r.data.features import FeatureTable
 from fgr2r.data.views import VIEW_STEP
 from fgr2r.errors import DataError
 from fgr2r.models.attention import SoftDotAttention
+from fgr2r.models.deferred import StepLSTMCell
 from fgr2r.models.dropout import Dropout
 from fgr2r.models.encoder import EncodedInstruction, InstructionEncoder
 from fgr2r.models.recurrent import run_lstm
@@ -161,7 +162,7 @@ class SpeakerFollower(Backbone):
         self.init_h = nn.Linear(h, h)
         self.visual_query = nn.Linear(h, cfg.attention)
         self.visual_key = nn.Linear(self.input_dim, cfg.attention)
-        self.lstm = nn.LSTMCell(2 * self.input_dim, h)
+        self.lstm = StepLSTMCell(2 * self.input_dim, h)
         self.text_attention = SoftDotAttention(h, h)
         self.attention_out = nn.Linear(2 * h, h, bias=False)
         self.score_h = nn.Linear(h, cfg.scoring)

@@ -1,0 +1,98 @@
+"""Weight gradients of a recurrent step, computed once per backward pass instead of once per step.
+
+A decoder applies the same weight W at every step t: y_t = x_t W^T. Autograd computes each step's
+dW_t = g_t^T x_t, a product with only B rows inside (B = 64 agents), and adds the T results into
+one buffer: T thin products and T - 1 additions of a full (out, in) matrix. On a CPU both are
+bound by memory, not arithmetic. Here each step's backward keeps (g_t, x_t) and returns only the
+gradient of its input; the weight's gradient is one product over all steps,
+[g_1; ...; g_T]^T [x_1; ...; x_T], made once every step has passed its gradient back: the same
+sum in another order (float rounding apart).
+
+How the last step is known: every step also takes a scalar *trigger* that a :class:`_Collect` node
+makes from W, and returns a zero gradient for it. Autograd runs ``_Collect``'s backward only once
+all the steps that used the trigger have run theirs, and that backward returns W's gradient, so
+W.grad is accumulated as autograd would (hooks, DistributedDataParallel's reducer, clipping see
+it as usual). A trigger lasts until its backward has run; a forward without a backward (a recorded
+rollout) leaves its trigger to the next pass, which is then collected with it.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class _Pending:
+    """One weight's (grad_output, input) pairs of the steps whose backward has run."""
+
+    def __init__(self):
+        self.grads: list[torch.Tensor] = []
+        self.inputs: list[torch.Tensor] = []
+        self.trigger: torch.Tensor | None = None
+
+
+class _Collect(torch.autograd.Function):
+    """weight -> a scalar zero; backward: the weight's gradient over every pending step."""
+
+    @staticmethod
+    def forward(ctx, weight, pending):
+        ctx.pending = pending
+        return weight.new_zeros(())
+
+    @staticmethod
+    def backward(ctx, _unused):
+        pending = ctx.pending
+        grads, inputs = pending.grads, pending.inputs
+        pending.grads, pending.inputs, pending.trigger = [], [], None
+        if not grads:
+            return None, None
+        return torch.cat(grads).t() @ torch.cat(inputs), None
+
+
+class _StepLinear(torch.autograd.Function):
+    """x (B, in), weight (out, in) -> x W^T; backward: the input's gradient now, the weight's later."""
+
+    @staticmethod
+    def forward(ctx, x, weight, trigger, pending):
+        ctx.save_for_backward(x, weight)
+        ctx.pending = pending
+        return x @ weight.t()
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, weight = ctx.saved_tensors
+        ctx.pending.grads.append(grad)
+        ctx.pending.inputs.append(x)
+        grad_x = grad @ weight if ctx.needs_input_grad[0] else None
+        return grad_x, None, grad.new_zeros(()), None
+
+
+def step_linear(x: torch.Tensor, weight: torch.Tensor, pending: _Pending) -> torch.Tensor:
+    """``x @ weight.T`` (no bias) with the weight's gradient deferred to ``pending``'s collection."""
+    if pending.trigger is None:
+        pending.trigger = _Collect.apply(weight, pending)
+    return _StepLinear.apply(x, weight, pending.trigger, pending)
+
+
+class StepLSTMCell(nn.LSTMCell):
+    """``nn.LSTMCell`` (the same parameters, gates i, f, g, o, the same values to float rounding)
+    whose weight gradients are one product per backward pass (module docstring). Outside training
+    or without gradients it is ``nn.LSTMCell``'s own forward."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._pending = {"ih": _Pending(), "hh": _Pending()}
+
+    def forward(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None):
+        if not (self.training and torch.is_grad_enabled() and self.weight_ih.requires_grad) or state is None \
+                or x.dim() != 2:
+            return super().forward(x, state)
+        h, c = state
+        gates = step_linear(x, self.weight_ih, self._pending["ih"]) + step_linear(h, self.weight_hh,
+                                                                                  self._pending["hh"])
+        if self.bias:
+            gates = gates + (self.bias_ih + self.bias_hh)
+        i, f, g, o = gates.chunk(4, 1)
+        c1 = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+        h1 = torch.sigmoid(o) * torch.tanh(c1)
+        return h1, c1

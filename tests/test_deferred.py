@@ -1,0 +1,110 @@
+"""StepLSTMCell, whose weight gradients are one product per backward pass, equals nn.LSTMCell: the
+states, every parameter's gradient and the inputs' gradients over a rollout of steps, to float
+rounding, in the cases a training loop meets."""
+
+import pytest
+import torch
+from torch import nn
+
+from fgr2r.models.deferred import StepLSTMCell
+
+B, I, H, T = 5, 7, 6, 4
+
+
+def _cells(bias=True):
+    torch.manual_seed(0)
+    ref = nn.LSTMCell(I, H, bias=bias)
+    ours = StepLSTMCell(I, H, bias=bias)
+    ours.load_state_dict(ref.state_dict())
+    return ref, ours
+
+
+def _rollout(cell, xs, steps=T):
+    """A loss over ``steps`` steps that uses every state (the last step's h alone, too)."""
+    h = c = torch.zeros(B, H)
+    loss = 0.0
+    for x in xs[:steps]:
+        h, c = cell(x, (h, c))
+        loss = loss + (h * torch.linspace(-1, 1, H)).sum() + 0.1 * c.square().sum()
+    return loss
+
+
+def _inputs(seed=1):
+    g = torch.Generator().manual_seed(seed)
+    return [torch.randn(B, I, generator=g, requires_grad=True) for _ in range(T)]
+
+
+def _grads(cell, xs):
+    return {n: p.grad.clone() for n, p in cell.named_parameters()}, [x.grad.clone() for x in xs]
+
+
+@pytest.mark.parametrize("bias", [True, False])
+def test_states_and_gradients_equal_nn_lstm_cell(bias):
+    ref, ours = _cells(bias)
+    xs_ref, xs_ours = _inputs(), _inputs()
+    loss_ref, loss_ours = _rollout(ref, xs_ref), _rollout(ours, xs_ours)
+    torch.testing.assert_close(loss_ours, loss_ref, rtol=1e-6, atol=1e-6)
+    loss_ref.backward()
+    loss_ours.backward()
+    (p_ref, x_ref), (p_ours, x_ours) = _grads(ref, xs_ref), _grads(ours, xs_ours)
+    for name in p_ref:
+        torch.testing.assert_close(p_ours[name], p_ref[name], rtol=1e-5, atol=1e-6, msg=name)
+    for a, b in zip(x_ours, x_ref):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_two_backward_passes_of_one_update_accumulate_as_autograd_does():
+    # EnvDrop's update: an imitation pass and its backward, then an A2C pass and its backward
+    ref, ours = _cells()
+    for cell in (ref, ours):
+        _rollout(cell, _inputs(1)).backward()
+        _rollout(cell, _inputs(2), steps=3).backward()
+    for (name, a), b in zip(ref.named_parameters(), ours.parameters()):
+        torch.testing.assert_close(b.grad, a.grad, rtol=1e-5, atol=1e-6, msg=name)
+
+
+def test_a_forward_without_backward_is_collected_with_the_next_pass():
+    # a recorded training rollout (no backward), then an update's rollout and its backward
+    ref, ours = _cells()
+    _rollout(ours, _inputs(3))  # its graph is dropped
+    for cell in (ref, ours):
+        _rollout(cell, _inputs(1)).backward()
+    for (name, a), b in zip(ref.named_parameters(), ours.parameters()):
+        torch.testing.assert_close(b.grad, a.grad, rtol=1e-5, atol=1e-6, msg=name)
+
+
+def test_outside_training_it_is_nn_lstm_cell_s_own_forward():
+    ref, ours = _cells()
+    x, state = torch.randn(B, I), (torch.randn(B, H), torch.randn(B, H))
+    with torch.no_grad():
+        for a, b in zip(ours(x, state), ref(x, state)):
+            assert torch.equal(a, b)
+    ours.eval()
+    ref.eval()
+    for a, b in zip(ours(x, state), ref(x, state)):
+        assert torch.equal(a, b)
+
+
+def _weight_products(cell, loss) -> int:
+    """How many matrix products of the backward pass give a (4H, I) result: weight_ih's gradients."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    shapes = []
+
+    class Record(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            out = func(*args, **(kwargs or {}))
+            if func in (torch.ops.aten.mm.default, torch.ops.aten.addmm.default):
+                shapes.append(tuple(out.shape))
+            return out
+
+    with Record():
+        loss.backward()
+    return shapes.count((4 * H, I))
+
+
+def test_the_weight_gradient_is_one_product_not_one_per_step():
+    # what makes it faster: weight_ih's (4H, I) gradient made once per backward pass, not T times
+    ref, ours = _cells()
+    assert _weight_products(ref, _rollout(ref, _inputs())) == T
+    assert _weight_products(ours, _rollout(ours, _inputs())) == 1
