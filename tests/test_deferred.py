@@ -108,3 +108,58 @@ def test_the_weight_gradient_is_one_product_not_one_per_step():
     ref, ours = _cells()
     assert _weight_products(ref, _rollout(ref, _inputs())) == T
     assert _weight_products(ours, _rollout(ours, _inputs())) == 1
+
+
+# ------------------------------------------------------------------------------ attention's context
+def _attention_loss(att, context, queries, mask):
+    loss = 0.0
+    for q in queries:
+        weighted, alpha = att(q, context, mask)
+        loss = loss + (weighted * torch.linspace(-1, 1, weighted.shape[1])).sum() + alpha.square().sum()
+    return loss
+
+
+def _attention_grads(train: bool, steps=T, seed=0):
+    """Gradients of the context's source, the queries and the attention's weights, over ``steps``
+    steps that attend to one encoded context (padding masked), in training or through the plain path."""
+    from fgr2r.models.attention import SoftDotAttention
+
+    torch.manual_seed(seed)
+    att = SoftDotAttention(H, 2 * H, bias=True).train(train)
+    source = torch.randn(B, 9, 2 * H, requires_grad=True)
+    queries = [torch.randn(B, H, requires_grad=True) for _ in range(steps)]
+    mask = torch.arange(9)[None, :] < torch.tensor([9, 4, 7, 1, 9])[:, None]
+    loss = _attention_loss(att, source * 2.0, queries, mask)  # an encoder's output: not a leaf
+    loss.backward()
+    return loss, [source.grad, *(q.grad for q in queries)], {n: p.grad for n, p in att.named_parameters()}
+
+
+def test_the_attention_s_deferred_context_gradient_equals_the_plain_one():
+    loss_plain, inputs_plain, params_plain = _attention_grads(train=False)
+    loss, inputs, params = _attention_grads(train=True)
+    torch.testing.assert_close(loss, loss_plain, rtol=1e-6, atol=1e-6)
+    for a, b in zip(inputs, inputs_plain):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    for name in params_plain:
+        torch.testing.assert_close(params[name], params_plain[name], rtol=1e-5, atol=1e-6, msg=name)
+
+
+def test_each_rollout_s_context_is_collected_on_its_own():
+    # two rollouts, two contexts, one backward each; a copied attention starts with nothing pending
+    import copy
+
+    from fgr2r.models.attention import SoftDotAttention
+
+    torch.manual_seed(0)
+    plain, ours = SoftDotAttention(H, H).eval(), None
+    ours = copy.deepcopy(plain).train()
+    for seed in (1, 2):
+        g = torch.Generator().manual_seed(seed)
+        sources = [torch.randn(B, 6, H, generator=g, requires_grad=True) for _ in range(2)]
+        queries = [torch.randn(B, H, generator=g) for _ in range(3)]
+        _attention_loss(plain, sources[0] * 1.0, queries, None).backward()
+        _attention_loss(ours, sources[1].detach().clone().requires_grad_() * 1.0, queries, None)  # dropped
+        fresh = sources[0].detach().clone().requires_grad_()
+        _attention_loss(ours, fresh * 1.0, queries, None).backward()
+        torch.testing.assert_close(fresh.grad, sources[0].grad, rtol=1e-5, atol=1e-6)
+        copy.deepcopy(ours)

@@ -7,6 +7,7 @@ import math
 import torch
 from torch import nn
 
+from fgr2r.models.deferred import ContextSteps
 from fgr2r.models.dropout import Dropout
 
 
@@ -24,15 +25,23 @@ class SoftDotAttention(nn.Module):
     """e_i = ctx_i . (W q); alpha = softmax over unmasked i; returns (sum_i alpha_i ctx_i, alpha).
 
     query (B, Q), context (B, L, C), mask (B, L) bool (True = attend) -> (B, C), (B, L).
+
+    In training, the context's gradient (two outer products a step) is made once per backward pass
+    over all the steps that attended to it (:class:`fgr2r.models.deferred.ContextSteps`): the same
+    sum in another order.
     """
 
     def __init__(self, query_dim: int, context_dim: int, bias: bool = False):
         super().__init__()
         self.linear_in = nn.Linear(query_dim, context_dim, bias=bias)
+        self.steps = ContextSteps()
 
     def forward(self, query: torch.Tensor, context: torch.Tensor, mask: torch.Tensor | None = None):
-        target = self.linear_in(query).unsqueeze(2)  # (B, C, 1)
-        logits = torch.bmm(context, target).squeeze(2)  # (B, L)
+        target = self.linear_in(query)  # (B, C)
+        if self.training and torch.is_grad_enabled() and context.requires_grad and context.dim() == 3:
+            alpha = masked_softmax(self.steps.scores(context, target), mask)
+            return self.steps.weighted(alpha, context), alpha
+        logits = torch.bmm(context, target.unsqueeze(2)).squeeze(2)  # (B, L)
         alpha = masked_softmax(logits, mask)
         return torch.bmm(alpha.unsqueeze(1), context).squeeze(1), alpha
 

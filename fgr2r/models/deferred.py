@@ -1,4 +1,6 @@
-"""Weight gradients of a recurrent step, computed once per backward pass instead of once per step.
+"""Gradients of what every step of a rollout reuses, computed once per backward pass instead of once
+per step: an LSTM cell's weights (:class:`StepLSTMCell`) and an attention's context
+(:func:`attend`).
 
 A decoder applies the same weight W at every step t: y_t = x_t W^T. Autograd computes each step's
 dW_t = g_t^T x_t, a product with only B rows inside (B = 64 agents), and adds the T results into
@@ -18,6 +20,8 @@ rollout) leaves its trigger to the next pass, which is then collected with it.
 
 from __future__ import annotations
 
+import weakref
+
 import torch
 from torch import nn
 
@@ -29,6 +33,9 @@ class _Pending:
         self.grads: list[torch.Tensor] = []
         self.inputs: list[torch.Tensor] = []
         self.trigger: torch.Tensor | None = None
+
+    def __deepcopy__(self, memo):  # a copied module starts with nothing pending (no graph to copy)
+        return type(self)()
 
 
 class _Collect(torch.autograd.Function):
@@ -96,3 +103,97 @@ class StepLSTMCell(nn.LSTMCell):
         c1 = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
         h1 = torch.sigmoid(o) * torch.tanh(c1)
         return h1, c1
+
+
+# ------------------------------------------------------------------------------ the context
+class _ContextPending:
+    """One context's outer-product pairs (left (B, L), right (B, C)) of the steps whose backward has run."""
+
+    def __init__(self, context: torch.Tensor):
+        self.context = weakref.ref(context)
+        self.left: list[torch.Tensor] = []
+        self.right: list[torch.Tensor] = []
+        self.collected = False
+        self.trigger = _CollectContext.apply(context, self)
+
+
+class _CollectContext(torch.autograd.Function):
+    """context -> a scalar zero; backward: the context's gradient, sum_k left_k ⊗ right_k, one bmm."""
+
+    @staticmethod
+    def forward(ctx, context, pending):
+        ctx.pending = pending
+        return context.new_zeros(())
+
+    @staticmethod
+    def backward(ctx, _unused):
+        pending = ctx.pending
+        left, right = pending.left, pending.right
+        pending.left, pending.right, pending.collected = [], [], True
+        if not left:
+            return None, None
+        return torch.bmm(torch.stack(left, 2), torch.stack(right, 1)), None  # (B, L, K) x (B, K, C)
+
+
+class _Scores(torch.autograd.Function):
+    """context (B, L, C), query (B, C) -> context . query (B, L); the context's gradient deferred."""
+
+    @staticmethod
+    def forward(ctx, context, query, trigger, pending):
+        ctx.save_for_backward(context, query)
+        ctx.pending = pending
+        return torch.bmm(context, query.unsqueeze(2)).squeeze(2)
+
+    @staticmethod
+    def backward(ctx, grad):
+        context, query = ctx.saved_tensors
+        ctx.pending.left.append(grad)
+        ctx.pending.right.append(query)
+        grad_query = torch.bmm(grad.unsqueeze(1), context).squeeze(1) if ctx.needs_input_grad[1] else None
+        return None, grad_query, grad.new_zeros(()), None
+
+
+class _Weighted(torch.autograd.Function):
+    """weights (B, L), context (B, L, C) -> sum_i weights_i context_i (B, C); the context's gradient deferred."""
+
+    @staticmethod
+    def forward(ctx, weights, context, trigger, pending):
+        ctx.save_for_backward(weights, context)
+        ctx.pending = pending
+        return torch.bmm(weights.unsqueeze(1), context).squeeze(1)
+
+    @staticmethod
+    def backward(ctx, grad):
+        weights, context = ctx.saved_tensors
+        ctx.pending.left.append(weights)
+        ctx.pending.right.append(grad)
+        grad_weights = torch.bmm(context, grad.unsqueeze(2)).squeeze(2) if ctx.needs_input_grad[0] else None
+        return grad_weights, None, grad.new_zeros(()), None
+
+
+class ContextSteps:
+    """The deferred products of one attention over the contexts it is given, one context at a time:
+    a new context (the next rollout's) starts a new collection; the previous one, if its backward
+    never ran, is dropped with its graph."""
+
+    def __init__(self):
+        self._pending: _ContextPending | None = None
+
+    def __deepcopy__(self, memo):
+        return type(self)()
+
+    def pending(self, context: torch.Tensor) -> _ContextPending:
+        p = self._pending
+        if p is None or p.collected or p.context() is not context:
+            p = self._pending = _ContextPending(context)
+        return p
+
+    def scores(self, context: torch.Tensor, query: torch.Tensor) -> torch.Tensor:
+        """``bmm(context, query[..., None])`` (B, L)."""
+        p = self.pending(context)
+        return _Scores.apply(context, query, p.trigger, p)
+
+    def weighted(self, weights: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        """``bmm(weights[:, None], context)`` (B, C)."""
+        p = self.pending(context)
+        return _Weighted.apply(weights, context, p.trigger, p)
