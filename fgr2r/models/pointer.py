@@ -41,6 +41,18 @@ if TYPE_CHECKING:
     from fgr2r.agents.batch import Batch
 
 
+def can_move(position: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """(N,) bool: a later sub-instruction remains after ``position`` (of ``count``); a pointer may
+    shift only then, predicted or not (the rollout, and pragmatic inference's search)."""
+    return position < count - 1
+
+
+def moved_to(position: np.ndarray, shift: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """(N,) int64: the sub-instruction after passing ``shift`` of them from ``position``, never past
+    the last of ``count``."""
+    return np.minimum(position + shift, count - 1)
+
+
 @dataclass
 class ShiftLabels:
     """One step's ground truth, on the host. ``targets`` (B,) int64: sub-instructions the step's
@@ -99,9 +111,9 @@ class SubInstructionPointer:
         action; ``active`` (B,) bool the agents that acted."""
         targets = shift_targets(self.positions, before, after, self.batch.sub_ends, self.position, self.count_np,
                                 self.cfg.radius, self.cfg.max_shift_per_step)
-        can_move = active & (self.position < self.count_np - 1)
-        can_shift = can_move & (self.batch.sub_ends[self.rows, self.position] >= 0)
-        return ShiftLabels(targets, can_move, can_shift)
+        going = active & can_move(self.position, self.count_np)
+        can_shift = going & (self.batch.sub_ends[self.rows, self.position] >= 0)
+        return ShiftLabels(targets, going, can_shift)
 
     def shift_loss(self, logit: torch.Tensor, labels: ShiftLabels) -> torch.Tensor | None:
         """``loss_weight`` times the balanced BCE of the shift ``logit`` (B,) on ``labels`` (None
@@ -130,7 +142,7 @@ class SubInstructionPointer:
         """Pass ``shift`` (B,) sub-instructions (not beyond the last); with ``reread_on_backtrack``
         and a predicted pointer, an agent that did not shift and is back at the viewpoint it left
         on entering the current sub-instruction reads the previous one again."""
-        new = np.minimum(self.position + shift, self.count_np - 1)
+        new = moved_to(self.position, shift, self.count_np)
         moved = new > self.position
         self.steps_under[moved] = 0
         self.entered_from[self.rows[moved], new[moved]] = before[moved]

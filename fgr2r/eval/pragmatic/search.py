@@ -22,6 +22,7 @@ from fgr2r.agents.base import Agent
 from fgr2r.agents.batch import Batch
 from fgr2r.data.graph import NavGraph
 from fgr2r.eval.pragmatic.config import PragmaticConfig
+from fgr2r.models.pointer import can_move, moved_to
 from fgr2r.sim.panoramic import STOP, PanoramicEnv
 
 
@@ -244,15 +245,15 @@ class _Searcher:
         next_pointer = np.repeat(pointer.cpu().numpy()[:, None], a, 1)
         if mod is not None:
             count = batch.sub_count[ep_t.to(batch.sub_count.device)].to(self.device)
-            ptr = pointer.cpu().numpy()
-            # as the rollout: no shift past the last sub-instruction (predicted shifts need no sub-paths)
-            can = torch.from_numpy(ptr < count.cpu().numpy() - 1).to(self.device)
+            ptr, count_np = pointer.cpu().numpy(), count.cpu().numpy()
+            # the rollout's rule (fgr2r.models.pointer): predicted shifts need no sub-paths
+            can = torch.from_numpy(can_move(ptr, count_np)).to(self.device)
             # min_steps is refused by check_supported: every route may shift after any action
             after_one = torch.ones(n, dtype=torch.long, device=self.device)
             for k, col in enumerate(columns):  # the shifting module sees the direction of the action taken
                 logit = mod(out.h, out.c, bb.chosen_visual(out, inp, col), out.attended, pointer, count)
                 shift = mod.decide(mod.shift_probability(logit), can, after_one).cpu().numpy()
-                next_pointer[:, k] = np.minimum(ptr + shift, count.cpu().numpy() - 1)
+                next_pointer[:, k] = moved_to(ptr, shift, count_np)
         return _Expansion(logp, valid, bb.stop_action(inp).cpu().numpy(), slot, nxt["viewpoint"], nxt["heading"],
                           nxt["elevation"], nxt["view"], next_pointer, out, inp)
 
