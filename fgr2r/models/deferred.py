@@ -26,6 +26,19 @@ import torch
 from torch import nn
 
 
+class _Collect(torch.autograd.Function):
+    """tensor -> a scalar zero (the trigger); backward: the tensor's gradient, ``pending.collect()``."""
+
+    @staticmethod
+    def forward(ctx, tensor, pending):
+        ctx.pending = pending
+        return tensor.new_zeros(())
+
+    @staticmethod
+    def backward(ctx, _unused):
+        return ctx.pending.collect(), None
+
+
 class _Pending:
     """One weight's (grad_output, input) pairs of the steps whose backward has run."""
 
@@ -37,23 +50,11 @@ class _Pending:
     def __deepcopy__(self, memo):  # a copied module starts with nothing pending (no graph to copy)
         return type(self)()
 
-
-class _Collect(torch.autograd.Function):
-    """weight -> a scalar zero; backward: the weight's gradient over every pending step."""
-
-    @staticmethod
-    def forward(ctx, weight, pending):
-        ctx.pending = pending
-        return weight.new_zeros(())
-
-    @staticmethod
-    def backward(ctx, _unused):
-        pending = ctx.pending
-        grads, inputs = pending.grads, pending.inputs
-        pending.grads, pending.inputs, pending.trigger = [], [], None
-        if not grads:
-            return None, None
-        return torch.cat(grads).t() @ torch.cat(inputs), None
+    def collect(self) -> torch.Tensor | None:
+        """The weight's gradient, [g_1; ...; g_T]^T [x_1; ...; x_T]; the next pass starts anew."""
+        grads, inputs = self.grads, self.inputs
+        self.grads, self.inputs, self.trigger = [], [], None
+        return torch.cat(grads).t() @ torch.cat(inputs) if grads else None
 
 
 class _StepLinear(torch.autograd.Function):
@@ -114,25 +115,13 @@ class _ContextPending:
         self.left: list[torch.Tensor] = []
         self.right: list[torch.Tensor] = []
         self.collected = False
-        self.trigger = _CollectContext.apply(context, self)
+        self.trigger = _Collect.apply(context, self)
 
-
-class _CollectContext(torch.autograd.Function):
-    """context -> a scalar zero; backward: the context's gradient, sum_k left_k ⊗ right_k, one bmm."""
-
-    @staticmethod
-    def forward(ctx, context, pending):
-        ctx.pending = pending
-        return context.new_zeros(())
-
-    @staticmethod
-    def backward(ctx, _unused):
-        pending = ctx.pending
-        left, right = pending.left, pending.right
-        pending.left, pending.right, pending.collected = [], [], True
-        if not left:
-            return None, None
-        return torch.bmm(torch.stack(left, 2), torch.stack(right, 1)), None  # (B, L, K) x (B, K, C)
+    def collect(self) -> torch.Tensor | None:
+        """The context's gradient, sum_k left_k ⊗ right_k: one (B, L, K) x (B, K, C) bmm."""
+        left, right = self.left, self.right
+        self.left, self.right, self.collected = [], [], True
+        return torch.bmm(torch.stack(left, 2), torch.stack(right, 1)) if left else None
 
 
 class _Scores(torch.autograd.Function):
