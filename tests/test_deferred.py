@@ -163,3 +163,19 @@ def test_each_rollout_s_context_is_collected_on_its_own():
         _attention_loss(ours, fresh * 1.0, queries, None).backward()
         torch.testing.assert_close(fresh.grad, sources[0].grad, rtol=1e-5, atol=1e-6)
         copy.deepcopy(ours)
+
+
+def test_a_module_in_the_middle_of_a_pass_can_be_copied_and_saved(tmp_path):
+    # between a training forward and its backward: the pending products are not part of the module
+    import copy
+
+    from fgr2r.models.attention import SoftDotAttention
+
+    cell, att = StepLSTMCell(I, H), SoftDotAttention(H, H).train()
+    context = torch.randn(B, 3, H, requires_grad=True) * 1.0
+    h, c = cell(torch.randn(B, I), (torch.zeros(B, H), torch.zeros(B, H)))
+    att(h, context)
+    for module in (cell, att):
+        copy.deepcopy(module)
+        torch.save(module, tmp_path / "module.pt")
+        torch.load(tmp_path / "module.pt", weights_only=False)

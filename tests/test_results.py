@@ -418,20 +418,19 @@ def test_keep_into_keeps_the_per_episode_records_of_the_evaluation_the_table_rep
     assert sorted(p.parent.name for p in kept.rglob("episodes_*.csv")) == ["iter000500"]  # at that budget, 500
 
 
-@pytest.mark.parametrize("document,records,backbone,variants,extra", [
-    ("README.md", "r2r-budget", "ed", ("paper-it300", "span-next-it300"),
+@pytest.mark.parametrize("document,records,backbone,variants,baseline,extra", [
+    ("README.md", "r2r-budget", "ed", ("paper-it300", "span-next-it300"), "baseline-it300",
      ["--module-evaluation", "threshold-sr-val_seen"]),
-    ("docs/findings.md", "r2r", "ed", ("paper", "span-next", "span-adjacent"), ["--max-iteration", "300"]),
-    ("docs/findings.md", "r2r", "sm", ("paper", "span-adjacent"), ["--max-iteration", "1000"]),
+    ("docs/findings.md", "r2r", "ed", ("paper", "span-next", "span-adjacent"), "baseline", ["--max-iteration", "300"]),
+    ("docs/findings.md", "r2r", "sm", ("paper", "span-adjacent"), "baseline", ["--max-iteration", "1000"]),
 ])
-def test_the_documents_intervals_regenerate_from_the_committed_records(document, records, backbone, variants, extra,
-                                                                      capsys):
+def test_the_documents_intervals_regenerate_from_the_committed_records(document, records, backbone, variants, baseline,
+                                                                      extra, capsys):
     """README "Results" (and the earlier runs' table in docs/findings.md): each row's ΔSR, ΔnDTW, ΔSPL
     and Welch cells are what ``--against`` prints from the committed records."""
     from fgr2r.results import main
 
     root = REPO / "results" / records
-    baseline = "baseline-it300" if records == "r2r-budget" else "baseline"
     runs = [str(p) for v in variants for p in sorted(root.glob(f"{backbone}-{v}-seed*"))]
     against = [str(p) for p in sorted(root.glob(f"{backbone}-{baseline}-seed*"))]
     assert main([*runs, "--against", *against, *extra]) == 0
@@ -452,20 +451,23 @@ def test_the_documents_intervals_regenerate_from_the_committed_records(document,
     assert mine and mine == printed
 
 
-def test_the_readme_s_results_table_regenerates_from_the_committed_records(capsys):
+@pytest.mark.parametrize("agent,runs", [("envdrop", "ed-*-it300-seed*"), ("selfmonitor", "sm-*-it1000-seed*")])
+def test_the_readme_s_results_table_regenerates_from_the_committed_records(agent, runs, capsys):
     """README "Results": each row's PL … nDTW cells are what the results command prints."""
     from fgr2r.results import main
 
-    runs = [str(p) for p in sorted((REPO / "results" / "r2r-budget").glob("ed-*-it300-seed*"))]
-    assert main([*runs, "--module-evaluation", "threshold-sr-val_seen"]) == 0
-    printed = {}
-    for line in capsys.readouterr().out.splitlines():
-        cells = [c.strip() for c in line.strip("|").split("|")]
-        if line.startswith("| envdrop"):  # agent, module, features, settings, seeds, best iter, PL .. NDTW, paper
-            printed[(cells[1], cells[3].strip("`").removeprefix("subinstr_module."))] = cells[6:12]
+    found = [str(p) for p in sorted((REPO / "results" / "r2r-budget").glob(runs))]
     shown = {}
     for line in (REPO / "README.md").read_text().splitlines():
         cells = [c.strip() for c in line.strip("|").split("|")]
-        if line.startswith("| envdrop") and len(cells) == 12:
-            shown[(cells[1], cells[3].strip("`"))] = cells[5:11]
-    assert len(shown) == 3 and shown == printed
+        if line.startswith(f"| {agent} |") and len(cells) == 12:
+            shown[(cells[1], cells[3].strip("`"), cells[4])] = cells[5:11]
+    if not shown:
+        pytest.skip(f"README shows no {agent} rows")
+    assert main([*found, "--module-evaluation", "threshold-sr-val_seen"]) == 0
+    printed = {}
+    for line in capsys.readouterr().out.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if line.startswith(f"| {agent} |"):  # agent, module, features, settings, seeds, best iter, PL .. NDTW, paper
+            printed[(cells[1], cells[3].strip("`").removeprefix("subinstr_module."), cells[4])] = cells[6:12]
+    assert shown == printed

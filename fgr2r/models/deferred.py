@@ -50,6 +50,12 @@ class _Pending:
     def __deepcopy__(self, memo):  # a copied module starts with nothing pending (no graph to copy)
         return type(self)()
 
+    def __getstate__(self):  # a pickled module (torch.save of the module itself) likewise
+        return {}
+
+    def __setstate__(self, state):
+        self.__init__()
+
     def collect(self) -> torch.Tensor | None:
         """The weight's gradient, [g_1; ...; g_T]^T [x_1; ...; x_T]; the next pass starts anew."""
         grads, inputs = self.grads, self.inputs
@@ -168,8 +174,14 @@ class ContextSteps:
     def __init__(self):
         self._pending: _ContextPending | None = None
 
-    def __deepcopy__(self, memo):
+    def __deepcopy__(self, memo):  # a copied or pickled attention starts with nothing pending
         return type(self)()
+
+    def __getstate__(self):
+        return {}
+
+    def __setstate__(self, state):
+        self.__init__()
 
     def pending(self, context: torch.Tensor) -> _ContextPending:
         p = self._pending
