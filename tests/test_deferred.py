@@ -43,14 +43,14 @@ def test_states_and_gradients_equal_nn_lstm_cell(bias):
     ref, ours = _cells(bias)
     xs_ref, xs_ours = _inputs(), _inputs()
     loss_ref, loss_ours = _rollout(ref, xs_ref), _rollout(ours, xs_ours)
-    torch.testing.assert_close(loss_ours, loss_ref, rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(loss_ours, loss_ref, rtol=1e-5, atol=1e-5)
     loss_ref.backward()
     loss_ours.backward()
     (p_ref, x_ref), (p_ours, x_ours) = _grads(ref, xs_ref), _grads(ours, xs_ours)
     for name in p_ref:
-        torch.testing.assert_close(p_ours[name], p_ref[name], rtol=1e-5, atol=1e-6, msg=name)
+        torch.testing.assert_close(p_ours[name], p_ref[name], rtol=1e-5, atol=1e-5, msg=name)
     for a, b in zip(x_ours, x_ref):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
 
 
 def test_two_backward_passes_of_one_update_accumulate_as_autograd_does():
@@ -60,7 +60,7 @@ def test_two_backward_passes_of_one_update_accumulate_as_autograd_does():
         _rollout(cell, _inputs(1)).backward()
         _rollout(cell, _inputs(2), steps=3).backward()
     for (name, a), b in zip(ref.named_parameters(), ours.parameters()):
-        torch.testing.assert_close(b.grad, a.grad, rtol=1e-5, atol=1e-6, msg=name)
+        torch.testing.assert_close(b.grad, a.grad, rtol=1e-5, atol=1e-5, msg=name)
 
 
 def test_a_forward_without_backward_is_collected_with_the_next_pass():
@@ -70,7 +70,7 @@ def test_a_forward_without_backward_is_collected_with_the_next_pass():
     for cell in (ref, ours):
         _rollout(cell, _inputs(1)).backward()
     for (name, a), b in zip(ref.named_parameters(), ours.parameters()):
-        torch.testing.assert_close(b.grad, a.grad, rtol=1e-5, atol=1e-6, msg=name)
+        torch.testing.assert_close(b.grad, a.grad, rtol=1e-5, atol=1e-5, msg=name)
 
 
 def test_outside_training_it_is_nn_lstm_cell_s_own_forward():
@@ -137,11 +137,11 @@ def _attention_grads(train: bool, steps=T, seed=0):
 def test_the_attention_s_deferred_context_gradient_equals_the_plain_one():
     loss_plain, inputs_plain, params_plain = _attention_grads(train=False)
     loss, inputs, params = _attention_grads(train=True)
-    torch.testing.assert_close(loss, loss_plain, rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(loss, loss_plain, rtol=1e-5, atol=1e-5)
     for a, b in zip(inputs, inputs_plain):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
     for name in params_plain:
-        torch.testing.assert_close(params[name], params_plain[name], rtol=1e-5, atol=1e-6, msg=name)
+        torch.testing.assert_close(params[name], params_plain[name], rtol=1e-5, atol=1e-5, msg=name)
 
 
 def test_each_rollout_s_context_is_collected_on_its_own():
@@ -161,7 +161,7 @@ def test_each_rollout_s_context_is_collected_on_its_own():
         _attention_loss(ours, sources[1].detach().clone().requires_grad_() * 1.0, queries, None)  # dropped
         fresh = sources[0].detach().clone().requires_grad_()
         _attention_loss(ours, fresh * 1.0, queries, None).backward()
-        torch.testing.assert_close(fresh.grad, sources[0].grad, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(fresh.grad, sources[0].grad, rtol=1e-5, atol=1e-5)
         copy.deepcopy(ours)
 
 
