@@ -421,6 +421,8 @@ def test_keep_into_keeps_the_per_episode_records_of_the_evaluation_the_table_rep
 @pytest.mark.parametrize("document,records,backbone,variants,baseline,extra", [
     ("README.md", "r2r-budget", "ed", ("paper-it300", "span-next-it300"), "baseline-it300",
      ["--module-evaluation", "threshold-sr-val_seen"]),
+    ("README.md", "r2r-budget", "sm", ("paper-it1000", "span-adjacent-it1000"), "baseline-it1000",
+     ["--module-evaluation", "threshold-sr-val_seen"]),
     ("docs/findings.md", "r2r", "ed", ("paper", "span-next", "span-adjacent"), "baseline", ["--max-iteration", "300"]),
     ("docs/findings.md", "r2r", "sm", ("paper", "span-adjacent"), "baseline", ["--max-iteration", "1000"]),
 ])
@@ -462,8 +464,7 @@ def test_the_readme_s_results_table_regenerates_from_the_committed_records(agent
         cells = [c.strip() for c in line.strip("|").split("|")]
         if line.startswith(f"| {agent} |") and len(cells) == 12:
             shown[(cells[1], cells[3].strip("`"), cells[4])] = cells[5:11]
-    if not shown:
-        pytest.skip(f"README shows no {agent} rows")
+    assert shown, f"README shows no {agent} rows"
     assert main([*found, "--module-evaluation", "threshold-sr-val_seen"]) == 0
     printed = {}
     for line in capsys.readouterr().out.splitlines():
