@@ -53,8 +53,7 @@ def budget_runs(runs: Sequence[str | Path], split: str = "val_unseen",
         if first["last_evaluated"] != budget:
             raise DataError(f"its last evaluation is at iteration {first['last_evaluated']}, not at its budget "
                             f"{budget}: a run still going, or one that stopped", file=str(run / "metrics.jsonl"))
-        evaluation = module_evaluation if first["subinstr"] else None
-        r = best_evaluation(run, budget, evaluation)
+        r = best_evaluation(run, budget, module_evaluation=module_evaluation)
         if split not in r["splits"]:
             raise DataError(f"no metrics_{split}.json in the evaluation {r['evaluation']}", file=str(run / "eval"))
         by_budget[budget].append({**r, "run": run})

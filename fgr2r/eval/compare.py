@@ -142,7 +142,8 @@ def comparison_table(runs: Sequence[str | Path], against: Sequence[str | Path], 
         raise ValueError(f"level {level} is not between 0 and 1")
     if resamples < 1:
         raise ValueError(f"resamples {resamples} is not a positive count")
-    evaluated = evaluated_runs([*runs, *against], split, max_iteration, evaluation, module_evaluation)  # each run once, both sides
+    # each run once, both sides
+    evaluated = evaluated_runs([*runs, *against], split, max_iteration, evaluation, module_evaluation)
     groups, varying = grouped_rows(evaluated)
     in_b = {id(r) for r in evaluated[len(runs):]}
     baseline = [(key, rs) for key, rs in groups.items() if any(id(r) in in_b for r in rs)]

@@ -287,8 +287,9 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
     """Markdown: one row per (dataset, FGR4R rule, agent, subinstr, features), mean ± std over
     seeds (population std), and the paper's val unseen SR (Table 1 for R2R, its appendix for R4R;
     the paper reports no val seen column). With ``evaluation``, each run's evaluation folder of that
-    name (:func:`best_evaluation`; ``module_evaluation``: for the runs with the module only). The dataset and rule columns, SDTW, CLS and the paper's R4R
-    nDTW appear when an R4R run is in the table."""
+    name (:func:`best_evaluation`; ``module_evaluation``: for the runs with the module only). The
+    dataset and rule columns, SDTW, CLS and the paper's R4R nDTW appear when an R4R run is in the
+    table."""
     groups, varying = grouped_rows(evaluated_runs(runs, split, max_iteration, evaluation, module_evaluation))
     r4r = any(key[0] == "r4r" for key in groups)
     columns = COLUMNS + (R4R_COLUMNS if r4r else ())

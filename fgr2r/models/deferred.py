@@ -1,6 +1,6 @@
 """Gradients of what every step of a rollout reuses, computed once per backward pass instead of once
 per step: an LSTM cell's weights (:class:`StepLSTMCell`) and an attention's context
-(:func:`attend`).
+(:class:`ContextSteps`).
 
 A decoder applies the same weight W at every step t: y_t = x_t W^T. Autograd computes each step's
 dW_t = g_t^T x_t, a product with only B rows inside (B = 64 agents), and adds the T results into
@@ -39,22 +39,27 @@ class _Collect(torch.autograd.Function):
         return ctx.pending.collect(), None
 
 
-class _Pending:
+class _FreshWhenCopied:
+    """State that lives for one backward pass: a copied or pickled module (``copy.deepcopy``,
+    ``torch.save`` of the module itself) starts with nothing pending, as there is no graph to copy."""
+
+    def __deepcopy__(self, memo):
+        return type(self)()
+
+    def __getstate__(self):
+        return {}
+
+    def __setstate__(self, state):
+        self.__init__()
+
+
+class _Pending(_FreshWhenCopied):
     """One weight's (grad_output, input) pairs of the steps whose backward has run."""
 
     def __init__(self):
         self.grads: list[torch.Tensor] = []
         self.inputs: list[torch.Tensor] = []
         self.trigger: torch.Tensor | None = None
-
-    def __deepcopy__(self, memo):  # a copied module starts with nothing pending (no graph to copy)
-        return type(self)()
-
-    def __getstate__(self):  # a pickled module (torch.save of the module itself) likewise
-        return {}
-
-    def __setstate__(self, state):
-        self.__init__()
 
     def collect(self) -> torch.Tensor | None:
         """The weight's gradient, [g_1; ...; g_T]^T [x_1; ...; x_T]; the next pass starts anew."""
@@ -166,22 +171,13 @@ class _Weighted(torch.autograd.Function):
         return grad_weights, None, grad.new_zeros(()), None
 
 
-class ContextSteps:
+class ContextSteps(_FreshWhenCopied):
     """The deferred products of one attention over the contexts it is given, one context at a time:
     a new context (the next rollout's) starts a new collection; the previous one, if its backward
     never ran, is dropped with its graph."""
 
     def __init__(self):
         self._pending: _ContextPending | None = None
-
-    def __deepcopy__(self, memo):  # a copied or pickled attention starts with nothing pending
-        return type(self)()
-
-    def __getstate__(self):
-        return {}
-
-    def __setstate__(self, state):
-        self.__init__()
 
     def pending(self, context: torch.Tensor) -> _ContextPending:
         p = self._pending

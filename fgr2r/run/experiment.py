@@ -3,6 +3,7 @@ agent, environments. Used by training, evaluation and the notebook API alike."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,7 +68,8 @@ def load_eval_episodes(cfg: DictConfig, split: str, graph: NavGraph,
     from ``prepared.r4r_splits`` (made here when not given; a fixed subset while training)."""
     root = Path(cfg.data.root)
     if dataset_name(cfg) == "r4r":  # all nine instructions per path; a fixed subset while training
-        episodes = eval_subset(load_r4r_episodes(cfg, split, graph, file=prepared.r4r_splits.get(split) if prepared else None), cfg.dataset.eval_subset,
+        file = prepared.r4r_splits.get(split) if prepared is not None else None
+        episodes = eval_subset(load_r4r_episodes(cfg, split, graph, file=file), cfg.dataset.eval_subset,
                                int(cfg.dataset.eval_subset_seed))
     elif cfg.subinstr:
         folder = cfg.data.get("eval_subinstr_dir")
@@ -98,16 +100,11 @@ def build_experiment(cfg: DictConfig, vocab: Vocab | None = None, log: Callable 
     # R2R train gives the vocabulary and the object vocabulary's scans (and, without the module,
     # is the training set itself: read once)
     reuse = need_train and not cfg.subinstr and dataset_name(cfg) == "r2r"
-    read: list = []  # R2R train, read once, when first needed (a missing training file is named first)
-
-    def r2r_train_scans() -> list[str]:
-        if not read:
-            read.append(load_r2r(cfg.data.train_split, cfg.data.root, graph if reuse else None))
-        return sorted({e.scan for e in read[0]})
-
-    prepared = prepare(cfg, graph, r2r_train_scans, cfg.eval_splits, with_train=need_train, log=log)
-    train_scans = r2r_train_scans()
-    r2r_train = read[0]
+    # read once, when first needed (a missing training sub-instruction file is named first)
+    read_r2r_train = functools.cache(lambda: load_r2r(cfg.data.train_split, cfg.data.root, graph if reuse else None))
+    scans_of_r2r_train = functools.cache(lambda: sorted({e.scan for e in read_r2r_train()}))
+    prepared = prepare(cfg, graph, scans_of_r2r_train, cfg.eval_splits, with_train=need_train, log=log)
+    r2r_train, train_scans = read_r2r_train(), scans_of_r2r_train()
     train_episodes = (r2r_train if reuse else load_train_episodes(cfg, graph, prepared)) if need_train else []
     if cfg.data.max_train_episodes is not None:
         train_episodes = train_episodes[: cfg.data.max_train_episodes]
