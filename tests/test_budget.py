@@ -76,8 +76,15 @@ def test_each_setting_is_compared_with_its_baseline_at_the_same_budget(budget_wo
     base_1000 = [r for r in budget_world if r.name.startswith("b-1000")]
     row = [line for line in comparison_table(paper_1000, base_1000, resamples=500).splitlines()
            if line.startswith("| envdrop")][0]
-    sr_cell = row.split("|")[-5].strip()
-    assert sr_cell.split(" [")[0] == f"{points[1].difference.estimate[0] + 0.0:+.1f}"
+    # and the same interval: the bootstrap is seeded by the compared runs, not by the row's label
+    assert row.split("|")[-5].strip() == points[1].difference.cells()[0]
+
+
+def test_the_bootstrap_seed_follows_the_compared_runs_and_not_their_order(budget_world):
+    paper = [r for r in budget_world if r.name.startswith("p-1000")]
+    base = [r for r in budget_world if r.name.startswith("b-1000")]
+    forward = comparison_table(paper, base, resamples=300)
+    assert comparison_table(paper[::-1], base[::-1], resamples=300) == forward
 
 
 def test_a_real_gain_at_one_budget_shows_there_and_not_at_the_other(budget_world):

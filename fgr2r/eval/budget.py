@@ -98,7 +98,7 @@ def budget_table(points: Sequence[BudgetPoint], notes: Sequence[str] = (), split
             "ΔSR", "ΔnDTW", "ΔSPL", "ΔSR, Welch t on seeds"]
     lines = [f"{split}: each setting A − its backbone's baseline B at the same budget, points, "
              f"[{100 * level:g} % interval] of a hierarchical bootstrap, {resamples} resamples, numpy "
-             f"default_rng([{seed}, crc32 of the row's name])", "",
+             f"default_rng([{seed}, crc32 of the compared runs' folder names])", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for p in points:
         d = p.difference

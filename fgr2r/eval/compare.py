@@ -160,12 +160,12 @@ def comparison_table(runs: Sequence[str | Path], against: Sequence[str | Path], 
     for r in evaluated:
         if not (r["run"] / "eval" / r["evaluation"] / episodes_file(split)).is_file():
             lost[r["run"]] = f"eval/{r['evaluation']}/{episodes_file(split)}"
-    b_seeds = tuple(r["seed"] for r in b_runs)
+    b_seeds = tuple(sorted(r["seed"] for r in b_runs))
     head = ["agent", "module", "features"] + (["settings"] if varying else []) + \
         ["seeds", "against seeds", "compared", "ΔSR", "ΔnDTW", "ΔSPL", "ΔSR, Welch t on seeds"]
     title = (f"{split}: A − B in points, each A a row, B = {describe(b_key)}, seeds "
              f"{','.join(map(str, b_seeds))}; [{100 * level:g} % interval] of a hierarchical bootstrap, "
-             f"{resamples} resamples, numpy default_rng([{seed}, crc32 of the row's name])")
+             f"{resamples} resamples, numpy default_rng([{seed}, crc32 of the compared runs' folder names])")
     lines = [title, "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     notes, one_seed = [], False
     for key, a_runs in rows:
@@ -225,19 +225,28 @@ def difference(a_runs: Sequence[dict], b_runs: Sequence[dict], split: str, name:
                seed: int = 0, level: float = 0.95) -> Difference:
     """A − B of two sides' evaluated runs (:func:`~fgr2r.eval.results.evaluated_runs` dicts) with
     the ``level`` percentile interval of :func:`bootstrap_differences`; the generator is numpy's
-    ``default_rng([seed, crc32(name)])``, so a row's interval is the same in whatever table it
-    appears."""
+    ``default_rng([seed, crc32(key)])`` of the compared runs' :func:`comparison_key`, so the same
+    two groups of runs get the same interval in whatever table or command compares them (``name``
+    labels the A side in messages)."""
     a_side, b_side = side(name, a_runs, split), side("B", b_runs, split)
     arrays, how = aligned([a_side, b_side])
     estimate = 100 * (np.mean([x.mean(axis=1) for x in arrays[0]], axis=0)
                       - np.mean([x.mean(axis=1) for x in arrays[1]], axis=0))
-    rng = np.random.default_rng([seed, zlib.crc32(name.encode())])
+    rng = np.random.default_rng([seed, zlib.crc32(comparison_key(a_runs, b_runs).encode())])
     samples = 100 * bootstrap_differences(arrays[0], arrays[1], how != "unpaired", resamples, rng)
     tail = (1 - level) / 2
     low, high = np.quantile(samples, [tail, 1 - tail], axis=0)
     welch = welch_interval(100 * np.array([x[0].mean() for x in arrays[0]]),
                            100 * np.array([x[0].mean() for x in arrays[1]]), level)
     return Difference(estimate, low, high, welch, how, arrays[0][0].shape[1], a_side.seeds, b_side.seeds)
+
+
+def comparison_key(a_runs: Sequence[dict], b_runs: Sequence[dict]) -> str:
+    """What a comparison compares, as text: each side's run folder names, sorted ("A: x, y | B: z").
+    The bootstrap's generator is seeded from it rather than from a row's label, which differs
+    between ``results --against`` and ``curves --budget``."""
+    return " | ".join(f"{label}: " + ", ".join(sorted(Path(r["run"]).name for r in rs))
+                      for label, rs in (("A", a_runs), ("B", b_runs)))
 
 
 def family_note(rows: int, level: float) -> str:
@@ -278,6 +287,9 @@ def points(x: float) -> str:
 
 
 def side(label: str, runs: Sequence[dict], split: str) -> Side:
+    """One side's outcomes, its runs in order of seed (then folder), so that the bootstrap's draw
+    does not depend on the order the runs were given in."""
+    runs = sorted(runs, key=lambda r: (r["seed"], Path(r["run"]).name))
     outcomes = [run_outcomes(r, split) for r in runs]
     return Side(label, tuple(r["seed"] for r in runs), tuple(o[0] for o in outcomes), tuple(o[1] for o in outcomes))
 
