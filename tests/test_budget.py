@@ -133,6 +133,14 @@ def test_the_picture_has_a_panel_per_backbone_and_metric_with_a_line_per_setting
     assert sorted(t.get_text() for t in axes[0].get_legend().get_texts()) == ["paper's module",
                                                                            "subinstr_module.span=adjacent"]
     assert axes[0].get_xscale() == "log"
+    low, high = axes[0].get_xlim()  # the outer budgets inside the panel, not on its edges
+    assert low < 300 / 1.2 and high > 1000 * 1.2
+
+
+def test_a_single_budget_is_drawn_inside_its_panel(budget_world):
+    points, _ = budget_points([r for r in budget_world if "-300-" in r.name], resamples=100)
+    low, high = plot_budget(points).axes[0].get_xlim()
+    assert low < 300 / 1.2 and high > 300 * 1.2
 
 
 def test_the_command_prints_the_table_and_draws_the_picture(budget_world, tmp_path, capsys):

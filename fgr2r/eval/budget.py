@@ -139,6 +139,8 @@ def plot_budget(points: Sequence[BudgetPoint], metrics: Sequence[str] = ("sr", "
             ax.set_xscale("log")
             budgets = sorted({p.budget for p in mine})
             ax.set_xticks(budgets, [str(b) for b in budgets])
+            # room either side of the outer budgets, so that one budget is not drawn at the edges
+            ax.set_xlim(budgets[0] / 1.5, budgets[-1] * 1.5)
             ax.minorticks_off()
             ax.set_title(f"{agent} ({features}): Δ{metric.upper() if metric == 'sr' else 'nDTW'}", fontsize=9)
             ax.set_xlabel("training updates")
