@@ -43,6 +43,20 @@ def test_table_takes_each_runs_best_iteration_and_averages_seeds(tmp_path):
     assert "| 25.0 |" in row_without and row_without.endswith("| 40.7 |")
 
 
+def test_runs_of_two_budgets_are_two_rows_unless_cut_at_a_common_iteration(tmp_path):
+    short = _run(tmp_path / "short", 1, True, {300: _m(0.20, 0.30)})
+    long = _run(tmp_path / "long", 2, True, {300: _m(0.30, 0.40), 1000: _m(0.50, 0.60)})
+    for run, budget in ((short, 300), (long, 1000)):
+        with open(run / "config.yaml", "a") as f:
+            f.write(f"iterations: {budget}\n")
+    rows = [line for line in results_table([short, long]).splitlines() if "| yes |" in line]
+    assert len(rows) == 2 and "`iterations=300` | 1 |" in rows[0] and "`iterations=1000` | 2 |" in rows[1]
+    assert "| 20.0 |" in rows[0] and "| 50.0 |" in rows[1]
+    # cut at 300, both runs are one setting at one budget: one row, the mean of 20 and 30
+    (cut,) = [line for line in results_table([short, long], max_iteration=300).splitlines() if "| yes |" in line]
+    assert "| 25.0 ± 5.0 |" in cut
+
+
 def test_r4r_runs_of_two_rules_are_two_rows_beside_the_appendix_values(tmp_path):
     def m(sr):
         return {**_m(sr, 0.4), "sdtw": sr / 4, "cls": 0.35}

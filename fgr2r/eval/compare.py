@@ -25,7 +25,7 @@ import numpy as np
 
 from fgr2r.errors import DataError
 from fgr2r.eval.records import episodes_file, read_episodes
-from fgr2r.eval.results import evaluated_runs, grouped_rows
+from fgr2r.eval.results import evaluated_runs, grouped_rows, natural
 
 DELTAS = ("sr", "ndtw", "spl")  # fractions: differences shown in points (x 100)
 # a CSV's mean may differ from metrics_<split>.json's by its rounding (four decimals) and no more
@@ -144,7 +144,7 @@ def comparison_table(runs: Sequence[str | Path], against: Sequence[str | Path], 
         raise ValueError(f"resamples {resamples} is not a positive count")
     # each run once, both sides
     evaluated = evaluated_runs([*runs, *against], split, max_iteration, evaluation, module_evaluation)
-    groups, varying = grouped_rows(evaluated)
+    groups, varying = grouped_rows(evaluated, budgets=max_iteration is None)
     in_b = {id(r) for r in evaluated[len(runs):]}
     baseline = [(key, rs) for key, rs in groups.items() if any(id(r) in in_b for r in rs)]
     if len(baseline) != 1:
@@ -152,7 +152,7 @@ def comparison_table(runs: Sequence[str | Path], against: Sequence[str | Path], 
         raise DataError(f"the --against runs are of {len(baseline)} settings ({names}): compare with one")
     b_key, b_runs = baseline[0][0], [r for r in baseline[0][1] if id(r) in in_b]
     rows = []
-    for key, rs in sorted(groups.items()):
+    for key, rs in sorted(groups.items(), key=lambda g: natural(g[0])):
         a_runs = [r for r in rs if id(r) not in in_b]
         if a_runs:
             rows.append((key, a_runs))

@@ -229,6 +229,13 @@ def default_config(agent: str, dataset: str):
     return compose([f"agent={agent}", f"dataset={dataset}"])
 
 
+def natural(key: tuple) -> tuple:
+    """A row key for sorting, numbers in its text as numbers (``iterations=300`` before ``=1000``)."""
+    return tuple(natural(k) if isinstance(k, tuple) else
+                 tuple((0, int(t), "") if t.isdigit() else (1, 0, t) for t in re.split(r"(\d+)", k))
+                 if isinstance(k, str) else (k,) for k in key)
+
+
 def setting_value(r: dict, key: str) -> str:
     """``key``'s value in a run's config; a key its config lacks is an option added after the run,
     which ran as that option's default (options are added off by default)."""
@@ -263,14 +270,21 @@ def evaluated_runs(runs: Sequence[str | Path], split: str, max_iteration: int | 
     return evaluated
 
 
-def grouped_rows(evaluated: Sequence[dict]) -> tuple[dict[tuple, list[dict]], list[int]]:
+def grouped_rows(evaluated: Sequence[dict], budgets: bool = False) -> tuple[dict[tuple, list[dict]], list[int]]:
     """The table's rows: evaluated runs grouped by (dataset, rule, agent, subinstr, features,
     setting, the setting's values), the setting named by what differs from the defaults ("–":
     none); and the indices of the overridden keys whose values differ (a settings column when
-    any)."""
+    any). With ``budgets``, where a row would hold runs of different ``iterations`` (each its own
+    schedule), the budget is a setting (``iterations=1000``) rather than averaged over."""
     # every key some run's command line set, by its value in each run's resolved config (a default
     # spelled out equals the default); the keys whose values differ name the rows' settings
     keys = sorted({k for r in evaluated for k in r["overridden"]})
+    if budgets:
+        groups, varying = grouped_rows(evaluated)
+        if any(len({setting_value(r, "iterations") for r in rs}) > 1 for rs in groups.values()):
+            keys = sorted({*keys, "iterations"})
+        else:
+            return groups, varying
     values = [tuple(setting_value(r, k) for k in keys) for r in evaluated]
     varying = [i for i in range(len(keys)) if len({v[i] for v in values}) > 1]
     groups: dict[tuple, list[dict]] = defaultdict(list)
@@ -290,14 +304,16 @@ def results_table(runs: Sequence[str | Path], split: str = "val_unseen",
     name (:func:`best_evaluation`; ``module_evaluation``: for the runs with the module only). The
     dataset and rule columns, SDTW, CLS and the paper's R4R nDTW appear when an R4R run is in the
     table."""
-    groups, varying = grouped_rows(evaluated_runs(runs, split, max_iteration, evaluation, module_evaluation))
+    # without a common cut-off, runs of different budgets are not averaged into one row
+    groups, varying = grouped_rows(evaluated_runs(runs, split, max_iteration, evaluation, module_evaluation),
+                                   budgets=max_iteration is None)
     r4r = any(key[0] == "r4r" for key in groups)
     columns = COLUMNS + (R4R_COLUMNS if r4r else ())
     head = (["dataset", "rule"] if r4r else []) + ["agent", "module", "features"] + (["settings"] if varying else []) + \
         ["seeds", "best iter (of)"] + [c.upper() for c in columns] + ["paper SR (val unseen)"] + \
         (["paper nDTW"] if r4r else [])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for (dataset, rule, agent, sub, feats, setting, _), rs in sorted(groups.items()):
+    for (dataset, rule, agent, sub, feats, setting, _), rs in sorted(groups.items(), key=lambda g: natural(g[0])):
         cells = ([dataset.upper(), rule] if r4r else []) + [agent, "yes" if sub else "no", feats] + \
             ([f"`{setting}`" if setting != "–" else setting] if varying else []) + \
             [",".join(str(r["seed"]) for r in rs),
