@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import readme_tables
 
 from fgr2r.errors import DataError
 from fgr2r.eval.results import results_table
@@ -433,17 +434,13 @@ def test_keep_into_keeps_the_per_episode_records_of_the_evaluation_the_table_rep
 
 
 @pytest.mark.parametrize("document,records,backbone,variants,baseline,extra", [
-    ("README.md", "r2r-budget", "ed", ("paper-it300", "span-next-it300"), "baseline-it300",
-     ["--module-evaluation", "threshold-sr-val_seen"]),
-    ("README.md", "r2r-budget", "sm", ("paper-it1000", "span-adjacent-it1000"), "baseline-it1000",
-     ["--module-evaluation", "threshold-sr-val_seen"]),
     ("docs/findings.md", "r2r", "ed", ("paper", "span-next", "span-adjacent"), "baseline", ["--max-iteration", "300"]),
     ("docs/findings.md", "r2r", "sm", ("paper", "span-adjacent"), "baseline", ["--max-iteration", "1000"]),
 ])
 def test_the_documents_intervals_regenerate_from_the_committed_records(document, records, backbone, variants, baseline,
                                                                       extra, capsys):
-    """README "Results" (and the earlier runs' table in docs/findings.md): each row's ΔSR, ΔnDTW, ΔSPL
-    and Welch cells are what ``--against`` prints from the committed records."""
+    """The earlier runs' table in docs/findings.md: each row's ΔSR, ΔnDTW, ΔSPL and Welch cells are
+    what ``--against`` prints from the committed records."""
     from fgr2r.results import main
 
     root = REPO / "results" / records
@@ -467,22 +464,11 @@ def test_the_documents_intervals_regenerate_from_the_committed_records(document,
     assert mine and mine == printed
 
 
-@pytest.mark.parametrize("agent,runs", [("envdrop", "ed-*-it300-seed*"), ("selfmonitor", "sm-*-it1000-seed*")])
-def test_the_readme_s_results_table_regenerates_from_the_committed_records(agent, runs, capsys):
-    """README "Results": each row's PL … nDTW cells are what the results command prints."""
-    from fgr2r.results import main
+def test_the_readme_s_budget_table_is_what_curves_budget_prints_from_the_committed_records():
+    """README "Results": every ΔSR, ΔnDTW, ΔSPL and Welch cell of every setting and budget."""
+    assert readme_tables.readme_rows("budget table") == readme_tables.budget_rows()
 
-    found = [str(p) for p in sorted((REPO / "results" / "r2r-budget").glob(runs))]
-    shown = {}
-    for line in (REPO / "README.md").read_text().splitlines():
-        cells = [c.strip() for c in line.strip("|").split("|")]
-        if line.startswith(f"| {agent} |") and len(cells) == 12:
-            shown[(cells[1], cells[3].strip("`"), cells[4])] = cells[5:11]
-    assert shown, f"README shows no {agent} rows"
-    assert main([*found, "--module-evaluation", "threshold-sr-val_seen"]) == 0
-    printed = {}
-    for line in capsys.readouterr().out.splitlines():
-        cells = [c.strip() for c in line.strip("|").split("|")]
-        if line.startswith(f"| {agent} |"):  # agent, module, features, settings, seeds, best iter, PL .. NDTW, paper
-            printed[(cells[1], cells[3].strip("`").removeprefix("subinstr_module."), cells[4])] = cells[6:12]
-    assert shown == printed
+
+def test_the_readme_s_metrics_table_is_what_results_prints_from_the_committed_records():
+    """README "Results": every PL … nDTW cell (mean ± std over seeds) of every setting and budget."""
+    assert readme_tables.readme_rows("metrics table") == readme_tables.metric_rows()
