@@ -5,7 +5,7 @@ import math
 
 import networkx as nx
 import pytest
-from worlds import write_connectivity
+from worlds import r4r_line_world, write_connectivity
 
 from fgr2r import r4r as r4r_cli
 from fgr2r import score as score_cli
@@ -16,16 +16,7 @@ from fgr2r.data.r4r import generate_r4r
 
 @pytest.fixture()
 def world(tmp_path):
-    # a line 0..5, 2 m apart, plus a spur 6 off node 3
-    pos = [(2 * k, 0, 0) for k in range(6)] + [(6, 2.5, 0)]
-    vps = write_connectivity(tmp_path, "s", pos, [(k, k + 1) for k in range(5)] + [(3, 6)])
-    items = [
-        {"scan": "s", "path_id": 10, "path": vps[0:3], "heading": 0.1, "distance": 4.0, "instructions": ["a", "b", "c"]},
-        {"scan": "s", "path_id": 11, "path": vps[3:6], "heading": 0.2, "distance": 4.0, "instructions": ["d", "e", "f"]},
-        {"scan": "s", "path_id": 12, "path": [vps[6], vps[3]], "heading": 0.3, "distance": 2.5, "instructions": ["g", "h", "i"]},
-    ]
-    (tmp_path / "R2R").mkdir()
-    (tmp_path / "R2R" / "R2R_val_unseen.json").write_text(json.dumps(items))
+    items, vps = r4r_line_world(tmp_path)  # a line 0..5 and a spur 6 off 3 (tests/worlds.py)
     return tmp_path, NavGraph.load(tmp_path, ["s"]), items, vps
 
 

@@ -42,3 +42,20 @@ def grid_world(root: Path, rows: int = 3, cols: int = 4, spacing: float = 1.0, s
              if (r + dr, c + dc) in index]
     names = write_connectivity(root, scan, [(r * spacing, c * spacing, 0.0) for r, c in cells], edges)
     return {cell: names[k] for cell, k in index.items()}
+
+
+def r4r_line_world(root: Path) -> tuple[list[dict], list[str]]:
+    """Scan "s": a line of viewpoints 0..5, 2 m apart, and a spur 6 off viewpoint 3 (2.5 m), with an
+    R2R val_unseen of three paths (0-1-2, 3-4-5, 6-3) for R4R to join end to start. Returns (the
+    R2R items, the viewpoint ids)."""
+    positions = [(2 * k, 0, 0) for k in range(6)] + [(6, 2.5, 0)]
+    vps = write_connectivity(root, "s", positions, [(k, k + 1) for k in range(5)] + [(3, 6)])
+    items = [
+        {"scan": "s", "path_id": 10, "path": vps[0:3], "heading": 0.1, "distance": 4.0, "instructions": ["a", "b", "c"]},
+        {"scan": "s", "path_id": 11, "path": vps[3:6], "heading": 0.2, "distance": 4.0, "instructions": ["d", "e", "f"]},
+        {"scan": "s", "path_id": 12, "path": [vps[6], vps[3]], "heading": 0.3, "distance": 2.5,
+         "instructions": ["g", "h", "i"]},
+    ]
+    (root / "R2R").mkdir(parents=True, exist_ok=True)
+    (root / "R2R" / "R2R_val_unseen.json").write_text(json.dumps(items))
+    return items, vps
