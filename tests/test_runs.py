@@ -166,6 +166,36 @@ def test_a_run_resumed_after_a_kill_logs_each_iteration_once_with_the_uninterrup
 
 
 @pytest.mark.realdata
+def test_checkpoint_every_keeps_last_between_evaluations_and_a_run_killed_after_it_resumes_exactly(
+        real_root, tmp_path, monkeypatch):
+    import fgr2r.train.trainer as trainer_module
+    from fgr2r.run.checkpoint import load_checkpoint
+
+    every = ["eval_every=4", "checkpoint_every=2"]
+    train(_train_cfg(real_root, tmp_path / "straight", 4, every), log=QUIET)
+    shown = trainer_module.tensorboard_pictures  # the last callback of an update
+
+    def killed_at_three(trainer, losses):
+        if trainer.state.iteration == 3:
+            raise KeyboardInterrupt
+        shown(trainer, losses)
+
+    monkeypatch.setattr(trainer_module, "tensorboard_pictures", killed_at_three)
+    broken = tmp_path / "broken"
+    with pytest.raises(KeyboardInterrupt):
+        train(_train_cfg(real_root, broken, 4, every), log=QUIET)
+    monkeypatch.undo()
+    assert load_checkpoint(broken / "checkpoints" / "last.pt")["iteration"] == 2
+    assert not (broken / "eval").exists() or not any((broken / "eval").iterdir())  # kept, not evaluated
+    train(_train_cfg(real_root, broken, 4, [*every, "resume=true"]), log=QUIET)
+    straight, resumed = _rows(tmp_path / "straight"), _rows(broken)
+    assert [r["iteration"] for r in resumed] == [r["iteration"] for r in straight] == [1, 2, 3, 4, 4]
+    for a, b in zip(straight, resumed):
+        assert {k: v for k, v in a.items() if k != "perf/iters_per_s"} == \
+               {k: v for k, v in b.items() if k != "perf/iters_per_s"}
+
+
+@pytest.mark.realdata
 def test_training_ends_by_printing_the_run_folder_and_its_checkpoints(real_root, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     lines = []

@@ -98,6 +98,9 @@ class TrainOptions:
     eval_every: int | None = option(None, "evaluate every N iterations; null: agent.eval_every (iterations/4 on "
                                        "the synthetic world)", nullable(COUNT))
     eval_splits: Sequence[str] = option(["val_seen", "val_unseen"], "the splits evaluated every eval_every iterations", NAMES)
+    checkpoint_every: int | None = option(None, "also keep checkpoints/last.pt every N iterations, without evaluating "
+                                             "(a long run killed between evaluations resumes from it); null: at "
+                                             "evaluations only", nullable(COUNT))
     augment: AugmentOptions = section(AugmentOptions, "speaker-generated training episodes")  # noqa: RUF009 (a frozen dataclass)
     select: SelectOptions = section(SelectOptions, "checkpoint selection")  # noqa: RUF009 (a frozen dataclass)
     log_every: int = option(50, "iterations between loss logs", COUNT)

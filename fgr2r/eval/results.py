@@ -40,7 +40,7 @@ R4R_COLUMNS = ("sdtw", "cls")  # path fidelity: R4R is judged by it, not by the 
 # Overrides that make no other experiment: the seed (averaged over), where and how the run ran,
 # its budget (``max_iteration`` compares runs at one), and what the table's columns already show.
 NOT_SETTINGS = frozenset({"seed", "run_dir", "data.root", "threads", "progress", "resume", "tensorboard", "device",
-                          "iterations", "eval_every", "log_every", "dataset.final_full_eval",
+                          "iterations", "eval_every", "checkpoint_every", "log_every", "dataset.final_full_eval",
                           "agent", "subinstr", "features", "features.kind", "dataset", "dataset.name", "dataset.rule"})
 _ABSENT = object()
 # what a reader of finished runs takes from config.yaml, and the type each must have

@@ -146,12 +146,13 @@ def check_same_run(ckpt: dict[str, Any], cfg, path: str | os.PathLike) -> None:
                         "own dataset or start in another run_dir", file=str(path), field="config.dataset")
 
 
-# What only places or shows a run, never what it computes: these may differ on resume. iterations
-# may too (a run is continued for longer); data.train_subinstr is pinned by run.json's own file
-# and sha256 (fgr2r.run.config.pinned_train_subinstr), so "auto" and the pinned path are one.
+# What only places or shows a run, never what it computes: these may differ on resume
+# (checkpoint_every only says when last.pt is kept). iterations may too (a run is continued for
+# longer); data.train_subinstr is pinned by run.json's own file and sha256
+# (fgr2r.run.config.pinned_train_subinstr), so "auto" and the pinned path are one.
 RESUME_FREE = ("run_dir", "resume", "device", "threads", "data.root", "progress", "tensorboard", "tb_pictures",
                "log_every", "keep_freed_memory", "deterministic", "iterations", "data.train_subinstr", "_derived",
-               "hydra")
+               "hydra", "checkpoint_every")
 
 
 def _settings(tree, key: str = "") -> dict[str, Any]:

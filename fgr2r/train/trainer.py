@@ -110,7 +110,7 @@ class Trainer:
         self.state = TrainState()
         self.logger = NullLogger()  # the main rank's RunLogger opens with the run folder
         # pictures read the evaluation files evaluate_and_select has just written
-        self.callbacks: list[Callable] = [log_losses, evaluate_and_select, tensorboard_pictures]
+        self.callbacks: list[Callable] = [log_losses, evaluate_and_select, keep_last, tensorboard_pictures]
         if OmegaConf.select(cfg, "init_from", default=None) is not None and not cfg.resume:
             try:  # every rank reads the same file: the replicas stay equal
                 self.init_weights(Path(cfg.init_from))
@@ -340,6 +340,17 @@ def evaluate_and_select(trainer: Trainer, losses: dict[str, float]) -> None:
         trainer.state.best[key] = values[key]
         trainer.state.best["iteration"] = it
         trainer.checkpoint(f"best_{cfg.select.split}_{cfg.select.metric}")
+    trainer.checkpoint("last")
+
+
+def keep_last(trainer: Trainer, losses: dict[str, float]) -> None:
+    """Every ``checkpoint_every`` iterations that :func:`evaluate_and_select` does not evaluate:
+    ``last`` alone (every generator's state with it, so a resume continues exactly)."""
+    cfg, it = trainer.cfg, trainer.state.iteration
+    if not cfg.get("checkpoint_every") or it % cfg.checkpoint_every or not trainer.is_main:
+        return
+    if it % cfg.eval_every == 0 or it == cfg.iterations:
+        return  # evaluate_and_select kept it
     trainer.checkpoint("last")
 
 
