@@ -192,6 +192,18 @@ def test_a_run_on_both_sides_or_a_baseline_of_two_settings_is_refused(tmp_path, 
     assert capsys.readouterr().err.count("\n") == 1
 
 
+def test_runs_of_two_budgets_are_not_one_side_unless_cut_at_a_common_iteration(tmp_path):
+    a = _run(tmp_path, "a", 1, {"sr": [1, 0]})
+    b1 = _run(tmp_path, "b1", 1, {"sr": [0, 0]}, subinstr=False)
+    b2 = _run(tmp_path, "b2", 2, {"sr": [0, 1]}, subinstr=False)
+    for run, budget in ((a, 1000), (b1, 1000), (b2, 3000)):
+        with open(run / "config.yaml", "a") as f:
+            f.write(f"iterations: {budget}\n")
+    with pytest.raises(DataError, match="of 2 settings"):  # a baseline at 1,000 and one at 3,000
+        comparison_table([a], [b1, b2], resamples=50)
+    assert "| 1,2 |" in comparison_table([a], [b1, b2], max_iteration=1000, resamples=50)
+
+
 def test_per_episode_records_that_are_not_of_the_evaluation_are_refused(tmp_path):
     a = _run(tmp_path, "a", 1, {"sr": [1, 0]})
     b = _run(tmp_path, "b", 1, {"sr": [0, 0]}, subinstr=False)
