@@ -130,11 +130,19 @@ def test_the_picture_has_a_panel_per_backbone_and_metric_with_a_line_per_setting
     fig = plot_budget(points)
     axes = fig.axes
     assert len(axes) == 2  # one backbone, ΔSR and ΔnDTW
-    assert sorted(t.get_text() for t in axes[0].get_legend().get_texts()) == ["paper's module",
-                                                                           "subinstr_module.span=adjacent"]
+    legend = axes[1].get_legend()  # beside the row's last panel, over no interval
+    assert sorted(t.get_text() for t in legend.get_texts()) == ["paper's module", "subinstr_module.span=adjacent"]
+    assert not any(t.get_text().endswith("seeds") for t in axes[0].texts)  # every point of two seeds a side
     assert axes[0].get_xscale() == "log"
     low, high = axes[0].get_xlim()  # the outer budgets inside the panel, not on its edges
     assert low < 300 / 1.2 and high > 1000 * 1.2
+
+
+def test_a_point_of_fewer_seeds_than_the_others_is_labelled_with_its_seed_counts(budget_world):
+    fewer = [r for r in budget_world if r.name != "p-1000-2"]  # the paper's module at 1000: seed 1 only
+    points, _ = budget_points(fewer, resamples=100)
+    labels = [t.get_text() for t in plot_budget(points).axes[0].texts]
+    assert labels == ["1 vs 2 seeds"]
 
 
 def test_a_single_budget_is_drawn_inside_its_panel(budget_world):

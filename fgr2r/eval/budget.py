@@ -110,16 +110,18 @@ def budget_table(points: Sequence[BudgetPoint], notes: Sequence[str] = (), split
 
 def plot_budget(points: Sequence[BudgetPoint], metrics: Sequence[str] = ("sr", "ndtw")):
     """A figure: a row per backbone, a column per metric (ΔSR, ΔnDTW, points), each setting's
-    estimate against budget (log scale) with its bootstrap interval as error bars, zero marked."""
+    estimate against budget (log scale) with its bootstrap interval as error bars, zero marked; a
+    point compared on fewer seeds than the figure's others is labelled with its seed counts."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     backbones = sorted({(p.agent, p.features) for p in points})
+    most = max((min(len(p.difference.seeds_a), len(p.difference.seeds_b)) for p in points), default=0)
     if not backbones:
         raise DataError("no setting has a baseline at its budget: nothing to draw")
-    fig, axes = plt.subplots(len(backbones), len(metrics), figsize=(4.2 * len(metrics), 3.0 * len(backbones)),
+    fig, axes = plt.subplots(len(backbones), len(metrics), figsize=(4.2 * len(metrics) + 2.2, 3.0 * len(backbones)),
                              squeeze=False)
     for row, (agent, features) in enumerate(backbones):
         mine = [p for p in points if (p.agent, p.features) == (agent, features)]
@@ -135,7 +137,12 @@ def plot_budget(points: Sequence[BudgetPoint], metrics: Sequence[str] = ("sr", "
                 est = np.array([p.difference.estimate[k] for p in line])
                 low = np.array([p.difference.low[k] for p in line])
                 high = np.array([p.difference.high[k] for p in line])
-                ax.errorbar(x, est, yerr=[est - low, high - est], marker="o", ms=4, capsize=3, label=setting)
+                drawn = ax.errorbar(x, est, yerr=[est - low, high - est], marker="o", ms=4, capsize=3, label=setting)
+                for p, xi, hi in zip(line, x, high):  # a point of fewer seeds than the others says so
+                    seeds = (len(p.difference.seeds_a), len(p.difference.seeds_b))
+                    if min(seeds) < most:
+                        ax.annotate(f"{seeds[0]} vs {seeds[1]} seeds", (xi, hi), textcoords="offset points",
+                                    xytext=(0, 3), ha="center", fontsize=6, color=drawn[0].get_color())
             ax.set_xscale("log")
             budgets = sorted({p.budget for p in mine})
             ax.set_xticks(budgets, [str(b) for b in budgets])
@@ -145,7 +152,8 @@ def plot_budget(points: Sequence[BudgetPoint], metrics: Sequence[str] = ("sr", "
             ax.set_title(f"{agent} ({features}): Δ{metric.upper() if metric == 'sr' else 'nDTW'}", fontsize=9)
             ax.set_xlabel("training updates")
             ax.set_ylabel("A − baseline (points)")
-            if col == 0:
-                ax.legend(fontsize=7)
+        # one legend a backbone, beside its last panel, where it hides no interval
+        axes[row][-1].legend(*axes[row][0].get_legend_handles_labels(), fontsize=7, loc="upper left",
+                             bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     return fig
