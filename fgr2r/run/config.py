@@ -245,6 +245,12 @@ def derive(cfg: DictConfig, log=print) -> DictConfig:
     return finish_derivation(cfg)
 
 
+def evaluates_at(cfg: DictConfig, iteration: int) -> bool:
+    """Whether a derived run (follower or speaker) evaluates after update ``iteration``: every
+    ``eval_every`` updates and at its last one."""
+    return iteration % cfg.eval_every == 0 or iteration == cfg.iterations
+
+
 def read_run_config(path: str | os.PathLike, keys: Sequence[str] = ()) -> DictConfig:
     """A run's ``config.yaml`` for the tools that read finished runs (results, curves, plots): a
     missing or malformed file, or one without one of the dotted ``keys`` the reader needs, is one

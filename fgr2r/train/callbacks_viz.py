@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from omegaconf import OmegaConf
 
 from fgr2r.data.episodes import Episode
+from fgr2r.run.config import evaluates_at
 
 PICTURE_SEED = 0  # which episodes are drawn; fixed so that a run's pictures show the same ones
 
@@ -33,7 +34,7 @@ def tensorboard_pictures(trainer, losses: dict[str, float]) -> None:
     n = int(OmegaConf.select(cfg, "tb_pictures", default=0) or 0)
     if n <= 0 or not trainer.is_main or not cfg.tensorboard:
         return
-    if it % cfg.eval_every and it != cfg.iterations:
+    if not evaluates_at(cfg, it):
         return
     split = cfg.select.split if cfg.select.split in cfg.eval_splits else cfg.eval_splits[0]
     folder = trainer.run_dir / "eval" / f"iter{it:06d}"

@@ -27,7 +27,12 @@ from fgr2r.data.graph import NavGraph
 from fgr2r.devices import fused_adam
 from fgr2r.models.speaker import SPECIALS, SpeakerConfig, encode_instructions
 from fgr2r.models.speakers import build_speaker
-from fgr2r.run.config import SPEAKER_RULES, finish_derivation, start_derivation
+from fgr2r.run.config import (
+    SPEAKER_RULES,
+    evaluates_at,
+    finish_derivation,
+    start_derivation,
+)
 from fgr2r.run.features import load_features
 from fgr2r.run.folders import claim_run_dir, new_run_dir
 from fgr2r.run.info import describe_run
@@ -177,7 +182,7 @@ def evaluate_bleu(trainer: SpeakerTrainer, loss: float) -> None:
     """Every ``eval_every`` iterations and at the end: BLEU-4 per split, a few samples, ``last``
     and the best checkpoint by ``select_split`` BLEU."""
     cfg, it = trainer.cfg, trainer.iteration
-    if it % cfg.eval_every and it != cfg.iterations:
+    if not evaluates_at(cfg, it):
         return
     values = {}
     for split in cfg.eval_splits:

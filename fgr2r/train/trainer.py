@@ -31,7 +31,7 @@ from fgr2r.run.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from fgr2r.run.config import derive
+from fgr2r.run.config import derive, evaluates_at
 from fgr2r.run.experiment import Experiment, build_experiment
 from fgr2r.run.folders import LAST, claim_run_dir, truncate_history
 from fgr2r.run.info import describe_run
@@ -320,7 +320,7 @@ def evaluate_and_select(trainer: Trainer, losses: dict[str, float]) -> None:
     """Every ``eval_every`` iterations and at the end: evaluate, log, keep ``last`` and the best
     checkpoint by ``select.split`` / ``select.metric``."""
     cfg, it = trainer.cfg, trainer.state.iteration
-    if it % cfg.eval_every and it != cfg.iterations:
+    if not evaluates_at(cfg, it):
         return
     if not trainer.is_main:
         return
@@ -349,7 +349,7 @@ def keep_last(trainer: Trainer, losses: dict[str, float]) -> None:
     cfg, it = trainer.cfg, trainer.state.iteration
     if not cfg.get("checkpoint_every") or it % cfg.checkpoint_every or not trainer.is_main:
         return
-    if it % cfg.eval_every == 0 or it == cfg.iterations:
+    if evaluates_at(cfg, it):
         return  # evaluate_and_select kept it
     trainer.checkpoint("last")
 
