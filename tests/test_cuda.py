@@ -323,7 +323,7 @@ def _nccl_worker(rank, world, root, run_dir, port, out):
         trainer = Trainer(derive(compose(_ddp_overrides(root, run_dir)), log=QUIET), log=QUIET)
         trainer.train_step()
         torch.save({k: v.detach().cpu().clone() for k, v in trainer.exp.agent.state_dict().items()}, f"{out}.{rank}")
-        torch.distributed.destroy_process_group()
+        trainer.leave_process_group()
     except Exception as exc:  # the parent reads why (NCCL refusing two ranks on one GPU is a skip)
         with open(f"{out}.{rank}.error", "w") as fh:
             fh.write(f"{type(exc).__name__}: {exc}")

@@ -142,7 +142,8 @@ def _ddp_worker(rank, world, root, run_dir, port, out):
     trainer = Trainer(derive(compose(_ddp_overrides(root, run_dir)), log=QUIET), log=QUIET)
     trainer.train_step()
     torch.save({k: v.detach().clone() for k, v in trainer.exp.agent.state_dict().items()}, f"{out}.{rank}")
-    torch.distributed.destroy_process_group()
+    trainer.leave_process_group()
+    assert not torch.distributed.is_initialized()
 
 
 @pytest.mark.realdata

@@ -8,6 +8,7 @@ global batch. BatchNorm statistics stay per rank (no SyncBatchNorm), as in plain
 
 from __future__ import annotations
 
+import gc
 import os
 
 import torch
@@ -59,5 +60,10 @@ def wrap(agent: torch.nn.Module, cfg: DictConfig) -> torch.nn.Module:
 
 
 def teardown() -> None:
+    """Leave the process group. A barrier first, so that no rank closes its connections while a
+    peer is still sending; then the group is destroyed and the reference cycles that still hold
+    it are collected now: a gloo group left for interpreter exit can abort the process."""
     if dist.is_initialized():
+        dist.barrier()
         dist.destroy_process_group()
+        gc.collect()

@@ -280,7 +280,7 @@ class Trainer:
                 bar.close()
         last = self.checkpoint("last")
         self.close()
-        distributed.teardown()
+        self.leave_process_group()
         best = self.run_dir / "checkpoints" / f"best_{cfg.select.split}_{cfg.select.metric}.pt"
         summary = {"iterations": self.state.iteration, "best": self.state.best, "final": self.state.last_eval,
                    "run_dir": str(self.run_dir), "last_checkpoint": str(last) if last else None,
@@ -288,6 +288,12 @@ class Trainer:
         if self.is_main:
             summary.update(full_evaluation(self))
         return summary
+
+    def leave_process_group(self) -> None:
+        """Drop the DDP wrapper (its reducer holds the group) and leave the process group;
+        a no-op in one process. The agent itself stays usable for evaluation."""
+        self.model = self.exp.agent
+        distributed.teardown()
 
     def evaluate(self, split: str) -> EvalResult:
         return evaluate(self.exp.agent, self.env, self.exp.eval_items[split], self.exp.features, split,
