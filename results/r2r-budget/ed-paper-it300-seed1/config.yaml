@@ -1,7 +1,4 @@
 agent:
-  shift_weight: separate
-  a2c_pointer: predicted
-  name: envdrop
   params:
     word_embedding: 256
     hidden: 512
@@ -12,6 +9,13 @@ agent:
     feature_dropout: 0.3
     angle_repeat: 32
     subout_pool: padded
+  shift_weight: separate
+  a2c_pointer: predicted
+  name: envdrop
+  synthetic_params:
+    word_embedding: 64
+    hidden: 128
+    action_embedding: 16
   batch_size: 64
   iterations: 80000
   eval_every: 1000
@@ -51,6 +55,7 @@ data:
   synthetic_iterations: 300
   synthetic_batch_size: 32
   synthetic_lr: 0.001
+  synthetic_sizes: small
 features:
   kind: objects
   path: null
@@ -69,6 +74,7 @@ eval_every: 300
 eval_splits:
 - val_seen
 - val_unseen
+checkpoint_every: null
 augment:
   file: null
   pretrain_iterations: 50000
@@ -78,7 +84,7 @@ select:
 log_every: 50
 resume: false
 init_from: null
-run_dir: /work/runs/budget/ed-paper-it300-seed1
+run_dir: /work/runs/repro/ed-paper-it300-seed1
 tensorboard: true
 tb_pictures: 4
 progress: false
