@@ -9,13 +9,11 @@
 set -euo pipefail
 OUT=${OUT:-runs/budget}
 KEEP=${KEEP:-results/r2r-budget}
+source "$(dirname "$0")/finished_run.sh"
 evaluated=()
 for dir in "$OUT"/*/; do
-  [ -f "$dir/checkpoints/last.pt" ] && [ -f "$dir/config.yaml" ] || continue
+  finished "$dir" || continue
   grep -q "^subinstr: true" "$dir/config.yaml" || continue
-  # finished runs only: the last checkpoint is at the run's iterations
-  python -c "import sys, torch, yaml; c = torch.load(sys.argv[1], map_location='cpu', weights_only=True); \
-sys.exit(c['iteration'] != yaml.safe_load(open(sys.argv[2]))['iterations'])" "$dir/checkpoints/last.pt" "$dir/config.yaml" || continue
   evaluated+=("$dir")
   [ -f "$dir/eval/last_oracle_shift/metrics_val_unseen.json" ] && continue
   OMP_NUM_THREADS=${THREADS:-1} nice -n "${NICE:-10}" python -m fgr2r.eval ckpt="$dir/checkpoints/last.pt" \

@@ -9,11 +9,7 @@ set -euo pipefail
 OUT=${OUT:-runs/module_variants}
 KEEP=${KEEP:-results/r2r}
 GRID=${GRID:-[0.1,0.15,0.2,0.25,0.3,0.35,0.4,0.45,0.5,0.55,0.6,0.65,0.7,0.75,0.8,0.85,0.9]}
-finished() {  # finished DIR: its last checkpoint is at the run's iterations
-  [ -f "$1/checkpoints/last.pt" ] && [ -f "$1/config.yaml" ] || return 1
-  python -c "import sys, torch, yaml; c = torch.load(sys.argv[1], map_location='cpu', weights_only=True); \
-sys.exit(c['iteration'] != yaml.safe_load(open(sys.argv[2]))['iterations'])" "$1/checkpoints/last.pt" "$1/config.yaml"
-}
+source "$(dirname "$0")/finished_run.sh"
 done_runs=()
 for dir in "$OUT"/*/; do
   finished "$dir" || continue
